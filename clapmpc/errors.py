@@ -1,0 +1,70 @@
+"""All errors a user can cause, in one place.
+
+Every error carries enough context to act on: the file, the field or name, and what was
+expected. The CLI prints ``str(error)`` on one line and exits with status 2.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from pathlib import Path
+
+
+class ClapmpcError(Exception):
+    """Base class of every error raised for bad input or an impossible request."""
+
+
+def _where(file: str | Path | None, field: str | None) -> str:
+    parts = [str(p) for p in (file, field) if p]
+    return ": ".join(parts)
+
+
+class SpecError(ClapmpcError):
+    """A spec file (robot or task) is missing, malformed or inconsistent.
+
+    Args:
+        message: what is wrong and what was expected.
+        file: the file that holds the error.
+        field: dotted path of the offending field (``arm.joints[2]``).
+    """
+
+    def __init__(self, message: str, file: str | Path | None = None, field: str | None = None):
+        self.file = str(file) if file is not None else None
+        self.field = field
+        where = _where(file, field)
+        super().__init__(f"{where}: {message}" if where else message)
+
+
+class RobotSpecError(SpecError):
+    """A robot spec or its URDF is invalid."""
+
+
+class TaskSpecError(SpecError):
+    """A task spec is invalid."""
+
+
+class UnknownNameError(ClapmpcError):
+    """A name (robot, task, backend, solver…) is not one of the available ones."""
+
+    def __init__(self, kind: str, name: str, available: Iterable[str]):
+        self.kind = kind
+        self.name = name
+        self.available = sorted(available)
+        listing = ", ".join(self.available) if self.available else "(none)"
+        super().__init__(f"unknown {kind} {name!r}; available: {listing}")
+
+
+class SolverError(ClapmpcError):
+    """An optimization problem could not be solved or was ill-posed."""
+
+
+class TargetError(ClapmpcError):
+    """A target is not finite, or lies outside the reachable workspace."""
+
+
+class CheckpointError(ClapmpcError):
+    """A checkpoint is missing, corrupt or does not match the model."""
+
+
+class DatasetError(ClapmpcError):
+    """A dataset is missing, corrupt or does not follow the schema."""

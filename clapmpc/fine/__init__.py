@@ -1,0 +1,1 @@
+"""The model-based fine stage: references, QP differential IK, backends, refiners."""

@@ -1,0 +1,1 @@
+"""Geometry helpers that depend on numpy only (no simulator)."""

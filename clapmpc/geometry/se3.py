@@ -1,0 +1,77 @@
+"""Rigid transforms as 4×4 numpy arrays; rotations as 3×3 matrices.
+
+Conventions: ``T_a_b`` maps coordinates in frame ``b`` to frame ``a``; RPY angles are URDF's
+fixed-axis roll, pitch, yaw (R = Rz(yaw) · Ry(pitch) · Rx(roll)); quaternions are (w, x, y, z)
+as in MuJoCo. Lengths in metres, angles in radians.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+from numpy.typing import NDArray
+
+Array = NDArray[np.float64]
+
+
+def rpy_to_matrix(rpy: Sequence[float]) -> Array:
+    """Rotation matrix from URDF roll-pitch-yaw [rad]."""
+    r, p, y = (float(a) for a in rpy)
+    cr, sr, cp, sp, cy, sy = np.cos(r), np.sin(r), np.cos(p), np.sin(p), np.cos(y), np.sin(y)
+    return np.array(
+        [
+            [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+            [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+            [-sp, cp * sr, cp * cr],
+        ]
+    )
+
+
+def matrix_to_rpy(R: Array) -> Array:
+    """URDF roll-pitch-yaw [rad] of a rotation matrix (inverse of :func:`rpy_to_matrix`)."""
+    pitch = np.arctan2(-R[2, 0], np.hypot(R[0, 0], R[1, 0]))
+    if np.isclose(np.cos(pitch), 0.0, atol=1e-9):  # gimbal lock: put everything in yaw
+        return np.array([0.0, pitch, np.arctan2(-R[0, 1], R[1, 1])])
+    return np.array([np.arctan2(R[2, 1], R[2, 2]), pitch, np.arctan2(R[1, 0], R[0, 0])])
+
+
+def make_transform(xyz: Sequence[float] = (0.0, 0.0, 0.0), rpy: Sequence[float] = (0.0, 0.0, 0.0)) -> Array:
+    """Homogeneous transform from a translation [m] and URDF RPY [rad]."""
+    T = np.eye(4)
+    T[:3, :3] = rpy_to_matrix(rpy)
+    T[:3, 3] = np.asarray(xyz, dtype=float)
+    return T
+
+
+def matrix_to_quat(R: Array) -> Array:
+    """Unit quaternion (w, x, y, z) of a rotation matrix, with w ≥ 0."""
+    m = np.asarray(R, dtype=float)
+    tr = m[0, 0] + m[1, 1] + m[2, 2]
+    if tr > 0:
+        s = 2.0 * np.sqrt(tr + 1.0)
+        q = np.array([0.25 * s, (m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s])
+    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
+        s = 2.0 * np.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2])
+        q = np.array([(m[2, 1] - m[1, 2]) / s, 0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s])
+    elif m[1, 1] > m[2, 2]:
+        s = 2.0 * np.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2])
+        q = np.array([(m[0, 2] - m[2, 0]) / s, (m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s])
+    else:
+        s = 2.0 * np.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1])
+        q = np.array([(m[1, 0] - m[0, 1]) / s, (m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s])
+    q /= np.linalg.norm(q)
+    return q if q[0] >= 0 else -q
+
+
+def rotation_angle(R: Array) -> float:
+    """Angle [rad] of a rotation matrix, robust near 0 and π."""
+    c = np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0)
+    s = np.linalg.norm([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]]) / 2.0
+    return float(np.arctan2(s, c))
+
+
+def pose_error(T_a: Array, T_b: Array) -> tuple[float, float]:
+    """Position [m] and rotation [rad] distance between two poses."""
+    dp = float(np.linalg.norm(T_a[:3, 3] - T_b[:3, 3]))
+    return dp, rotation_angle(T_a[:3, :3].T @ T_b[:3, :3])

@@ -1,0 +1,1 @@
+"""Robots: specs, URDF composition, Pinocchio and MuJoCo models, checks, import."""

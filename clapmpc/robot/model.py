@@ -1,0 +1,234 @@
+"""One robot, two simulators: the Pinocchio model, the MuJoCo model, and the map between them.
+
+``RobotModel.from_spec`` checks the spec against the URDF (joints, frames, a serial arm chain,
+limits, home within limits) and builds both models from the same composed URDF.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from functools import cached_property
+
+import mujoco
+import numpy as np
+import pinocchio as pin
+
+from clapmpc.errors import RobotSpecError
+from clapmpc.geometry.se3 import Array, make_transform
+from clapmpc.robot import mujoco_model
+from clapmpc.robot.pinocchio_model import add_tcp_frame, build_pinocchio, set_collision_pairs
+from clapmpc.robot.spec import RobotSpec, find_spec
+from clapmpc.robot.urdf import UrdfDoc, compose_urdf, gripper_coupling
+
+DEFAULT_ACCELERATION_PER_VELOCITY = 4.0  # [1/s]: a_max = 4 · v_max unless the spec says
+DEFAULT_JERK_PER_ACCELERATION = 25.0  # [1/s]: j_max = 25 · a_max unless the spec says
+
+
+@dataclass(frozen=True)
+class JointMap:
+    """Where each named joint sits in Pinocchio's q/v vectors and MuJoCo's qpos/qvel."""
+
+    names: tuple[str, ...]
+    pin_q: np.ndarray
+    pin_v: np.ndarray
+    mj_qpos: np.ndarray
+    mj_dof: np.ndarray
+
+
+@dataclass
+class RobotModel:
+    """A robot built from its spec: kinematics, collision geometry, MuJoCo model, limits."""
+
+    spec: RobotSpec
+    urdf: UrdfDoc
+    model: pin.Model
+    collision_model: pin.GeometryModel
+    mjspec: mujoco.MjSpec
+    mjmodel: mujoco.MjModel
+    arm: JointMap
+    gripper: JointMap | None
+    gripper_multipliers: np.ndarray  # q_i = multiplier_i · q_driver + offset_i
+    gripper_offsets: np.ndarray
+    tcp_frame_id: int
+    lower: np.ndarray  # arm position limits [rad | m]
+    upper: np.ndarray
+    velocity_limits: np.ndarray  # [rad/s | m/s]
+    acceleration_limits: np.ndarray
+    jerk_limits: np.ndarray
+    home: np.ndarray
+    T_world_base: Array = field(default_factory=lambda: np.eye(4))
+
+    @classmethod
+    def from_name(cls, name: str) -> RobotModel:
+        """Build a robot by name (``robots/<name>``) or from a spec path."""
+        return cls.from_spec(find_spec(name))
+
+    @classmethod
+    def from_spec(cls, spec: RobotSpec) -> RobotModel:
+        """Check ``spec`` against its URDF and build both models.
+
+        Raises:
+            RobotSpecError: naming the spec file and field, listing what is available.
+        """
+        doc = compose_urdf(spec)
+        _check_arm_chain(spec, doc)
+        gripper_joints = spec.gripper.joints if spec.gripper else ()
+        for i, name in enumerate(gripper_joints):
+            _require_joint(spec, doc, name, f"gripper.joints[{i}]")
+        lower = np.array([doc.joints[j].lower for j in spec.arm.joints], dtype=float)
+        upper = np.array([doc.joints[j].upper for j in spec.arm.joints], dtype=float)
+        home = np.array(spec.arm.home, dtype=float)
+        bad = np.flatnonzero((home < lower - 1e-9) | (home > upper + 1e-9))
+        if bad.size:
+            i = int(bad[0])
+            raise RobotSpecError(
+                f"{home[i]} is outside the limits [{lower[i]}, {upper[i]}] of {spec.arm.joints[i]!r}",
+                file=spec.source,
+                field=f"arm.home[{i}]",
+            )
+        vel = _velocity_limits(spec, doc)
+        acc = np.array(spec.arm.acceleration_limits or DEFAULT_ACCELERATION_PER_VELOCITY * vel, dtype=float)
+        jerk = np.array(spec.arm.jerk_limits or DEFAULT_JERK_PER_ACCELERATION * acc, dtype=float)
+        T_world_base = make_transform(spec.base.xyz, spec.base.rpy)
+
+        urdf_text = doc.to_string()
+        model, geom = build_pinocchio(urdf_text, spec.source, T_world_base)
+        for i, (a, b) in enumerate(spec.collision.disabled_pairs):
+            for link in (a, b):
+                if link not in doc.links:
+                    raise RobotSpecError(
+                        f"unknown link {link!r}", file=spec.source, field=f"collision.disabled_pairs[{i}]"
+                    )
+        set_collision_pairs(model, geom, spec.collision.disabled_pairs)
+        tcp_id = add_tcp_frame(model, spec.tcp.frame, make_transform(spec.tcp.xyz, spec.tcp.rpy), spec.source)
+
+        mjspec = mujoco_model.build_mjspec(spec, doc, T_world_base)
+        try:
+            mjmodel = mjspec.compile()
+        except ValueError as exc:
+            raise RobotSpecError(f"MuJoCo cannot compile the robot: {exc}", file=spec.source) from None
+        arm = _joint_map(spec, model, mjmodel, spec.arm.joints)
+        gripper = _joint_map(spec, model, mjmodel, gripper_joints) if gripper_joints else None
+        mults, offsets = (np.array(v, dtype=float) for v in gripper_coupling(spec, doc))
+        return cls(
+            spec=spec, urdf=doc, model=model, collision_model=geom, mjspec=mjspec, mjmodel=mjmodel,
+            arm=arm, gripper=gripper, gripper_multipliers=mults, gripper_offsets=offsets, tcp_frame_id=tcp_id,
+            lower=lower, upper=upper, velocity_limits=vel, acceleration_limits=acc, jerk_limits=jerk,
+            home=home, T_world_base=T_world_base,
+        )  # fmt: skip
+
+    @property
+    def name(self) -> str:
+        return self.spec.name
+
+    @property
+    def dof(self) -> int:
+        """Number of arm joints."""
+        return len(self.spec.arm.joints)
+
+    @cached_property
+    def data(self) -> pin.Data:
+        """A Pinocchio data owned by this model, for one-off queries (not thread-safe)."""
+        return self.model.createData()
+
+    def full_q(self, q_arm: np.ndarray, gripper_width: float | None = None) -> np.ndarray:
+        """Pinocchio configuration from arm joints and a gripper width [m] (default: open)."""
+        q = pin.neutral(self.model)
+        q[self.arm.pin_q] = q_arm
+        if self.gripper is not None and self.spec.gripper is not None:
+            width = self.spec.gripper.open_width if gripper_width is None else gripper_width
+            q[self.gripper.pin_q] = self.gripper_joint_values(width)
+        return q
+
+    def gripper_joint_values(self, width: float) -> np.ndarray:
+        """Every gripper joint's position for a width [m] (mimic offsets included)."""
+        assert self.spec.gripper is not None
+        return self.gripper_multipliers * self.spec.gripper.joint_value(width) + self.gripper_offsets
+
+    def tcp_pose(self, q_arm: np.ndarray, gripper_width: float | None = None) -> Array:
+        """World pose of the TCP (4×4) at arm configuration ``q_arm``."""
+        pin.framesForwardKinematics(self.model, self.data, self.full_q(q_arm, gripper_width))
+        return np.asarray(self.data.oMf[self.tcp_frame_id].homogeneous)
+
+    def random_configuration(self, rng: np.random.Generator) -> np.ndarray:
+        """Uniform arm configuration within the position limits."""
+        return rng.uniform(self.lower, self.upper)
+
+
+def _require_joint(spec: RobotSpec, doc: UrdfDoc, name: str, field: str) -> None:
+    if name not in doc.joints:
+        movable = [j.name for j in doc.joints.values() if j.type != "fixed"]
+        raise RobotSpecError(f"unknown joint {name!r}; available: {', '.join(movable)}", file=spec.source, field=field)
+    if doc.joints[name].type not in ("revolute", "prismatic"):
+        raise RobotSpecError(
+            f"joint {name!r} is {doc.joints[name].type}, expected revolute or prismatic", file=spec.source, field=field
+        )
+
+
+def _check_arm_chain(spec: RobotSpec, doc: UrdfDoc) -> None:
+    """The arm joints must be one serial chain, in order, from the base outwards."""
+    for i, name in enumerate(spec.arm.joints):
+        _require_joint(spec, doc, name, f"arm.joints[{i}]")
+        if doc.joints[name].mimic is not None:
+            raise RobotSpecError(
+                f"joint {name!r} is a mimic joint; it cannot be an arm joint",
+                file=spec.source,
+                field=f"arm.joints[{i}]",
+            )
+    for i in range(1, len(spec.arm.joints)):
+        prev, cur = doc.joints[spec.arm.joints[i - 1]], doc.joints[spec.arm.joints[i]]
+        between = [j for j in doc.path_to_root(cur.parent)]
+        names = [j.name for j in between]
+        if prev.name not in names:
+            raise RobotSpecError(
+                f"joint {cur.name!r} does not follow {prev.name!r} in the kinematic tree: not a serial chain in order",
+                file=spec.source,
+                field=f"arm.joints[{i}]",
+            )
+        moving = [j.name for j in between[: names.index(prev.name)] if j.type != "fixed"]
+        if moving:
+            raise RobotSpecError(
+                f"movable joints {moving} lie between {prev.name!r} and {cur.name!r} but are not in the arm",
+                file=spec.source,
+                field=f"arm.joints[{i}]",
+            )
+
+
+def _velocity_limits(spec: RobotSpec, doc: UrdfDoc) -> np.ndarray:
+    if spec.arm.velocity_limits is not None:
+        return np.array(spec.arm.velocity_limits, dtype=float)
+    vel = []
+    for i, name in enumerate(spec.arm.joints):
+        v = doc.joints[name].velocity
+        if v is None or v <= 0:
+            raise RobotSpecError(
+                f"joint {name!r} has no positive URDF velocity limit; give arm.velocity_limits",
+                file=spec.source,
+                field=f"arm.joints[{i}]",
+            )
+        vel.append(v)
+    return np.array(vel)
+
+
+def _joint_map(spec: RobotSpec, model: pin.Model, mjmodel: mujoco.MjModel, names: tuple[str, ...]) -> JointMap:
+    pin_q, pin_v, mj_q, mj_v = [], [], [], []
+    expected = {"JointModelRX": 0, "JointModelRY": 0, "JointModelRZ": 0, "JointModelRevoluteUnaligned": 0}
+    for name in names:
+        if not model.existJointName(name):
+            raise RobotSpecError(f"joint-order map: Pinocchio has no joint {name!r}", file=spec.source)
+        joint = model.joints[model.getJointId(name)]
+        mj_id = mujoco.mj_name2id(mjmodel, mujoco.mjtObj.mjOBJ_JOINT, name)
+        if mj_id < 0:
+            raise RobotSpecError(f"joint-order map: MuJoCo has no joint {name!r}", file=spec.source)
+        revolute = joint.shortname() in expected
+        mj_type = mjmodel.jnt_type[mj_id]
+        if joint.nq != 1 or (mj_type == mujoco.mjtJoint.mjJNT_HINGE) != revolute:
+            raise RobotSpecError(
+                f"joint-order map: {name!r} is {joint.shortname()} in Pinocchio but type {int(mj_type)} in MuJoCo",
+                file=spec.source,
+            )
+        pin_q.append(joint.idx_q)
+        pin_v.append(joint.idx_v)
+        mj_q.append(mjmodel.jnt_qposadr[mj_id])
+        mj_v.append(mjmodel.jnt_dofadr[mj_id])
+    return JointMap(tuple(names), np.array(pin_q), np.array(pin_v), np.array(mj_q), np.array(mj_v))

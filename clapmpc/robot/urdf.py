@@ -1,0 +1,376 @@
+"""URDF reading and composition, shared by the Pinocchio and MuJoCo builders.
+
+One spec gives one composed URDF string: attachments merged in, ``package://`` and relative
+mesh paths made absolute, continuous arm joints turned into revolute joints with ±2π limits
+(so that both simulators see one position coordinate per joint). Both model builders load
+that same string, so they cannot disagree about the robot's structure.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import sys
+import sysconfig
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from clapmpc.errors import RobotSpecError
+from clapmpc.geometry.se3 import Array, make_transform
+from clapmpc.robot.spec import RobotSpec
+
+ACTUATED_TYPES = ("revolute", "prismatic", "continuous")
+MUJOCO_MESH_FORMATS = (".stl", ".obj", ".msh")
+
+
+@dataclass(frozen=True)
+class UrdfJoint:
+    """One ``<joint>`` element [m, rad]."""
+
+    name: str
+    type: str
+    parent: str
+    child: str
+    origin: Array
+    axis: tuple[float, float, float]
+    lower: float | None
+    upper: float | None
+    velocity: float | None
+    effort: float | None
+    mimic: tuple[str, float, float] | None  # (joint, multiplier, offset)
+
+    @property
+    def actuated(self) -> bool:
+        return self.type in ACTUATED_TYPES and self.mimic is None
+
+
+@dataclass(frozen=True)
+class UrdfDoc:
+    """A parsed URDF: the XML tree plus its kinematic tree as plain data."""
+
+    root: ET.Element
+    source: str
+    links: tuple[str, ...]
+    joints: dict[str, UrdfJoint]
+
+    @property
+    def root_link(self) -> str:
+        children = {j.child for j in self.joints.values()}
+        roots = [link for link in self.links if link not in children]
+        return roots[0]
+
+    def parent_joint(self, link: str) -> UrdfJoint | None:
+        for joint in self.joints.values():
+            if joint.child == link:
+                return joint
+        return None
+
+    def child_joints(self, link: str) -> list[UrdfJoint]:
+        return [j for j in self.joints.values() if j.parent == link]
+
+    def path_to_root(self, link: str) -> list[UrdfJoint]:
+        """Joints from ``link`` up to the root, nearest first."""
+        out = []
+        joint = self.parent_joint(link)
+        while joint is not None:
+            out.append(joint)
+            joint = self.parent_joint(joint.parent)
+        return out
+
+    def to_string(self) -> str:
+        return ET.tostring(self.root, encoding="unicode")
+
+
+def share_dirs() -> list[Path]:
+    """Folders that hold installed data packages (cmeel's ``share``, ``<prefix>/share``)."""
+    roots = {Path(p) for p in sys.path if p} | {Path(sysconfig.get_paths()["purelib"])}
+    dirs = [r / "cmeel.prefix" / "share" for r in sorted(roots)]
+    dirs.append(Path(sys.prefix) / "share")
+    return [d for d in dirs if d.is_dir()]
+
+
+def resolve_package_path(package: str, path: str, source: str | Path, field: str) -> Path:
+    """A file inside an installed data package (``example-robot-data``) or Python package."""
+    for share in share_dirs():
+        candidate = share / package / path
+        if candidate.exists():
+            return candidate
+    for root in (Path(p) for p in sys.path if p):
+        candidate = root / package.replace("-", "_") / path
+        if candidate.exists():
+            return candidate
+    raise RobotSpecError(
+        f"no file {path!r} in package {package!r} (searched {[str(d) for d in share_dirs()]})",
+        file=source,
+        field=field,
+    )
+
+
+def resolve_uri(uri: str, base_dir: Path, source: str | Path) -> Path:
+    """A mesh URI from a URDF (``package://pkg/rel``, ``file://abs``, or relative) as a path."""
+    if uri.startswith("package://"):
+        package, _, rel = uri.removeprefix("package://").partition("/")
+        return resolve_package_path(package, rel, source, f"mesh {uri!r}")
+    if uri.startswith("file://"):
+        return Path(uri.removeprefix("file://"))
+    path = Path(uri)
+    return path if path.is_absolute() else base_dir / path
+
+
+def _floats(text: str | None, n: int, default: float, what: str, source: str) -> tuple[float, ...]:
+    if text is None:
+        return (default,) * n
+    try:
+        values = tuple(float(v) for v in text.split())
+    except ValueError:
+        values = ()
+    if len(values) != n or not all(math.isfinite(v) for v in values):
+        raise RobotSpecError(f"expected {n} finite numbers, got {text!r}", file=source, field=what)
+    return values
+
+
+def _opt_float(elem: ET.Element | None, key: str, what: str, source: str) -> float | None:
+    if elem is None or elem.get(key) is None:
+        return None
+    return _floats(elem.get(key), 1, 0.0, what, source)[0]
+
+
+def _parse_joint(elem: ET.Element, source: str) -> UrdfJoint:
+    name = elem.get("name")
+    jtype = elem.get("type")
+    if not name or not jtype:
+        raise RobotSpecError("a <joint> lacks its 'name' or 'type'", file=source)
+    where = f"joint {name!r}"
+    parent, child = elem.find("parent"), elem.find("child")
+    if parent is None or child is None or not parent.get("link") or not child.get("link"):
+        raise RobotSpecError("needs <parent link=...> and <child link=...>", file=source, field=where)
+    origin = elem.find("origin")
+    xyz = _floats(origin.get("xyz") if origin is not None else None, 3, 0.0, f"{where} origin xyz", source)
+    rpy = _floats(origin.get("rpy") if origin is not None else None, 3, 0.0, f"{where} origin rpy", source)
+    axis_elem = elem.find("axis")
+    axis = _floats(axis_elem.get("xyz") if axis_elem is not None else None, 3, 0.0, f"{where} axis", source)
+    if axis_elem is None:
+        axis = (1.0, 0.0, 0.0)
+    limit = elem.find("limit")
+    mimic_elem = elem.find("mimic")
+    mimic = None
+    if mimic_elem is not None:
+        mimic = (
+            mimic_elem.get("joint", ""),
+            _opt_float(mimic_elem, "multiplier", f"{where} mimic", source) or 1.0,
+            _opt_float(mimic_elem, "offset", f"{where} mimic", source) or 0.0,
+        )
+    joint = UrdfJoint(
+        name=name,
+        type=jtype,
+        parent=parent.get("link", ""),
+        child=child.get("link", ""),
+        origin=make_transform(xyz, rpy),
+        axis=(axis[0], axis[1], axis[2]),
+        lower=_opt_float(limit, "lower", f"{where} limit", source),
+        upper=_opt_float(limit, "upper", f"{where} limit", source),
+        velocity=_opt_float(limit, "velocity", f"{where} limit", source),
+        effort=_opt_float(limit, "effort", f"{where} limit", source),
+        mimic=mimic,
+    )
+    if jtype in ("revolute", "prismatic"):
+        if joint.lower is None or joint.upper is None:
+            raise RobotSpecError("a revolute or prismatic joint needs <limit lower upper>", file=source, field=where)
+        if joint.lower > joint.upper:
+            raise RobotSpecError(
+                f"inconsistent limits: lower {joint.lower} > upper {joint.upper}", file=source, field=where
+            )
+    return joint
+
+
+def parse_urdf(text: str, source: str | Path) -> UrdfDoc:
+    """Parse URDF text.
+
+    Raises:
+        RobotSpecError: malformed XML, a missing name or link, a cycle, or bad limits.
+    """
+    source = str(source)
+    try:
+        root = ET.fromstring(text)
+    except ET.ParseError as exc:
+        raise RobotSpecError(f"malformed XML: {exc}", file=source) from None
+    if root.tag != "robot":
+        raise RobotSpecError(f"the root element is <{root.tag}>, expected <robot>", file=source)
+    links = tuple(link.get("name", "") for link in root.findall("link"))
+    if "" in links:
+        raise RobotSpecError("a <link> has no name", file=source)
+    joints: dict[str, UrdfJoint] = {}
+    for elem in root.findall("joint"):  # direct children only: <transmission> also has <joint>
+        joint = _parse_joint(elem, source)
+        for link in (joint.parent, joint.child):
+            if link not in links:
+                raise RobotSpecError(f"refers to unknown link {link!r}", file=source, field=f"joint {joint.name!r}")
+        joints[joint.name] = joint
+    children = [j.child for j in joints.values()]
+    if len(children) != len(set(children)):
+        raise RobotSpecError("a link has two parent joints: not a tree", file=source)
+    doc = UrdfDoc(root=root, source=source, links=links, joints=joints)
+    if len([link for link in links if link not in set(children)]) != 1:
+        raise RobotSpecError("expected exactly one root link (the kinematic graph is not a tree)", file=source)
+    for joint in joints.values():
+        if joint.mimic is not None and joint.mimic[0] not in joints:
+            raise RobotSpecError(f"mimics unknown joint {joint.mimic[0]!r}", file=source, field=f"joint {joint.name!r}")
+    return doc
+
+
+def read_urdf(path: Path, source: str | Path | None = None) -> UrdfDoc:
+    """Read and parse a URDF file."""
+    if not path.is_file():
+        raise RobotSpecError("URDF file not found", file=path)
+    try:
+        text = path.read_text()
+    except UnicodeDecodeError:
+        raise RobotSpecError("not a UTF-8 text file", file=path) from None
+    return parse_urdf(text, source or path)
+
+
+def absolutize_meshes(root: ET.Element, base_dir: Path, source: str) -> None:
+    for mesh in root.iter("mesh"):
+        uri = mesh.get("filename")
+        if not uri:
+            raise RobotSpecError("a <mesh> has no filename", file=source)
+        path = resolve_uri(uri, base_dir, source)
+        if not path.is_file():
+            raise RobotSpecError(f"mesh file not found: {path}", file=source, field=f"mesh {uri!r}")
+        mesh.set("filename", str(path.resolve()))
+
+
+def bound_continuous_joints(root: ET.Element, names: set[str] | None = None) -> None:
+    """Turn continuous joints (all, or those in ``names``) into revolute joints within ±2π."""
+    for elem in root.findall("joint"):
+        if elem.get("type") == "continuous" and (names is None or elem.get("name") in names):
+            elem.set("type", "revolute")
+            limit = elem.find("limit")
+            if limit is None:
+                limit = ET.SubElement(elem, "limit", effort="100", velocity="3.14")
+            limit.set("lower", str(-2 * math.pi))
+            limit.set("upper", str(2 * math.pi))
+
+
+def attach_urdf(
+    root: ET.Element,
+    part: UrdfDoc,
+    parent: str,
+    xyz: tuple[float, float, float] = (0.0, 0.0, 0.0),
+    rpy: tuple[float, float, float] = (0.0, 0.0, 0.0),
+) -> None:
+    """Merge ``part`` into the URDF tree ``root``, its root link fixed to ``parent``."""
+    part_root = copy.deepcopy(part.root)
+    absolutize_meshes(part_root, Path(part.source).parent, part.source)
+    for elem in part_root:
+        if elem.tag in ("link", "joint", "material"):
+            root.append(elem)
+    fixed = ET.SubElement(root, "joint", name=f"{parent}_to_{part.root_link}", type="fixed")
+    ET.SubElement(fixed, "parent", link=parent)
+    ET.SubElement(fixed, "child", link=part.root_link)
+    ET.SubElement(fixed, "origin", xyz=" ".join(map(str, xyz)), rpy=" ".join(map(str, rpy)))
+
+
+def spec_urdf_path(spec: RobotSpec) -> Path:
+    """The spec's main URDF file."""
+    src = spec.urdf
+    if src.file is not None:
+        return (spec.spec_dir / src.file).resolve()
+    assert src.package is not None and src.path is not None  # guaranteed by UrdfSource
+    return resolve_package_path(src.package, src.path, spec.source, "urdf.path")
+
+
+def spec_srdf_path(spec: RobotSpec) -> Path | None:
+    """The spec's SRDF file, if it names one."""
+    src = spec.urdf
+    if src.srdf is None:
+        return None
+    if src.package is not None:
+        return resolve_package_path(src.package, src.srdf, spec.source, "urdf.srdf")
+    return (spec.spec_dir / src.srdf).resolve()
+
+
+def compose_urdf(spec: RobotSpec) -> UrdfDoc:
+    """The spec's URDF with attachments merged, mesh paths absolute, arm joints bounded."""
+    main_path = spec_urdf_path(spec)
+    doc = read_urdf(main_path)
+    root = copy.deepcopy(doc.root)
+    absolutize_meshes(root, main_path.parent, str(main_path))
+    for i, att in enumerate(spec.attach):
+        att_path = (spec.spec_dir / att.file).resolve()
+        if not att_path.is_file():
+            raise RobotSpecError(f"attached URDF not found: {att_path}", file=spec.source, field=f"attach[{i}].file")
+        part = read_urdf(att_path)
+        if att.parent not in doc.links:
+            raise RobotSpecError(
+                f"unknown link {att.parent!r}; available: {', '.join(doc.links)}",
+                file=spec.source,
+                field=f"attach[{i}].parent",
+            )
+        clash = (set(part.links) & {e.get("name") for e in root.findall("link")}) | (
+            set(part.joints) & {e.get("name") for e in root.findall("joint")}
+        )
+        if clash:
+            raise RobotSpecError(f"names already in the robot: {sorted(clash)}", file=att_path)
+        attach_urdf(root, part, att.parent, att.xyz, att.rpy)
+    bound_continuous_joints(root, set(spec.arm.joints))
+    return parse_urdf(ET.tostring(root, encoding="unicode"), spec.source)
+
+
+def mujoco_urdf_string(doc: UrdfDoc) -> str:
+    """URDF text for MuJoCo's compiler: unreadable visual meshes swapped for collision geometry.
+
+    Also keeps every link as a body (``fusestatic="false"``), so that link names stay stable.
+    """
+    root = copy.deepcopy(doc.root)
+    for link in root.findall("link"):
+        collisions = link.findall("collision")
+        for visual in link.findall("visual"):
+            mesh = visual.find("geometry/mesh")
+            if mesh is None or Path(mesh.get("filename", "")).suffix.lower() in MUJOCO_MESH_FORMATS:
+                continue
+            link.remove(visual)
+            for col in collisions:
+                replacement = copy.deepcopy(col)
+                replacement.tag = "visual"
+                replacement.attrib.pop("name", None)
+                link.append(replacement)
+                collisions = []  # one copy of the collision geometry is enough per link
+    for old in root.findall("mujoco"):
+        root.remove(old)
+    ext = ET.SubElement(root, "mujoco")
+    ET.SubElement(ext, "compiler", strippath="false", fusestatic="false", discardvisual="false", balanceinertia="true")
+    return ET.tostring(root, encoding="unicode")
+
+
+def fixed_placement(doc: UrdfDoc, link: str, ancestor: str) -> Array:
+    """Placement of ``link`` in ``ancestor`` through a chain of fixed joints only."""
+    T = np.eye(4)
+    while link != ancestor:
+        joint = doc.parent_joint(link)
+        if joint is None or joint.type != "fixed":
+            raise ValueError(f"{link!r} is not fixed to {ancestor!r}")
+        T = joint.origin @ T
+        link = joint.parent
+    return T
+
+
+def gripper_coupling(spec: RobotSpec, doc: UrdfDoc) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    """(multiplier, offset) of each gripper joint on the driver: ``q_i = m_i · q_0 + o_i``.
+
+    From the spec's ``gripper.multipliers`` if given, else from the URDF's ``<mimic>`` tags,
+    else 1 and 0. The driver (first joint) is (1, 0).
+    """
+    if spec.gripper is None:
+        return (), ()
+    mults, offsets = [1.0], [0.0]
+    for name in spec.gripper.joints[1:]:
+        mimic = doc.joints[name].mimic
+        mults.append(mimic[1] if mimic is not None else 1.0)
+        offsets.append(mimic[2] if mimic is not None else 0.0)
+    if spec.gripper.multipliers is not None:
+        mults = list(spec.gripper.multipliers)
+    return tuple(mults), tuple(offsets)

@@ -1,0 +1,1 @@
+"""Simulation: scenes, tasks, environments, oracle planner, rendering (MuJoCo)."""

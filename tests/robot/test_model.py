@@ -1,0 +1,166 @@
+"""Building robots from specs: both simulators agree, and every bad spec is caught."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import mujoco
+import numpy as np
+import pytest
+
+from clapmpc.errors import RobotSpecError
+from clapmpc.robot.check import MujocoRobot, check_fk, run_checks
+from clapmpc.robot.model import RobotModel
+from clapmpc.robot.mujoco_model import GRIPPER_ACTUATOR, TCP_SITE, arm_actuator
+from clapmpc.robot.spec import load_spec
+from tests.robot.toy import SPEC, toy_urdf, write_toy
+
+
+def build(path: Path) -> RobotModel:
+    return RobotModel.from_spec(load_spec(path))
+
+
+def test_builtin_robots_have_stable_names(robot: RobotModel) -> None:
+    m = robot.mjmodel
+    assert m.site(TCP_SITE).id >= 0
+    assert m.actuator(GRIPPER_ACTUATOR).id >= 0
+    for joint in robot.spec.arm.joints:
+        assert m.actuator(arm_actuator(joint)).trnid[0] == m.joint(joint).id
+    assert np.all(m.body_gravcomp[1:] == 1.0)
+    assert m.opt.timestep == pytest.approx(0.002)
+
+
+def test_fk_agrees_to_1e6(robot: RobotModel) -> None:
+    for result in check_fk(robot, samples=50, seed=3):
+        assert result.value <= 1e-6, result
+
+
+def test_every_check_passes_on_builtin_robots(robot: RobotModel) -> None:
+    failed = [r for r in run_checks(robot) if not r.passed]
+    assert not failed
+
+
+def test_joint_map_orders_match(robot: RobotModel) -> None:
+    rng = np.random.default_rng(1)
+    q = robot.random_configuration(rng)
+    sim = MujocoRobot(robot)
+    sim.data.qpos[robot.arm.mj_qpos] = q
+    mujoco.mj_kinematics(sim.model, sim.data)
+    np.testing.assert_allclose(sim.tcp_pose(), robot.tcp_pose(q, robot.spec.gripper.open_width), atol=1e-9)
+
+
+def test_gripper_fingers_are_coupled(robot: RobotModel) -> None:
+    sim = MujocoRobot(robot)
+    sim.set_state(robot.home, 0.0)
+    sim.command_gripper(0.05)
+    sim.simulate(1.5)
+    q = sim.data.qpos[robot.gripper.mj_qpos]
+    np.testing.assert_allclose(q, robot.gripper_joint_values(0.05), atol=1e-3)
+
+
+def test_toy_robot_passes_checks(tmp_path: Path) -> None:
+    robot = build(write_toy(tmp_path))
+    assert robot.dof == 3 and robot.gripper is not None
+    assert all(r.passed for r in run_checks(robot))
+
+
+def test_base_pose_moves_both_models(tmp_path: Path) -> None:
+    spec = SPEC + "[base]\nxyz = [0.5, -0.2, 0.1]\nrpy = [0.0, 0.0, 1.0]\n"
+    moved = build(write_toy(tmp_path, spec=spec))
+    ref_dir = tmp_path / "ref"
+    ref_dir.mkdir()
+    ref = build(write_toy(ref_dir))
+    q = np.array([0.3, -0.4, 0.5])
+    T_world_base = moved.T_world_base
+    np.testing.assert_allclose(moved.tcp_pose(q), T_world_base @ ref.tcp_pose(q), atol=1e-12)
+    assert check_fk(moved, samples=20)[0].value < 1e-9
+
+
+def test_missing_self_collision_pairs_fail_the_check(tmp_path: Path) -> None:
+    """A check that can fail: without the disabled pairs, adjacent links overlap at home."""
+    spec = SPEC.split("[collision]")[0]
+    robot = build(write_toy(tmp_path, spec=spec))
+    failed = {r.name for r in run_checks(robot) if not r.passed}
+    assert "self_collision_coal" in failed
+
+
+@pytest.mark.parametrize(
+    ("old", "new", "field", "words"),
+    [
+        (
+            'joints = ["j1", "j2", "j3"]',
+            'joints = ["j1", "j2", "jx"]',
+            "arm.joints[2]",
+            "unknown joint 'jx'; available: j1, j2, j3",
+        ),
+        ('joints = ["j1", "j2", "j3"]', 'joints = ["j2", "j1", "j3"]', "arm.joints[1]", "not a serial chain"),
+        (
+            'joints = ["j1", "j2", "j3"]\nhome = [0.0, 0.3, 0.3]',
+            'joints = ["j1", "j3"]\nhome = [0.0, 0.3]',
+            "arm.joints[1]",
+            "not in the arm",
+        ),
+        ('frame = "tool_tcp"', 'frame = "nowhere"', "tcp.frame", "available"),
+        ("home = [0.0, 0.3, 0.3]", "home = [0.0, 9.0, 0.3]", "arm.home[1]", "outside the limits"),
+        ('["base", "link1"]', '["base", "link9"]', "collision.disabled_pairs[0]", "unknown link 'link9'"),
+        ('"right_finger_joint"]', '"tcp_joint"]', "gripper.joints[1]", "expected revolute or prismatic"),
+    ],
+)
+def test_spec_errors_against_urdf(tmp_path: Path, old: str, new: str, field: str, words: str) -> None:
+    assert old in SPEC
+    path = write_toy(tmp_path, spec=SPEC.replace(old, new))
+    with pytest.raises(RobotSpecError) as info:
+        build(path)
+    assert info.value.field == field
+    assert words in str(info.value)
+    assert str(path) in str(info.value)
+
+
+@pytest.mark.parametrize(
+    ("urdf", "words"),
+    [
+        ("<robot name='x'><link name='a'>", "malformed XML"),
+        ("<model/>", "expected <robot>"),
+        (toy_urdf(lower=1.0, upper=-1.0), "inconsistent limits"),
+        (toy_urdf().replace('<child link="link2"/>', '<child link="link1"/>'), "not a tree"),
+        (toy_urdf().replace('<parent link="link1"/>', '<parent link="ghost"/>'), "unknown link 'ghost'"),
+        (
+            toy_urdf(
+                extra_links='<link name="m"><collision><geometry><mesh filename="nope.stl"/></geometry>'
+                "</collision></link>"
+                '<joint name="mj" type="fixed"><parent link="base"/><child link="m"/></joint>'
+            ),
+            "mesh file not found",
+        ),
+        (
+            toy_urdf().replace('<origin xyz="0 0 0.3" rpy="0 0 0"/>', '<origin xyz="0 zero 0.3" rpy="0 0 0"/>', 1),
+            "expected 3 finite numbers",
+        ),
+    ],
+)
+def test_bad_urdf(tmp_path: Path, urdf: str, words: str) -> None:
+    path = write_toy(tmp_path, urdf=urdf)
+    with pytest.raises(RobotSpecError, match=words) as info:
+        build(path)
+    assert "toy.urdf" in str(info.value) or "robot.toml" in str(info.value)
+
+
+def test_missing_urdf(tmp_path: Path) -> None:
+    path = write_toy(tmp_path)
+    (tmp_path / "toy.urdf").unlink()
+    with pytest.raises(RobotSpecError, match="URDF file not found"):
+        build(path)
+
+
+def test_missing_package_resource(tmp_path: Path) -> None:
+    spec = SPEC.replace('file = "toy.urdf"', 'package = "example-robot-data"\npath = "robots/nope.urdf"')
+    with pytest.raises(RobotSpecError, match=r"no file 'robots/nope\.urdf' in package") as info:
+        build(write_toy(tmp_path, spec=spec))
+    assert info.value.field == "urdf.path"
+
+
+def test_continuous_arm_joint_is_bounded(tmp_path: Path) -> None:
+    urdf = toy_urdf().replace('name="j1" type="revolute"', 'name="j1" type="continuous"')
+    robot = build(write_toy(tmp_path, urdf=urdf))
+    assert robot.lower[0] == pytest.approx(-2 * np.pi) and robot.upper[0] == pytest.approx(2 * np.pi)
+    assert robot.model.nq == robot.mjmodel.nq
