@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pinocchio as pin
 import ruckig
 
 from clapmpc.errors import TargetError
@@ -76,4 +77,94 @@ class JointReference:
     @property
     def finished(self) -> bool:
         """True once the reference rests at the target."""
+        return self._finished
+
+
+def _skew_log(R: np.ndarray) -> np.ndarray:
+    """Rotation vector [rad] of a rotation matrix."""
+    return np.asarray(pin.log3(R))
+
+
+class PoseReference:
+    """A jerk-limited TCP pose reference: position and rotation vector, on a straight line.
+
+    The rotation is parametrized as ``R(t) = R0 · exp(φ(t))`` around the orientation ``R0`` it
+    had when the target was last set, so a re-target never accumulates error. Per-axis limits
+    are scaled by the direction of motion, so the limits bound the speed along the path.
+    """
+
+    def __init__(self, linear: tuple[float, float, float], angular: tuple[float, float, float], dt: float):
+        self.dt = dt
+        self.linear = np.asarray(linear, dtype=float)  # (velocity, acceleration, jerk)
+        self.angular = np.asarray(angular, dtype=float)
+        self._otg = ruckig.Ruckig(6, dt)
+        self._inp = ruckig.InputParameter(6)
+        self._out = ruckig.OutputParameter(6)
+        self._inp.synchronization = ruckig.Synchronization.Phase
+        self._R0 = np.eye(3)
+        self._finished = True
+        self.T = np.eye(4)
+        self.twist = np.zeros(6)
+
+    def __repr__(self) -> str:
+        return f"PoseReference(linear={self.linear.tolist()}, angular={self.angular.tolist()}, dt={self.dt})"
+
+    def reset(self, T_world_tcp: np.ndarray) -> None:
+        """Rest at a pose."""
+        self._R0 = T_world_tcp[:3, :3].copy()
+        self._inp.current_position = np.concatenate((T_world_tcp[:3, 3], np.zeros(3)))
+        self._inp.current_velocity = np.zeros(6)
+        self._inp.current_acceleration = np.zeros(6)
+        self.T = T_world_tcp.copy()
+        self.twist = np.zeros(6)
+        self._finished = True
+
+    def set_target(self, T_target: np.ndarray) -> None:
+        """Head for ``T_target`` (world frame), from the reference's current state."""
+        if T_target.shape != (4, 4) or not np.all(np.isfinite(T_target)):
+            raise TargetError("pose target must be a finite 4×4 matrix")
+        # re-base the rotation on the current reference orientation
+        cur = np.asarray(self._inp.current_position)
+        R_now = self.T[:3, :3]
+        omega = self.twist[3:]
+        self._R0 = R_now.copy()
+        phi_target = _skew_log(R_now.T @ T_target[:3, :3])
+        inp = self._inp
+        inp.current_position = np.concatenate((cur[:3], np.zeros(3)))
+        vel = np.asarray(inp.current_velocity)
+        acc = np.asarray(inp.current_acceleration)
+        inp.current_velocity = np.concatenate((vel[:3], R_now.T @ omega))
+        inp.current_acceleration = np.concatenate((acc[:3], np.zeros(3)))
+        inp.target_position = np.concatenate((T_target[:3, 3], phi_target))
+        inp.target_velocity = np.zeros(6)
+        inp.target_acceleration = np.zeros(6)
+        lin_dir = np.abs(T_target[:3, 3] - cur[:3])
+        ang_dir = np.abs(phi_target)
+        lin_dir = lin_dir / max(np.linalg.norm(lin_dir), 1e-9)
+        ang_dir = ang_dir / max(np.linalg.norm(ang_dir), 1e-9)
+        scale = np.concatenate((np.maximum(lin_dir, 0.05), np.maximum(ang_dir, 0.05)))
+        limits = np.concatenate((np.repeat(self.linear[None], 3, 0), np.repeat(self.angular[None], 3, 0)))
+        inp.max_velocity = limits[:, 0] * scale
+        inp.max_acceleration = limits[:, 1] * scale
+        inp.max_jerk = limits[:, 2] * scale
+        self._finished = False
+
+    def step(self) -> tuple[np.ndarray, np.ndarray]:
+        """Advance one period; return (T_world_ref, twist_ref = [v; ω] in the world)."""
+        if not self._finished:
+            result = self._otg.update(self._inp, self._out)
+            self._out.pass_to_input(self._inp)
+            self._finished = result == ruckig.Result.Finished
+            pos = np.asarray(self._inp.current_position)
+            vel = np.asarray(self._inp.current_velocity)
+            self.T[:3, :3] = self._R0 @ pin.exp3(pos[3:])
+            self.T[:3, 3] = pos[:3]
+            self.twist[:3] = vel[:3]
+            self.twist[3:] = self._R0 @ vel[3:]  # exact on a fixed-axis rotation (phase sync)
+            if self._finished:
+                self.twist[:] = 0.0
+        return self.T, self.twist
+
+    @property
+    def finished(self) -> bool:
         return self._finished

@@ -98,11 +98,20 @@ class ArmSpec(_Frozen):
 
 
 class TcpSpec(_Frozen):
-    """The tool centre point: a URDF frame plus an optional fixed offset in that frame."""
+    """The tool centre point: a URDF frame plus an optional fixed offset in that frame.
+
+    The limits bound the fine stage's Cartesian references [m/s, m/s², m/s³; rad/s, …].
+    """
 
     frame: str
     xyz: Vec3 = (0.0, 0.0, 0.0)
     rpy: Vec3 = (0.0, 0.0, 0.0)
+    linear_velocity: Positive = 0.5
+    linear_acceleration: Positive = 2.0
+    linear_jerk: Positive = 20.0
+    angular_velocity: Positive = 1.5
+    angular_acceleration: Positive = 6.0
+    angular_jerk: Positive = 60.0
 
 
 class GripperSpec(_Frozen):

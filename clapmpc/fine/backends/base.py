@@ -1,0 +1,116 @@
+"""The contract every IK backend keeps, and the settings they share."""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+
+from clapmpc.fine.obstacles import Obstacle
+
+
+@dataclass(frozen=True)
+class IKConfig:
+    """Weights, gains and limits of the differential IK (the same for every backend).
+
+    Units: gains in 1/s; weights are relative (position error in m, orientation in rad).
+    """
+
+    position_weight: float = 1.0  # [cost] / [m/s]²
+    orientation_weight: float = 0.1  # [cost] / [rad/s]²
+    position_gain: float = 30.0  # [1/s]: twist feedback on the pose error
+    orientation_gain: float = 30.0  # [1/s]
+    posture_weight: float = 1e-3  # [cost] / [rad/s]²
+    posture_gain: float = 1.0  # [1/s]
+    damping: float = 1e-5  # [cost] / [rad/s]²
+    limit_gain: float = 0.5  # fraction of the distance to a joint limit that one tick may cover
+    influence_distance: float = 0.05  # [m]
+    safety_distance: float = 0.005  # [m]
+    collision_gain: float = 20.0  # [1/s]: approach speed ≤ gain · (d − d_safe)
+    self_collision: bool = True
+    slack_weight: float = 1e6  # [cost] / [m/s]² of a relaxed collision row
+    nominal: tuple[float, ...] | None = None  # posture target [rad]; default: the robot's home
+
+
+@dataclass(frozen=True)
+class IKTarget:
+    """Where the TCP should be now and how it should be moving (world frame)."""
+
+    T_world_tcp: np.ndarray
+    twist: np.ndarray = field(default_factory=lambda: np.zeros(6))  # [v (m/s); ω (rad/s)]
+
+
+@dataclass
+class IKResult:
+    """One tick's answer."""
+
+    dq: np.ndarray  # arm joint velocity [rad/s]
+    feasible: bool = True  # False: the constrained QP had no solution; ``dq`` brakes
+    min_distance: float = float("inf")  # closest pair within the influence distance [m]
+    active_pairs: int = 0  # collision rows in the QP
+
+
+class IKBackend(Protocol):
+    """Differential IK with limits and collision avoidance.
+
+    Every backend takes the arm configuration and velocity and a target, and returns an arm
+    joint velocity that respects position, velocity and acceleration limits and keeps every
+    watched pair at least ``safety_distance`` apart.
+    """
+
+    name: str
+
+    def solve(self, q: np.ndarray, dq: np.ndarray, target: IKTarget, dt: float) -> IKResult: ...
+
+    def set_obstacles(self, obstacles: Sequence[Obstacle]) -> None: ...
+
+    def allow_contacts(self, obstacles: Iterable[str]) -> None: ...
+
+    def set_gripper(self, width: float) -> None: ...
+
+
+def lead_pose(target: IKTarget, position_gain: float, orientation_gain: float) -> np.ndarray:
+    """The pose whose error, times the feedback gains, also yields the reference twist.
+
+    For backends that only take a pose target (mink, placo): with ``T' = exp(ξ/K) · T_ref``,
+    the feedback ``K · (T' ⊖ T)`` equals ``K · (T_ref ⊖ T) + ξ`` to first order.
+    """
+    import pinocchio as pin
+
+    T = target.T_world_tcp.copy()
+    T[:3, 3] += target.twist[:3] / position_gain
+    T[:3, :3] = pin.exp3(target.twist[3:] / orientation_gain) @ T[:3, :3]
+    return T
+
+
+class VelocityBounds:
+    """Box on the next joint velocity from position, velocity and acceleration limits.
+
+    Position and velocity limits are hard. Where the acceleration limit cannot be met
+    without leaving them, it is dropped for that joint (rare: the references respect it).
+    """
+
+    def __init__(self, lower: np.ndarray, upper: np.ndarray, v_max: np.ndarray, a_max: np.ndarray, limit_gain: float):
+        self.lower, self.upper = np.asarray(lower, float), np.asarray(upper, float)
+        self.v_max, self.a_max = np.asarray(v_max, float), np.asarray(a_max, float)
+        self.limit_gain = limit_gain
+
+    def __repr__(self) -> str:
+        return f"VelocityBounds(dof={self.lower.size}, limit_gain={self.limit_gain})"
+
+    def __call__(self, q: np.ndarray, dq: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+        k = self.limit_gain / dt
+        lb = np.maximum((self.lower - q) * k, -self.v_max)
+        ub = np.minimum((self.upper - q) * k, self.v_max)
+        da = self.a_max * dt
+        lb_a = np.maximum(lb, dq - da)
+        ub_a = np.minimum(ub, dq + da)
+        if (lb_a <= ub_a).all() and (lb <= 0.0).all() and (ub >= 0.0).all():
+            return lb_a, ub_a
+        lb = np.minimum(lb, 0.0)  # numerically outside a limit: standing still stays allowed
+        ub = np.maximum(ub, 0.0)
+        lb_a, ub_a = np.maximum(lb, dq - da), np.minimum(ub, dq + da)
+        ok = lb_a <= ub_a
+        return np.where(ok, lb_a, np.clip(dq - da, lb, ub)), np.where(ok, ub_a, np.clip(dq + da, lb, ub))

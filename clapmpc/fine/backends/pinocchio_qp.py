@@ -1,0 +1,124 @@
+"""The default backend: our own QP differential IK on Pinocchio + coal.
+
+Decision variable: the arm joint velocity ``v`` (Δq = v·dt). Per tick:
+
+    minimize  ‖W (J v − ξ)‖² + w_p ‖v − k_p (q_nom − q)‖² + μ ‖v‖²
+    subject to  box bounds from position, velocity and acceleration limits
+                G v ≤ h   (velocity dampers of the pairs within the influence distance)
+
+with ``ξ = ξ_ref + K · log(T_ref ⊖ T)`` the reference twist plus feedback on the pose error
+(position error, and the world-frame rotation vector of ``R_ref Rᵀ``). If the constrained QP
+is infeasible, a relaxed QP (slack on the collision rows, heavily weighted) brakes the arm:
+its task is ``v = 0`` within the acceleration limits.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Sequence
+
+import numpy as np
+import pinocchio as pin
+
+from clapmpc.fine.backends.base import IKConfig, IKResult, IKTarget, VelocityBounds
+from clapmpc.fine.collision import CollisionModel, CollisionRows
+from clapmpc.fine.obstacles import Obstacle
+from clapmpc.fine.qp import QP, QPSolver
+from clapmpc.robot.model import RobotModel
+
+
+class PinocchioQPBackend:
+    """QP differential IK with velocity-damper collision avoidance (see the module docstring)."""
+
+    name = "pinocchio"
+
+    def __init__(self, robot: RobotModel, obstacles: Sequence[Obstacle] = (), config: IKConfig | None = None,
+                 solver: str = "daqp"):  # fmt: skip
+        self.robot = robot
+        self.config = config = config or IKConfig()
+        self.solver = QPSolver(solver)
+        self.collision = CollisionModel(
+            robot,
+            obstacles,
+            influence_distance=config.influence_distance,
+            safety_distance=config.safety_distance,
+            gain=config.collision_gain,
+            self_collision=config.self_collision,
+        )
+        self.model = robot.model
+        self.data = robot.model.createData()
+        n = robot.dof
+        self._q_full = robot.full_q(robot.home)
+        self._arm_q = robot.arm.pin_q
+        self._arm_v = robot.arm.pin_v
+        self._tcp = robot.tcp_frame_id
+        w = np.array([config.position_weight] * 3 + [config.orientation_weight] * 3)
+        self._W = w
+        self._K = np.array([config.position_gain] * 3 + [config.orientation_gain] * 3)
+        self._reg = (config.posture_weight + config.damping) * np.eye(n)
+        self._nominal = np.array(config.nominal if config.nominal is not None else robot.home, dtype=float)
+        self._bounds = VelocityBounds(
+            robot.lower, robot.upper, robot.velocity_limits, robot.acceleration_limits, config.limit_gain
+        )
+        self._posture_c = config.posture_weight * config.posture_gain
+        self._err = np.empty(6)
+        self.last_qp: QP | None = None
+        self.last_rows: CollisionRows | None = None
+
+    def __repr__(self) -> str:
+        return f"PinocchioQPBackend(robot={self.robot.name!r}, solver={self.solver.name!r}, {self.collision!r})"
+
+    # -- configuration --------------------------------------------------------------------
+    def set_obstacles(self, obstacles: Sequence[Obstacle]) -> None:
+        self.collision.set_obstacles(obstacles)
+
+    def allow_contacts(self, obstacles: Iterable[str]) -> None:
+        self.collision.allow_contacts(obstacles)
+
+    def set_gripper(self, width: float) -> None:
+        if self.robot.gripper is not None:
+            self._q_full[self.robot.gripper.pin_q] = self.robot.gripper_joint_values(width)
+
+    # -- per tick -------------------------------------------------------------------------
+    def build(self, q: np.ndarray, dq: np.ndarray, target: IKTarget, dt: float) -> QP:
+        """The QP of one tick (also kept as ``last_qp`` for inspection)."""
+        model, data = self.model, self.data
+        self._q_full[self._arm_q] = q
+        pin.computeJointJacobians(model, data, self._q_full)
+        pin.updateFramePlacement(model, data, self._tcp)
+        J = pin.getFrameJacobian(model, data, self._tcp, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)[:, self._arm_v]
+        T = data.oMf[self._tcp].homogeneous
+        T_ref = target.T_world_tcp
+        err = self._err
+        err[:3] = T_ref[:3, 3] - T[:3, 3]
+        err[3:] = pin.log3(T_ref[:3, :3] @ T[:3, :3].T)
+        xi = target.twist + self._K * err
+        JW = J.T * self._W
+        H = JW @ J + self._reg
+        c = self._posture_c * (q - self._nominal) - JW @ xi
+        lb, ub = self._bounds(q, dq, dt)
+        rows = self.collision.rows(data, dt)
+        self.last_rows = rows
+        self.last_qp = QP(H, c, lb, ub, rows.G, rows.h)
+        return self.last_qp
+
+    def solve(self, q: np.ndarray, dq: np.ndarray, target: IKTarget, dt: float) -> IKResult:
+        qp = self.build(q, dq, target, dt)
+        rows = self.last_rows
+        assert rows is not None
+        v = self.solver.solve(qp)
+        if v is not None:
+            return IKResult(v, True, rows.min_distance, rows.G.shape[0])
+        return IKResult(self._brake(qp, dq), False, rows.min_distance, rows.G.shape[0])
+
+    def _brake(self, qp: QP, dq: np.ndarray) -> np.ndarray:
+        """Relaxed QP: come to rest, collision rows softened by slack variables."""
+        n, k = qp.H.shape[0], qp.G.shape[0]
+        H = np.eye(n + k)
+        H[n:, n:] *= self.config.slack_weight
+        G = np.hstack((qp.G, -np.eye(k)))
+        relaxed = QP(H, np.zeros(n + k), np.concatenate((qp.lb, np.zeros(k))),
+                     np.concatenate((qp.ub, np.full(k, 1e30))), G, qp.h)  # fmt: skip
+        x = self.solver.solve(relaxed)
+        if x is not None:
+            return x[:n]
+        return np.clip(np.zeros(n), qp.lb, qp.ub)  # as close to rest as the limits allow

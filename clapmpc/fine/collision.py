@@ -1,0 +1,263 @@
+"""Collision constraints for the differential IK, from coal distances.
+
+For every pair (robot link ↔ obstacle, or robot link ↔ robot link) closer than the influence
+distance, coal gives the distance ``d``, the witness points ``p1``, ``p2`` and the normal ``n``
+(from object 1 to object 2). The velocity damper (a control barrier function)
+
+    ḋ = nᵀ (J_p2 − J_p1) q̇ ≥ −γ (d − d_safe)
+
+becomes one row ``G q̇ ≤ h`` with ``G = nᵀ (J_p1 − J_p2)`` and ``h = γ (d − d_safe)``: the arm may
+approach an obstacle at most at speed ``γ (d − d_safe)``, so it slows down smoothly and stops
+at ``d_safe``.
+
+Speed: distances are computed in one C++ call (``computeDistances``) over the *active* pairs;
+a broad phase re-activates every pair only every ``refresh_every`` ticks, and keeps active the
+pairs that could come within the influence distance before the next refresh. Point Jacobians
+are built for all near pairs at once from the world-frame joint Jacobians (``v_p = v + ω × p``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import pinocchio as pin
+
+from clapmpc.errors import ClapmpcError
+from clapmpc.fine.obstacles import Obstacle
+from clapmpc.robot.model import RobotModel
+from clapmpc.robot.pinocchio_model import link_of
+
+
+@dataclass(frozen=True)
+class CollisionRows:
+    """The linear constraints ``G q̇ ≤ h`` of the near pairs, and their distances [m]."""
+
+    G: np.ndarray  # (k, n_arm) [m/rad]
+    h: np.ndarray  # (k,) [m/s]
+    distances: np.ndarray  # (k,) [m]
+    pairs: np.ndarray  # indices into CollisionModel.pair_names
+
+    @property
+    def min_distance(self) -> float:
+        return float(self.distances.min()) if self.distances.size else float("inf")
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise cross product of two (k, 3) arrays (np.cross costs ~40 µs on small arrays)."""
+    out = np.empty_like(a)
+    out[:, 0] = a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1]
+    out[:, 1] = a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2]
+    out[:, 2] = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
+    return out
+
+
+class CollisionModel:
+    """The robot's collision geometry plus environment obstacles, and the pairs to watch.
+
+    Args:
+        robot: the robot (its collision model and self-collision pairs).
+        obstacles: environment obstacles (world frame).
+        influence_distance: pairs farther than this produce no constraint [m].
+        safety_distance: the distance the damper stops at [m].
+        gain: the damper's γ [1/s]; approach speed ≤ γ (d − d_safe).
+        self_collision: also constrain the spec's self-collision pairs.
+        refresh_every: ticks between two full (all pairs) distance computations.
+        max_point_speed: bound on how fast any robot point moves [m/s], for the broad phase.
+    """
+
+    def __init__(
+        self,
+        robot: RobotModel,
+        obstacles: Sequence[Obstacle] = (),
+        influence_distance: float = 0.05,
+        safety_distance: float = 0.005,
+        gain: float = 20.0,
+        self_collision: bool = True,
+        refresh_every: int = 20,
+        max_point_speed: float = 2.0,
+    ):
+        if influence_distance <= safety_distance:
+            raise ClapmpcError(
+                f"influence distance {influence_distance} must exceed the safety distance {safety_distance}"
+            )
+        self.robot = robot
+        self.influence_distance = influence_distance
+        self.safety_distance = safety_distance
+        self.gain = gain
+        self.refresh_every = refresh_every
+        self.max_point_speed = max_point_speed
+        self.obstacles: dict[str, Obstacle] = {}
+        self.model = robot.model
+        self.geom = pin.GeometryModel(robot.collision_model)
+        self.geom.removeAllCollisionPairs()
+        self._robot_geoms = [i for i, o in enumerate(self.geom.geometryObjects) if o.parentJoint != 0]
+        self._obstacle_geom: dict[str, int] = {}
+        for obstacle in obstacles:
+            self._add_obstacle_object(obstacle)
+        self._self_pairs = [(p.first, p.second) for p in robot.collision_model.collisionPairs] if self_collision else []
+        self._build_pairs()
+
+    # -- construction ---------------------------------------------------------------------
+    def _add_obstacle_object(self, obstacle: Obstacle) -> None:
+        if obstacle.name in self._obstacle_geom:
+            raise ClapmpcError(f"two obstacles are named {obstacle.name!r}")
+        T = obstacle.T_world_obstacle
+        obj = pin.GeometryObject(
+            f"obstacle/{obstacle.name}", 0, 0, pin.SE3(T[:3, :3].copy(), T[:3, 3].copy()), obstacle.coal_geometry()
+        )
+        self._obstacle_geom[obstacle.name] = self.geom.addGeometryObject(obj)
+        self.obstacles[obstacle.name] = obstacle
+
+    def _build_pairs(self) -> None:
+        self.geom.removeAllCollisionPairs()
+        pairs = [(r, o) for o in self._obstacle_geom.values() for r in self._robot_geoms]
+        pairs += self._self_pairs
+        for a, b in pairs:
+            self.geom.addCollisionPair(pin.CollisionPair(a, b))
+        self.gdata = pin.GeometryData(self.geom)
+        objs = self.geom.geometryObjects
+        self.pair_names = tuple((self._label(a), self._label(b)) for a, b in pairs)
+        self._is_self = np.array([objs[b].parentJoint != 0 for _, b in pairs], dtype=bool)
+        n = len(pairs)
+        self._results = [self.gdata.distanceResults[k] for k in range(n)]  # live views, updated in place
+        self._j1 = np.array([objs[a].parentJoint for a, _ in pairs], dtype=int)
+        self._j2 = np.array([objs[b].parentJoint for _, b in pairs], dtype=int)
+        support = np.zeros((self.model.njoints, self.model.nv), dtype=bool)
+        for j in range(1, self.model.njoints):
+            for s in self.model.supports[j]:
+                if s > 0:
+                    support[j, self.model.joints[s].idx_v] = True
+        arm_v = self.robot.arm.pin_v
+        self._support = support[:, arm_v].astype(float)  # (njoints, n_arm)
+        self._arm_v = arm_v
+        self._enabled = np.ones(n, dtype=bool)
+        self._active = np.ones(n, dtype=bool)
+        self._last_d = np.full(n, np.inf)
+        self._ticks = 0
+        self._refresh_pending = True
+        self._active_idx = np.zeros(0, dtype=int)
+        self._active_results: list[Any] = []  # coal DistanceResult views
+        self._empty = CollisionRows(np.zeros((0, len(self._arm_v))), np.zeros(0), np.zeros(0), np.zeros(0, dtype=int))
+
+    def _label(self, geom_id: int) -> str:
+        obj = self.geom.geometryObjects[geom_id]
+        if obj.parentJoint == 0 and obj.name.startswith("obstacle/"):
+            return obj.name
+        return link_of(self.model, obj)
+
+    # -- configuration --------------------------------------------------------------------
+    @property
+    def n_pairs(self) -> int:
+        return len(self.pair_names)
+
+    def set_obstacles(self, obstacles: Iterable[Obstacle]) -> None:
+        """Replace the environment obstacles (rebuilds the pair list)."""
+        self.geom = pin.GeometryModel(self.robot.collision_model)
+        self.geom.removeAllCollisionPairs()
+        self._obstacle_geom = {}
+        self.obstacles = {}
+        for obstacle in obstacles:
+            self._add_obstacle_object(obstacle)
+        self._build_pairs()
+
+    def move_obstacle(self, name: str, T_world_obstacle: np.ndarray) -> None:
+        """Move an obstacle (an object being carried around, say)."""
+        if name not in self._obstacle_geom:
+            raise ClapmpcError(f"unknown obstacle {name!r}; known: {', '.join(sorted(self._obstacle_geom))}")
+        T = np.asarray(T_world_obstacle, dtype=float)
+        self.geom.geometryObjects[self._obstacle_geom[name]].placement = pin.SE3(T[:3, :3].copy(), T[:3, 3].copy())
+        self._refresh_pending = True
+
+    def allow_contacts(self, obstacles: Iterable[str] = (), links: Iterable[str] | None = None) -> None:
+        """Let ``links`` (default: the gripper's) touch ``obstacles``; every other pair stays on."""
+        names = {f"obstacle/{o}" for o in obstacles}
+        link_set = set(self.gripper_links() if links is None else links)
+        self._enabled[:] = True
+        for k, (a, b) in enumerate(self.pair_names):
+            if (a in link_set and b in names) or (b in link_set and a in names):
+                self._enabled[k] = False
+        self._refresh_pending = True
+
+    def gripper_links(self) -> list[str]:
+        """Links moved by the gripper joints, and the link that carries them."""
+        if self.robot.gripper is None:
+            return []
+        out = set()
+        for name in self.robot.gripper.names:
+            joint = self.robot.urdf.joints[name]
+            out.update({joint.child, joint.parent})
+        return sorted(out)
+
+    # -- per tick -------------------------------------------------------------------------
+    def rows(self, data: pin.Data, dt: float) -> CollisionRows:
+        """Constraint rows at the configuration ``data`` holds.
+
+        ``data`` must have joint placements and world joint Jacobians up to date
+        (``pin.computeJointJacobians``).
+        """
+        gd = self.gdata
+        pin.updateGeometryPlacements(self.model, data, self.geom, gd)
+        if self._refresh_pending or self._ticks % self.refresh_every == 0:
+            self._refresh(dt)
+        self._ticks += 1
+        pin.computeDistances(self.geom, gd)
+        n_active = len(self._active_results)
+        if n_active == 0:
+            return self._empty
+        d = np.fromiter([r.min_distance for r in self._active_results], np.float64, n_active)
+        near = np.flatnonzero(d < self.influence_distance)
+        if near.size == 0:
+            return self._empty
+        return self._rows_for(self._active_idx[near], d[near], data)
+
+    def _refresh(self, dt: float) -> None:
+        """Broad phase: keep active the pairs that can come within reach before the next refresh."""
+        self._set_active(self._enabled)
+        pin.computeDistances(self.geom, self.gdata)
+        d = np.array([r.min_distance for r in self._results])
+        margin = self.influence_distance + 2.0 * self.max_point_speed * self.refresh_every * dt
+        self._set_active(self._enabled & (d < margin))
+        self._active_idx = np.flatnonzero(self._active)
+        self._active_results = [self._results[k] for k in self._active_idx]
+        self._refresh_pending = False
+
+    def _set_active(self, mask: np.ndarray) -> None:
+        for k in np.flatnonzero(mask != self._active):
+            if mask[k]:
+                self.gdata.activateCollisionPair(int(k))
+            else:
+                self.gdata.deactivateCollisionPair(int(k))
+        self._active = mask.copy()
+
+    def _rows_for(self, idx: np.ndarray, dist: np.ndarray, data: pin.Data) -> CollisionRows:
+        results = [self._results[k] for k in idx]
+        normals = np.array([r.normal for r in results])
+        p1 = np.array([r.getNearestPoint1() for r in results])
+        J = data.J[:, self._arm_v]
+        Jv, Jw = J[:3], J[3:]
+        nJv = normals @ Jv
+        G = (nJv + _cross(p1, normals) @ Jw) * self._support[self._j1[idx]]
+        is_self = self._is_self[idx]
+        if is_self.any():
+            sel = np.flatnonzero(is_self)
+            p2 = np.array([results[i].getNearestPoint2() for i in sel])
+            G[sel] -= (nJv[sel] + _cross(p2, normals[sel]) @ Jw) * self._support[self._j2[idx[sel]]]
+        h = self.gain * (dist - self.safety_distance)
+        return CollisionRows(G, h, dist, idx)
+
+    def distances(self, q: np.ndarray) -> np.ndarray:
+        """Distances of every enabled pair at full configuration ``q`` [m] (slow; for checks)."""
+        data = self.model.createData()
+        gd = pin.GeometryData(self.geom)
+        pin.computeDistances(self.model, data, self.geom, gd, q)
+        out = np.array([gd.distanceResults[k].min_distance for k in range(self.n_pairs)])
+        return np.where(self._enabled, out, np.inf)
+
+    def __repr__(self) -> str:
+        return (
+            f"CollisionModel(robot={self.robot.name!r}, obstacles={sorted(self.obstacles)}, pairs={self.n_pairs}, "
+            f"influence={self.influence_distance}, safety={self.safety_distance}, gain={self.gain})"
+        )

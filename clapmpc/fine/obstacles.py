@@ -1,0 +1,97 @@
+"""Environment obstacles for collision avoidance: boxes, cylinders, spheres, convex meshes.
+
+Poses are world-frame 4×4 transforms; sizes in metres. A box's ``size`` is its full extent
+along x, y, z; a cylinder's axis is its local z.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal
+
+import coal
+import numpy as np
+
+from clapmpc.errors import ClapmpcError
+from clapmpc.geometry.se3 import Array
+
+ShapeKind = Literal["box", "cylinder", "sphere", "convex"]
+
+
+@dataclass(frozen=True)
+class Obstacle:
+    """A rigid obstacle the robot must keep away from.
+
+    Attributes:
+        name: unique name; intents refer to it in ``allowed_contacts``.
+        kind: ``box`` (size = [x, y, z]), ``cylinder`` (size = [radius, height]),
+            ``sphere`` (size = [radius]) or ``convex`` (the hull of ``vertices``, N×3, local frame).
+        T_world_obstacle: pose (4×4).
+    """
+
+    name: str
+    kind: ShapeKind
+    size: tuple[float, ...] = ()
+    T_world_obstacle: Array = field(default_factory=lambda: np.eye(4))
+    vertices: Array | None = None
+
+    def __post_init__(self) -> None:
+        expected = {"box": 3, "cylinder": 2, "sphere": 1, "convex": 0}
+        if self.kind not in expected:
+            raise ClapmpcError(
+                f"obstacle {self.name!r}: unknown kind {self.kind!r}; expected one of {sorted(expected)}"
+            )
+        if len(self.size) != expected[self.kind] or any(not np.isfinite(s) or s <= 0 for s in self.size):
+            raise ClapmpcError(
+                f"obstacle {self.name!r}: a {self.kind} needs {expected[self.kind]} positive sizes, got {self.size}"
+            )
+        if self.kind == "convex" and (self.vertices is None or np.asarray(self.vertices).shape[0] < 4):
+            raise ClapmpcError(f"obstacle {self.name!r}: a convex obstacle needs at least 4 vertices")
+        T = np.asarray(self.T_world_obstacle)
+        if T.shape != (4, 4) or not np.all(np.isfinite(T)):
+            raise ClapmpcError(f"obstacle {self.name!r}: pose must be a finite 4×4 matrix")
+
+    @classmethod
+    def box(cls, name: str, size: tuple[float, float, float], center: tuple[float, float, float]) -> Obstacle:
+        """An axis-aligned box of full ``size`` centred at ``center``."""
+        T = np.eye(4)
+        T[:3, 3] = center
+        return cls(name, "box", tuple(float(s) for s in size), T)
+
+    def coal_geometry(self) -> coal.CollisionGeometry:
+        """The shape as a coal collision geometry."""
+        if self.kind == "box":
+            return coal.Box(*self.size)
+        if self.kind == "cylinder":
+            return coal.Cylinder(self.size[0], self.size[1])
+        if self.kind == "sphere":
+            return coal.Sphere(self.size[0])
+        points = coal.StdVec_Vec3s()
+        for p in np.asarray(self.vertices, dtype=float):
+            points.append(p)
+        return coal.Convex.convexHull(points, False, "Qt")
+
+    def __repr__(self) -> str:
+        at = np.round(self.T_world_obstacle[:3, 3], 4).tolist()
+        return f"Obstacle({self.name!r}, {self.kind}, size={self.size}, at={at})"
+
+
+def add_to_mjspec(spec: object, obstacles: list[Obstacle] | tuple[Obstacle, ...]) -> None:
+    """Add obstacles as static MuJoCo geoms named ``obstacle/<name>`` to an ``MjSpec``."""
+    import mujoco
+
+    from clapmpc.geometry.se3 import matrix_to_quat
+
+    world = spec.worldbody  # type: ignore[attr-defined]
+    for ob in obstacles:
+        T = ob.T_world_obstacle
+        kw: dict[str, object] = {"name": f"obstacle/{ob.name}", "pos": T[:3, 3], "quat": matrix_to_quat(T[:3, :3])}
+        if ob.kind == "box":
+            world.add_geom(type=mujoco.mjtGeom.mjGEOM_BOX, size=[s / 2 for s in ob.size], **kw)
+        elif ob.kind == "cylinder":
+            world.add_geom(type=mujoco.mjtGeom.mjGEOM_CYLINDER, size=[ob.size[0], ob.size[1] / 2, 0], **kw)
+        elif ob.kind == "sphere":
+            world.add_geom(type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[ob.size[0], 0, 0], **kw)
+        else:
+            mesh = spec.add_mesh(name=f"obstacle_mesh/{ob.name}", uservert=np.asarray(ob.vertices, float).ravel())  # type: ignore[attr-defined]
+            world.add_geom(type=mujoco.mjtGeom.mjGEOM_MESH, meshname=mesh.name, **kw)
