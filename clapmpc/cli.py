@@ -28,6 +28,8 @@ app = typer.Typer(
 )
 robot_app = typer.Typer(help="Robots: list, check, import from URDF.", no_args_is_help=True)
 app.add_typer(robot_app, name="robot")
+bench_app = typer.Typer(help="Benchmarks: print a table, optionally write JSON.", no_args_is_help=True)
+app.add_typer(bench_app, name="bench")
 console = Console(width=None if sys.stdout.isatty() else 140)
 
 
@@ -110,6 +112,53 @@ def robot_import(
     console.print(f"wrote {path}")
     passed = _print_checks(name, run_checks(RobotModel.from_spec(load_spec(path))))
     raise typer.Exit(0 if passed else 1)
+
+
+@bench_app.command("fine")
+def bench_fine(
+    json_path: Annotated[Path | None, typer.Option("--json", help="also write the rows as JSON")] = None,
+    ticks: Annotated[int, typer.Option("--ticks", min=100, help="control ticks per row")] = 3000,
+) -> None:
+    """Per-tick time, tracking and collision behaviour of every IK backend and solver (Panda)."""
+    from clapmpc.eval.bench_fine import rows_json, run_bench
+
+    with console.status("benchmarking") as status:
+        rows = run_bench(ticks, progress=lambda msg: status.update(f"benchmarking {msg}"))
+    table = Table(
+        "scenario",
+        "backend",
+        "solver",
+        "pairs",
+        "rows",
+        "median µs",
+        "p90 µs",
+        "× mink ref",
+        "track mm",
+        "penetration mm",
+        "closing mm/s @5mm",
+        title="clapmpc bench fine (Panda, 1 kHz)",
+    )
+    for r in rows:
+        ratio = "-" if r.ratio_to_mink_reference is None else f"{r.ratio_to_mink_reference:.2f}"
+        pairs = "-" if r.active_pairs < 0 else f"{r.active_pairs:.1f}"
+        n_rows = "-" if r.constraint_rows < 0 else f"{r.constraint_rows:.1f}"
+        closing = "-" if r.closing_speed_mm_s_at_5mm is None else f"{r.closing_speed_mm_s_at_5mm:.0f}"
+        table.add_row(
+            r.scenario,
+            r.backend,
+            r.solver,
+            pairs,
+            n_rows,
+            f"{r.median_us:.1f}",
+            f"{r.p90_us:.1f}",
+            ratio,
+            f"{r.tracking_error_mm:.2f}",
+            f"{r.max_penetration_mm:.2f}",
+            closing,
+        )
+    console.print(table)
+    if json_path is not None:
+        _write_json(json_path, rows_json(rows))
 
 
 @app.command("demo")

@@ -8,10 +8,32 @@ from pathlib import Path
 import pytest
 
 MODULES = [
-    "placo", "pinocchio", "coal", "mink", "mujoco", "qpsolvers", "daqp", "osqp", "proxsuite", "quadprog",
-    "ruckig", "torch", "numpy", "pydantic", "typer", "rich", "tqdm", "h5py", "imageio", "imageio_ffmpeg",
-    "matplotlib", "safetensors", "gymnasium", "pytest", "hypothesis",
-]  # fmt: skip
+    "placo",
+    "pinocchio",
+    "coal",
+    "mink",
+    "mujoco",
+    "qpsolvers",
+    "daqp",
+    "osqp",
+    "proxsuite",
+    "quadprog",
+    "ruckig",
+    "torch",
+    "numpy",
+    "pydantic",
+    "typer",
+    "rich",
+    "tqdm",
+    "h5py",
+    "imageio",
+    "imageio_ffmpeg",
+    "matplotlib",
+    "safetensors",
+    "gymnasium",
+    "pytest",
+    "hypothesis",
+]
 
 
 @pytest.mark.parametrize("name", MODULES)

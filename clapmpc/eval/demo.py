@@ -11,39 +11,53 @@ from typing import Any
 from rich.console import Console
 from rich.table import Table
 
-from clapmpc.eval.robot_demo import run_motion, waypoints_around_home
+from clapmpc.eval.robot_demo import run_motion, run_pick_and_place, waypoints_around_home
 from clapmpc.robot.check import results_json, run_checks
 from clapmpc.robot.model import RobotModel
 
 
 def run_demo(out: Path, robots: list[str], video: bool = True, console: Console | None = None) -> dict[str, Any]:
-    """Check each robot and drive it through a jerk-limited motion; write ``summary.json``."""
+    """For each robot: the checks, a joint-space tour, and a fine-stage pick-and-place over a wall.
+
+    Writes ``summary.json`` (and one video per robot and motion) in ``out``.
+    """
     console = console or Console()
     out.mkdir(parents=True, exist_ok=True)
     summary: dict[str, Any] = {"robots": {}, "passed": True}
     table = Table(
-        "robot", "checks", "motion [s]", "max tracking [rad]", "final error [rad]", "video", title="clapmpc demo"
+        "robot",
+        "checks",
+        "tour: max tracking [rad]",
+        "pick-place",
+        "cube error [mm]",
+        "closest to wall [mm]",
+        "videos",
+        title="clapmpc demo",
     )
     for name in robots:
         t0 = time.perf_counter()
         robot = RobotModel.from_name(name)
         results = run_checks(robot)
-        motion = run_motion(robot, waypoints_around_home(robot, 3), out / f"{name}.mp4" if video else None)
-        passed = all(r.passed for r in results) and motion.within_limits
+        motion = run_motion(robot, waypoints_around_home(robot, 3), out / f"{name}_tour.mp4" if video else None)
+        pick = run_pick_and_place(robot, out / f"{name}_pick_place.mp4" if video else None)
+        passed = all(r.passed for r in results) and motion.within_limits and pick.success
         summary["robots"][name] = {
             "checks": results_json(robot, results),
-            "motion": asdict(motion),
+            "tour": asdict(motion),
+            "pick_and_place": asdict(pick),
             "wall_seconds": time.perf_counter() - t0,
         }
         summary["passed"] &= passed
         n_ok = sum(r.passed for r in results)
+        videos = ", ".join(v for v in (motion.video, pick.video) if v) or "-"
         table.add_row(
             name,
             f"{n_ok}/{len(results)}",
-            f"{motion.sim_seconds:.2f}",
             f"{motion.max_tracking_error:.4f}",
-            f"{motion.final_error:.5f}",
-            motion.video or "-",
+            "success" if pick.success else f"failed ({', '.join(pick.statuses)})",
+            f"{pick.cube_error * 1e3:.1f}",
+            f"{pick.min_wall_distance * 1e3:.1f}",
+            videos,
         )
     console.print(table)
     path = out / "summary.json"

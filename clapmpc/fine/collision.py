@@ -20,12 +20,14 @@ from __future__ import annotations
 
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
+from operator import attrgetter, methodcaller
 from typing import Any
 
 import numpy as np
 import pinocchio as pin
 
 from clapmpc.errors import ClapmpcError
+from clapmpc.fine.kernels import damper_rows, select_near
 from clapmpc.fine.obstacles import Obstacle
 from clapmpc.robot.model import RobotModel
 from clapmpc.robot.pinocchio_model import link_of
@@ -39,19 +41,17 @@ class CollisionRows:
     h: np.ndarray  # (k,) [m/s]
     distances: np.ndarray  # (k,) [m]
     pairs: np.ndarray  # indices into CollisionModel.pair_names
+    near: int = 0  # geometry pairs within the influence distance (≥ rows: one row per link pair)
 
     @property
     def min_distance(self) -> float:
         return float(self.distances.min()) if self.distances.size else float("inf")
 
 
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Row-wise cross product of two (k, 3) arrays (np.cross costs ~40 µs on small arrays)."""
-    out = np.empty_like(a)
-    out[:, 0] = a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1]
-    out[:, 1] = a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2]
-    out[:, 2] = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
-    return out
+_normal = attrgetter("normal")
+_point1 = methodcaller("getNearestPoint1")
+_point2 = methodcaller("getNearestPoint2")
+_ZERO3 = np.zeros(3)
 
 
 class CollisionModel:
@@ -66,6 +66,8 @@ class CollisionModel:
         self_collision: also constrain the spec's self-collision pairs.
         refresh_every: ticks between two full (all pairs) distance computations.
         max_point_speed: bound on how fast any robot point moves [m/s], for the broad phase.
+        per_link_pair: one row per (link, link or obstacle), from its closest geometry pair
+            (a link made of several shapes, a finger of four boxes, say, gives one row, not four).
     """
 
     def __init__(
@@ -77,7 +79,8 @@ class CollisionModel:
         gain: float = 20.0,
         self_collision: bool = True,
         refresh_every: int = 20,
-        max_point_speed: float = 2.0,
+        max_point_speed: float = 1.5,
+        per_link_pair: bool = True,
     ):
         if influence_distance <= safety_distance:
             raise ClapmpcError(
@@ -89,6 +92,7 @@ class CollisionModel:
         self.gain = gain
         self.refresh_every = refresh_every
         self.max_point_speed = max_point_speed
+        self.per_link_pair = per_link_pair
         self.obstacles: dict[str, Obstacle] = {}
         self.model = robot.model
         self.geom = pin.GeometryModel(robot.collision_model)
@@ -115,6 +119,12 @@ class CollisionModel:
         self.geom.removeAllCollisionPairs()
         pairs = [(r, o) for o in self._obstacle_geom.values() for r in self._robot_geoms]
         pairs += self._self_pairs
+        # one group per (link, link-or-obstacle); groups contiguous, so a group's near pairs are too
+        keys = [(self._label(a), self._label(b)) for a, b in pairs]
+        order = sorted(range(len(pairs)), key=lambda i: keys[i])
+        pairs = [pairs[i] for i in order]
+        group_of = {key: g for g, key in enumerate(sorted(set(keys)))}
+        self._group = np.array([group_of[keys[i]] for i in order], dtype=int)
         for a, b in pairs:
             self.geom.addCollisionPair(pin.CollisionPair(a, b))
         self.gdata = pin.GeometryData(self.geom)
@@ -132,15 +142,17 @@ class CollisionModel:
                     support[j, self.model.joints[s].idx_v] = True
         arm_v = self.robot.arm.pin_v
         self._support = support[:, arm_v].astype(float)  # (njoints, n_arm)
-        self._arm_v = arm_v
+        self._n_arm = len(arm_v)
+        contiguous = np.array_equal(arm_v, np.arange(arm_v[0], arm_v[0] + len(arm_v)))
+        self._arm_cols: slice | np.ndarray = slice(int(arm_v[0]), int(arm_v[0]) + len(arm_v)) if contiguous else arm_v
         self._enabled = np.ones(n, dtype=bool)
         self._active = np.ones(n, dtype=bool)
         self._last_d = np.full(n, np.inf)
         self._ticks = 0
         self._refresh_pending = True
-        self._active_idx = np.zeros(0, dtype=int)
+        self._active_idx = np.zeros(0, dtype=np.int64)
         self._active_results: list[Any] = []  # coal DistanceResult views
-        self._empty = CollisionRows(np.zeros((0, len(self._arm_v))), np.zeros(0), np.zeros(0), np.zeros(0, dtype=int))
+        self._empty = CollisionRows(np.zeros((0, len(arm_v))), np.zeros(0), np.zeros(0), np.zeros(0, dtype=int))
 
     def _label(self, geom_id: int) -> str:
         obj = self.geom.geometryObjects[geom_id]
@@ -208,19 +220,22 @@ class CollisionModel:
         if n_active == 0:
             return self._empty
         d = np.fromiter([r.min_distance for r in self._active_results], np.float64, n_active)
-        near = np.flatnonzero(d < self.influence_distance)
-        if near.size == 0:
+        pairs, dist = np.empty(n_active, dtype=np.int64), np.empty(n_active)
+        k, near = select_near(
+            d, self._active_idx, self._group, self.influence_distance, self.per_link_pair, pairs, dist
+        )
+        if k == 0:
             return self._empty
-        return self._rows_for(self._active_idx[near], d[near], data)
+        return self._rows_for(pairs[:k], dist[:k], data, near)
 
     def _refresh(self, dt: float) -> None:
         """Broad phase: keep active the pairs that can come within reach before the next refresh."""
         self._set_active(self._enabled)
         pin.computeDistances(self.geom, self.gdata)
         d = np.array([r.min_distance for r in self._results])
-        margin = self.influence_distance + 2.0 * self.max_point_speed * self.refresh_every * dt
+        margin = self.influence_distance + self.max_point_speed * self.refresh_every * dt
         self._set_active(self._enabled & (d < margin))
-        self._active_idx = np.flatnonzero(self._active)
+        self._active_idx = np.flatnonzero(self._active).astype(np.int64)
         self._active_results = [self._results[k] for k in self._active_idx]
         self._refresh_pending = False
 
@@ -232,21 +247,32 @@ class CollisionModel:
                 self.gdata.deactivateCollisionPair(int(k))
         self._active = mask.copy()
 
-    def _rows_for(self, idx: np.ndarray, dist: np.ndarray, data: pin.Data) -> CollisionRows:
+    def _rows_for(self, idx: np.ndarray, dist: np.ndarray, data: pin.Data, near: int) -> CollisionRows:
         results = [self._results[k] for k in idx]
-        normals = np.array([r.normal for r in results])
-        p1 = np.array([r.getNearestPoint1() for r in results])
-        J = data.J[:, self._arm_v]
-        Jv, Jw = J[:3], J[3:]
-        nJv = normals @ Jv
-        G = (nJv + _cross(p1, normals) @ Jw) * self._support[self._j1[idx]]
-        is_self = self._is_self[idx]
-        if is_self.any():
-            sel = np.flatnonzero(is_self)
-            p2 = np.array([results[i].getNearestPoint2() for i in sel])
-            G[sel] -= (nJv[sel] + _cross(p2, normals[sel]) @ Jw) * self._support[self._j2[idx[sel]]]
-        h = self.gain * (dist - self.safety_distance)
-        return CollisionRows(G, h, dist, idx)
+        k = len(results)
+        normals = np.array(list(map(_normal, results)))
+        p1 = np.array(list(map(_point1, results)))
+        is_self = self._is_self
+        p2 = np.array([_point2(r) if is_self[i] else _ZERO3 for r, i in zip(results, idx, strict=True)])
+        G = np.empty((k, self._n_arm))
+        h = np.empty(k)
+        damper_rows(
+            normals,
+            p1,
+            p2,
+            idx,
+            is_self,
+            self._j1,
+            self._j2,
+            self._support,
+            data.J[:, self._arm_cols],
+            dist,
+            self.gain,
+            self.safety_distance,
+            G,
+            h,
+        )
+        return CollisionRows(G, h, dist, idx, near)
 
     def distances(self, q: np.ndarray) -> np.ndarray:
         """Distances of every enabled pair at full configuration ``q`` [m] (slow; for checks)."""

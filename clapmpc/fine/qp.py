@@ -46,6 +46,7 @@ class QPSolver:
             import daqp
 
             self._daqp = daqp.solve
+            self._neg_inf = np.full(64, -_INF)
         else:
             import qpsolvers
 
@@ -59,8 +60,10 @@ class QPSolver:
     def solve(self, qp: QP) -> np.ndarray | None:
         if self.name == "daqp":
             m = qp.G.shape[0]
+            if m > self._neg_inf.size:
+                self._neg_inf = np.full(2 * m, -_INF)
             upper = np.concatenate((qp.ub, qp.h))
-            lower = np.concatenate((qp.lb, np.full(m, -_INF)))
+            lower = np.concatenate((qp.lb, self._neg_inf[:m]))
             x, _, flag, _ = self._daqp(qp.H, qp.c, qp.G, upper, lower)
             return np.asarray(x) if flag >= 1 else None
         H: object = qp.H
@@ -72,7 +75,7 @@ class QPSolver:
 
             H = sparse.csc_matrix(qp.H)
             G = sparse.csc_matrix(qp.G) if G is not None else None
-            kwargs = {"eps_abs": 1e-7, "eps_rel": 1e-7, "polish": True, "verbose": False}
+            kwargs = {"eps_abs": 1e-7, "eps_rel": 1e-7, "verbose": False}
         try:
             x = self._solve_qp(H, qp.c, G, h, lb=qp.lb, ub=qp.ub, solver=self.name, **kwargs)
         except ValueError:  # quadprog raises on infeasible problems

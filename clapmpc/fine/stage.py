@@ -74,8 +74,9 @@ class FineConfig:
 class FineStage:
     """Tracks intents on one robot at control rate (see the module docstring)."""
 
-    def __init__(self, robot: RobotModel, obstacles: Sequence[Obstacle] = (), config: FineConfig | None = None,
-                 dt: float = 0.002):  # fmt: skip
+    def __init__(
+        self, robot: RobotModel, obstacles: Sequence[Obstacle] = (), config: FineConfig | None = None, dt: float = 0.002
+    ):
         self.robot = robot
         self.config = config = config or FineConfig()
         self.dt = dt
@@ -113,6 +114,10 @@ class FineStage:
         self.backend.set_obstacles(obstacles)
         self._contacts = None
         self._set_contacts(self._wanted_contacts())
+
+    def move_obstacle(self, name: str, T_world_obstacle: np.ndarray) -> None:
+        """Move an obstacle (one being carried, say) without rebuilding anything."""
+        self.backend.move_obstacle(name, T_world_obstacle)
 
     def set_intent(self, intent: Intent) -> list[Waypoint]:
         """Validate ``intent``, expand it into waypoints and start on the first.
@@ -211,9 +216,13 @@ class FineStage:
             self._since_progress = 0.0
         else:
             self._since_progress += dt
+        if self.status in (Status.BLOCKED, Status.UNREACHABLE):
+            return  # holding where it stopped (see below) until the next intent
         timed_out = self.intent is not None and self.elapsed > self.intent.timeout
         if (self.reference.finished and self._since_progress > self.config.stall_time) or timed_out:
             self.status = Status.BLOCKED if active_pairs > 0 or timed_out else Status.UNREACHABLE
+            # stop pushing towards a target it cannot reach: hold the current pose and come to rest
+            self.reference.reset(self.robot.tcp_pose(self.q, self.gripper))
         else:
             self.status = Status.TRACKING
 
@@ -227,6 +236,7 @@ def _reach(robot: RobotModel, samples: int = 400) -> tuple[np.ndarray, float]:
     data = robot.model.createData()
     pin.forwardKinematics(robot.model, data, robot.full_q(robot.home))
     shoulder = np.asarray(data.oMi[shoulder_joint].translation).copy()
-    far = max(float(np.linalg.norm(robot.tcp_pose(robot.random_configuration(rng))[:3, 3] - shoulder))
-              for _ in range(samples))  # fmt: skip
+    far = max(
+        float(np.linalg.norm(robot.tcp_pose(robot.random_configuration(rng))[:3, 3] - shoulder)) for _ in range(samples)
+    )
     return shoulder, far

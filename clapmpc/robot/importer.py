@@ -329,10 +329,19 @@ def plan_import(
     if any(work.joints[j].velocity is None for j in arm):
         notes.append(f"no URDF velocity limit on some joints: {DEFAULT_VELOCITY} rad/s used")
     return ImportPlan(
-        name=name, urdf_path=urdf_path, arm_joints=arm, tcp_frame=tcp_frame, gripper_joints=gripper_joints,
-        home=home, velocity_limits=[float(v) for v in vel], attach=attach, gripper=gspec,
-        disabled_pairs=sorted(pairs), srdf_path=srdf, notes=notes,  # type: ignore[arg-type]
-    )  # fmt: skip
+        name=name,
+        urdf_path=urdf_path,
+        arm_joints=arm,
+        tcp_frame=tcp_frame,
+        gripper_joints=gripper_joints,
+        home=home,
+        velocity_limits=[float(v) for v in vel],
+        attach=attach,
+        gripper=gspec,
+        disabled_pairs=sorted(pairs),
+        srdf_path=srdf,
+        notes=notes,  # type: ignore[arg-type]
+    )
 
 
 def _merged(doc: UrdfDoc, part: UrdfDoc, parent: str) -> UrdfDoc:

@@ -111,11 +111,25 @@ class RobotModel:
         gripper = _joint_map(spec, model, mjmodel, gripper_joints) if gripper_joints else None
         mults, offsets = (np.array(v, dtype=float) for v in gripper_coupling(spec, doc))
         return cls(
-            spec=spec, urdf=doc, model=model, collision_model=geom, mjspec=mjspec, mjmodel=mjmodel,
-            arm=arm, gripper=gripper, gripper_multipliers=mults, gripper_offsets=offsets, tcp_frame_id=tcp_id,
-            lower=lower, upper=upper, velocity_limits=vel, acceleration_limits=acc, jerk_limits=jerk,
-            home=home, T_world_base=T_world_base,
-        )  # fmt: skip
+            spec=spec,
+            urdf=doc,
+            model=model,
+            collision_model=geom,
+            mjspec=mjspec,
+            mjmodel=mjmodel,
+            arm=arm,
+            gripper=gripper,
+            gripper_multipliers=mults,
+            gripper_offsets=offsets,
+            tcp_frame_id=tcp_id,
+            lower=lower,
+            upper=upper,
+            velocity_limits=vel,
+            acceleration_limits=acc,
+            jerk_limits=jerk,
+            home=home,
+            T_world_base=T_world_base,
+        )
 
     @property
     def name(self) -> str:

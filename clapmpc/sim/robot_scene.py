@@ -19,8 +19,8 @@ def robot_on_floor(robot: RobotModel) -> mujoco.MjModel:
     )
     spec.worldbody.add_light(pos=[0, 0, 3], dir=[0, 0, -1])
     base = robot.T_world_base[:3, 3]
-    eye = base + np.array([1.6, 1.2, 1.1])
-    target = base + np.array([0.3, 0.0, 0.4])
+    eye = base + np.array([1.3, 0.9, 0.9])
+    target = base + np.array([0.35, 0.0, 0.2])
     forward = (target - eye) / np.linalg.norm(target - eye)
     right = np.cross(forward, [0, 0, 1])
     right /= np.linalg.norm(right)

@@ -13,7 +13,11 @@ def test_demo_writes_summary_and_video(tmp_path: Path) -> None:
     assert summary["passed"]
     saved = json.loads((tmp_path / "summary.json").read_text())
     for name in ("panda", "ur5"):
-        motion = saved["robots"][name]["motion"]
-        assert motion["final_error"] < 5e-3
-        assert motion["within_limits"]
-        assert (tmp_path / f"{name}.mp4").stat().st_size > 10_000
+        tour = saved["robots"][name]["tour"]
+        assert tour["final_error"] < 5e-3
+        assert tour["within_limits"]
+        pick = saved["robots"][name]["pick_and_place"]
+        assert pick["success"] and pick["cube_error"] < 0.02
+        assert pick["min_wall_distance"] > 0.0
+        for video in ("tour", "pick_place"):
+            assert (tmp_path / f"{name}_{video}.mp4").stat().st_size > 10_000

@@ -8,6 +8,7 @@ from typing import Protocol
 
 import numpy as np
 
+from clapmpc.fine.kernels import velocity_box
 from clapmpc.fine.obstacles import Obstacle
 
 
@@ -66,22 +67,25 @@ class IKBackend(Protocol):
 
     def set_obstacles(self, obstacles: Sequence[Obstacle]) -> None: ...
 
+    def move_obstacle(self, name: str, T_world_obstacle: np.ndarray) -> None: ...
+
     def allow_contacts(self, obstacles: Iterable[str]) -> None: ...
 
     def set_gripper(self, width: float) -> None: ...
 
 
-def lead_pose(target: IKTarget, position_gain: float, orientation_gain: float) -> np.ndarray:
-    """The pose whose error, times the feedback gains, also yields the reference twist.
+def lead_pose(target: IKTarget, horizon: float) -> np.ndarray:
+    """The reference pose moved ahead along its twist by ``horizon`` seconds.
 
-    For backends that only take a pose target (mink, placo): with ``T' = exp(ξ/K) · T_ref``,
-    the feedback ``K · (T' ⊖ T)`` equals ``K · (T_ref ⊖ T) + ξ`` to first order.
+    For backends that only take a pose target (mink, placo): if a backend closes the pose
+    error at rate ``K`` [1/s], aiming at ``exp(ξ/K) · T_ref`` adds the reference twist ``ξ``
+    to its feedback, to first order (``horizon = 1/K``; ``dt`` for one that closes it in a tick).
     """
     import pinocchio as pin
 
     T = target.T_world_tcp.copy()
-    T[:3, 3] += target.twist[:3] / position_gain
-    T[:3, :3] = pin.exp3(target.twist[3:] / orientation_gain) @ T[:3, :3]
+    T[:3, 3] += target.twist[:3] * horizon
+    T[:3, :3] = pin.exp3(target.twist[3:] * horizon) @ T[:3, :3]
     return T
 
 
@@ -96,21 +100,22 @@ class VelocityBounds:
         self.lower, self.upper = np.asarray(lower, float), np.asarray(upper, float)
         self.v_max, self.a_max = np.asarray(v_max, float), np.asarray(a_max, float)
         self.limit_gain = limit_gain
+        self._dt = -1.0
 
     def __repr__(self) -> str:
         return f"VelocityBounds(dof={self.lower.size}, limit_gain={self.limit_gain})"
 
     def __call__(self, q: np.ndarray, dq: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
-        k = self.limit_gain / dt
-        lb = np.maximum((self.lower - q) * k, -self.v_max)
-        ub = np.minimum((self.upper - q) * k, self.v_max)
-        da = self.a_max * dt
-        lb_a = np.maximum(lb, dq - da)
-        ub_a = np.minimum(ub, dq + da)
-        if (lb_a <= ub_a).all() and (lb <= 0.0).all() and (ub >= 0.0).all():
-            return lb_a, ub_a
-        lb = np.minimum(lb, 0.0)  # numerically outside a limit: standing still stays allowed
-        ub = np.maximum(ub, 0.0)
-        lb_a, ub_a = np.maximum(lb, dq - da), np.minimum(ub, dq + da)
-        ok = lb_a <= ub_a
-        return np.where(ok, lb_a, np.clip(dq - da, lb, ub)), np.where(ok, ub_a, np.clip(dq + da, lb, ub))
+        """(lower, upper) bound on the next joint velocity [rad/s]; fresh arrays."""
+        lb, ub = np.empty_like(self.lower), np.empty_like(self.lower)
+        self.into(q, dq, dt, lb, ub)
+        return lb, ub
+
+    def into(self, q: np.ndarray, dq: np.ndarray, dt: float, lb: np.ndarray, ub: np.ndarray) -> None:
+        """Write the bounds into ``lb`` and ``ub``."""
+        if dt != self._dt:
+            self._dt = dt
+            self._k = self.limit_gain / dt
+            self._lo_k, self._hi_k = self.lower * self._k, self.upper * self._k
+            self._da = self.a_max * dt
+        velocity_box(q, dq, self._lo_k, self._hi_k, self._k, self.v_max, self._da, lb, ub)

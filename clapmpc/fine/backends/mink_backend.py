@@ -44,8 +44,13 @@ class MinkBackend:
 
     name = "mink"
 
-    def __init__(self, robot: RobotModel, obstacles: Sequence[Obstacle] = (), config: IKConfig | None = None,
-                 solver: str = "daqp"):  # fmt: skip
+    def __init__(
+        self,
+        robot: RobotModel,
+        obstacles: Sequence[Obstacle] = (),
+        config: IKConfig | None = None,
+        solver: str = "daqp",
+    ):
         self.robot = robot
         self.config = config or IKConfig()
         self.solver_name = solver
@@ -139,6 +144,17 @@ class MinkBackend:
             out.add(tuple(sorted((a, b))))
         return out  # type: ignore[return-value]
 
+    def move_obstacle(self, name: str, T_world_obstacle: np.ndarray) -> None:
+        from clapmpc.errors import ClapmpcError
+        from clapmpc.geometry.se3 import matrix_to_quat
+
+        gid = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_GEOM, f"obstacle/{name}")
+        if gid < 0:
+            raise ClapmpcError(f"unknown obstacle {name!r}; known: {', '.join(self._obstacle_names)}")
+        T = np.asarray(T_world_obstacle, dtype=float)
+        self.model.geom_pos[gid] = T[:3, 3]
+        self.model.geom_quat[gid] = matrix_to_quat(T[:3, :3])
+
     def allow_contacts(self, obstacles: Iterable[str]) -> None:
         self._allowed = set(obstacles)
         self._build_collision_limit()
@@ -152,18 +168,25 @@ class MinkBackend:
         self.configuration.update(self._q)
         self._acceleration.dq_prev = dq
         cfg = self.config
-        self.frame_task.set_target(mink.SE3.from_matrix(lead_pose(target, cfg.position_gain, cfg.orientation_gain)))
+        self.frame_task.set_target(mink.SE3.from_matrix(lead_pose(target, 1.0 / cfg.position_gain)))
         self.frame_task.gain = min(1.0, cfg.position_gain * dt)  # mink's gain is per tick: K·dt
         if self._collision_limit is not None:
             # mink bounds Δd ≤ gain·(d − d_safe)/dt on Δq = q̇·dt: gain = γ·dt² gives ḋ ≥ −γ (d − d_safe)
             self._collision_limit.gain = self.config.collision_gain * dt * dt
         try:
-            v = mink.solve_ik(self.configuration, self.tasks, dt, self.solver_name, self.config.damping,
-                              limits=self._limits)  # fmt: skip
+            v = mink.solve_ik(
+                self.configuration, self.tasks, dt, self.solver_name, self.config.damping, limits=self._limits
+            )
             feasible = True
             v_arm = v[self.robot.arm.mj_dof]
-        except mink.NoSolutionFound:  # brake as hard as the limits allow
+        except mink.NoSolutionFound:  # keep the collision limit, drop the acceleration limit, brake
             feasible = False
-            lb, ub = self._bounds(q, dq, dt)
-            v_arm = np.clip(np.zeros(self.robot.dof), lb, ub)
+            self.frame_task.set_target_from_configuration(self.configuration)
+            limits = [lim for lim in self._limits if lim is not self._acceleration]
+            try:
+                v = mink.solve_ik(self.configuration, [self.frame_task], dt, self.solver_name, 1.0, limits=limits)
+                v_arm = v[self.robot.arm.mj_dof]
+            except mink.NoSolutionFound:
+                lb, ub = self._bounds(q, dq, dt)
+                v_arm = np.clip(np.zeros(self.robot.dof), lb, ub)
         return IKResult(v_arm, feasible, float("nan"), 0)  # mink keeps its distances to itself

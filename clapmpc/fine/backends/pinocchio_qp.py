@@ -21,6 +21,7 @@ import pinocchio as pin
 
 from clapmpc.fine.backends.base import IKConfig, IKResult, IKTarget, VelocityBounds
 from clapmpc.fine.collision import CollisionModel, CollisionRows
+from clapmpc.fine.kernels import assemble_task
 from clapmpc.fine.obstacles import Obstacle
 from clapmpc.fine.qp import QP, QPSolver
 from clapmpc.robot.model import RobotModel
@@ -31,8 +32,13 @@ class PinocchioQPBackend:
 
     name = "pinocchio"
 
-    def __init__(self, robot: RobotModel, obstacles: Sequence[Obstacle] = (), config: IKConfig | None = None,
-                 solver: str = "daqp"):  # fmt: skip
+    def __init__(
+        self,
+        robot: RobotModel,
+        obstacles: Sequence[Obstacle] = (),
+        config: IKConfig | None = None,
+        solver: str = "daqp",
+    ):
         self.robot = robot
         self.config = config = config or IKConfig()
         self.solver = QPSolver(solver)
@@ -54,7 +60,12 @@ class PinocchioQPBackend:
         w = np.array([config.position_weight] * 3 + [config.orientation_weight] * 3)
         self._W = w
         self._K = np.array([config.position_gain] * 3 + [config.orientation_gain] * 3)
-        self._reg = (config.posture_weight + config.damping) * np.eye(n)
+        self._reg = config.posture_weight + config.damping
+        self._H, self._c = np.empty((n, n)), np.empty(n)
+        self._lb, self._ub = np.empty(n), np.empty(n)
+        arm_v = robot.arm.pin_v
+        contiguous = np.array_equal(arm_v, np.arange(arm_v[0], arm_v[0] + n))
+        self._arm_cols: slice | np.ndarray = slice(int(arm_v[0]), int(arm_v[0]) + n) if contiguous else arm_v
         self._nominal = np.array(config.nominal if config.nominal is not None else robot.home, dtype=float)
         self._bounds = VelocityBounds(
             robot.lower, robot.upper, robot.velocity_limits, robot.acceleration_limits, config.limit_gain
@@ -71,6 +82,9 @@ class PinocchioQPBackend:
     def set_obstacles(self, obstacles: Sequence[Obstacle]) -> None:
         self.collision.set_obstacles(obstacles)
 
+    def move_obstacle(self, name: str, T_world_obstacle: np.ndarray) -> None:
+        self.collision.move_obstacle(name, T_world_obstacle)
+
     def allow_contacts(self, obstacles: Iterable[str]) -> None:
         self.collision.allow_contacts(obstacles)
 
@@ -80,25 +94,32 @@ class PinocchioQPBackend:
 
     # -- per tick -------------------------------------------------------------------------
     def build(self, q: np.ndarray, dq: np.ndarray, target: IKTarget, dt: float) -> QP:
-        """The QP of one tick (also kept as ``last_qp`` for inspection)."""
+        """The QP of one tick (also kept as ``last_qp``; its arrays are reused next tick)."""
         model, data = self.model, self.data
         self._q_full[self._arm_q] = q
         pin.computeJointJacobians(model, data, self._q_full)
         pin.updateFramePlacement(model, data, self._tcp)
-        J = pin.getFrameJacobian(model, data, self._tcp, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)[:, self._arm_v]
+        J = pin.getFrameJacobian(model, data, self._tcp, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)[:, self._arm_cols]
         T = data.oMf[self._tcp].homogeneous
-        T_ref = target.T_world_tcp
-        err = self._err
-        err[:3] = T_ref[:3, 3] - T[:3, 3]
-        err[3:] = pin.log3(T_ref[:3, :3] @ T[:3, :3].T)
-        xi = target.twist + self._K * err
-        JW = J.T * self._W
-        H = JW @ J + self._reg
-        c = self._posture_c * (q - self._nominal) - JW @ xi
-        lb, ub = self._bounds(q, dq, dt)
+        assemble_task(
+            J,
+            T,
+            target.T_world_tcp,
+            target.twist,
+            self._W,
+            self._K,
+            self._reg,
+            self._posture_c,
+            q,
+            self._nominal,
+            self._H,
+            self._c,
+            self._err,
+        )
+        self._bounds.into(q, dq, dt, self._lb, self._ub)
         rows = self.collision.rows(data, dt)
         self.last_rows = rows
-        self.last_qp = QP(H, c, lb, ub, rows.G, rows.h)
+        self.last_qp = QP(self._H, self._c, self._lb, self._ub, rows.G, rows.h)
         return self.last_qp
 
     def solve(self, q: np.ndarray, dq: np.ndarray, target: IKTarget, dt: float) -> IKResult:
@@ -116,8 +137,9 @@ class PinocchioQPBackend:
         H = np.eye(n + k)
         H[n:, n:] *= self.config.slack_weight
         G = np.hstack((qp.G, -np.eye(k)))
-        relaxed = QP(H, np.zeros(n + k), np.concatenate((qp.lb, np.zeros(k))),
-                     np.concatenate((qp.ub, np.full(k, 1e30))), G, qp.h)  # fmt: skip
+        relaxed = QP(
+            H, np.zeros(n + k), np.concatenate((qp.lb, np.zeros(k))), np.concatenate((qp.ub, np.full(k, 1e30))), G, qp.h
+        )
         x = self.solver.solve(relaxed)
         if x is not None:
             return x[:n]

@@ -29,14 +29,20 @@ class PlacoBackend:
 
     name = "placo"
 
-    def __init__(self, robot: RobotModel, obstacles: Sequence[Obstacle] = (), config: IKConfig | None = None,
-                 solver: str = "daqp"):  # fmt: skip
+    def __init__(
+        self,
+        robot: RobotModel,
+        obstacles: Sequence[Obstacle] = (),
+        config: IKConfig | None = None,
+        solver: str = "daqp",
+    ):
         self.robot = robot
         self.config = config or IKConfig()
         self.solver_name = solver  # placo uses its own QP solver
         self._allowed: set[str] = set()
         self._bounds = VelocityBounds(robot.lower, robot.upper, robot.velocity_limits, robot.acceleration_limits, 1.0)
         T_link_tcp = make_transform(robot.spec.tcp.xyz, robot.spec.tcp.rpy)
+        self._T_link_tcp = T_link_tcp
         self._T_tcp_link = np.linalg.inv(T_link_tcp)
         self._obstacles: list[Obstacle] = list(obstacles)
         self._build()
@@ -79,8 +85,7 @@ class PlacoBackend:
         self.frame_task = s.add_frame_task(robot.spec.tcp.frame, np.eye(4))
         self.frame_task.configure("tcp", "soft", cfg.position_weight, cfg.orientation_weight)
         self.posture_task = s.add_joints_task()
-        nominal = cfg.nominal if cfg.nominal is not None else robot.home
-        self.posture_task.set_joints(dict(zip(robot.spec.arm.joints, map(float, nominal), strict=True)))
+        self._nominal = np.array(cfg.nominal if cfg.nominal is not None else robot.home, dtype=float)
         self.posture_task.configure("posture", "soft", cfg.posture_weight)
         n = robot.dof
         A = np.zeros((2 * n, len(self._state_q)))
@@ -97,8 +102,9 @@ class PlacoBackend:
         self._obstacle_ids: dict[str, int] = {}
         for ob in self._obstacles:
             T = ob.T_world_obstacle
-            obj = pin.GeometryObject(f"obstacle/{ob.name}", 0, 0, pin.SE3(T[:3, :3].copy(), T[:3, 3].copy()),
-                                     ob.coal_geometry())  # fmt: skip
+            obj = pin.GeometryObject(
+                f"obstacle/{ob.name}", 0, 0, pin.SE3(T[:3, :3].copy(), T[:3, 3].copy()), ob.coal_geometry()
+            )
             self._obstacle_ids[ob.name] = rw.collision_model.addGeometryObject(obj)
 
     def _pairs(self, rw: placo.RobotWrapper) -> list[list[int]]:
@@ -107,8 +113,10 @@ class PlacoBackend:
         index = {o.name: i for i, o in enumerate(geom.geometryObjects)}
         ours = self.robot.collision_model.geometryObjects
         if self.config.self_collision:
-            pairs += [[index[ours[p.first].name], index[ours[p.second].name]]
-                      for p in self.robot.collision_model.collisionPairs]  # fmt: skip
+            pairs += [
+                [index[ours[p.first].name], index[ours[p.second].name]]
+                for p in self.robot.collision_model.collisionPairs
+            ]
         fingers = set()
         if self.robot.gripper is not None:
             fingers = {self.robot.urdf.joints[j].child for j in self.robot.gripper.names}
@@ -127,6 +135,18 @@ class PlacoBackend:
         self._obstacles = list(obstacles)
         self._build()
 
+    def move_obstacle(self, name: str, T_world_obstacle: np.ndarray) -> None:
+        from clapmpc.errors import ClapmpcError
+
+        if name not in self._obstacle_ids:
+            raise ClapmpcError(f"unknown obstacle {name!r}; known: {', '.join(sorted(self._obstacle_ids))}")
+        T = np.asarray(T_world_obstacle, dtype=float)
+        obj = self.wrapper.collision_model.geometryObjects[self._obstacle_ids[name]]
+        obj.placement = pin.SE3(T[:3, :3].copy(), T[:3, 3].copy())
+        self._obstacles = [
+            o if o.name != name else Obstacle(o.name, o.kind, o.size, T, o.vertices) for o in self._obstacles
+        ]
+
     def allow_contacts(self, obstacles: Iterable[str]) -> None:
         self._allowed = set(obstacles)
         self._build()
@@ -136,17 +156,29 @@ class PlacoBackend:
             self._state_q[self._gripper_offsets] = self.robot.gripper_joint_values(width)
 
     def solve(self, q: np.ndarray, dq: np.ndarray, target: IKTarget, dt: float) -> IKResult:
-        cfg = self.config
         rw, s = self.wrapper, self.solver
         self._state_q[self._offsets] = q
         rw.state.q = self._state_q
         rw.update_kinematics()
         s.dt = dt
-        self.frame_task.T_world_frame = lead_pose(target, cfg.position_gain, cfg.orientation_gain) @ self._T_tcp_link
+        # placo closes the whole task error in one tick: aim at the fraction K·dt of the way to the
+        # (led) reference, which gives its feedback the gain K [1/s] of the other backends
+        T_now = pin.SE3(rw.get_T_world_frame(self.robot.spec.tcp.frame) @ self._T_link_tcp)
+        T_goal = pin.SE3(lead_pose(target, 1.0 / self.config.position_gain))
+        step = pin.exp6(min(1.0, self.config.position_gain * dt) * pin.log6(T_now.actInv(T_goal)))
+        self.frame_task.T_world_frame = (T_now * step).homogeneous @ self._T_tcp_link
+        posture = q + min(1.0, self.config.posture_gain * dt) * (self._nominal - q)  # the same fraction rule
+        self.posture_task.set_joints(dict(zip(self.robot.spec.arm.joints, posture.tolist(), strict=True)))
         lb, ub = self._bounds(q, dq, dt)
         self.acceleration.b = np.concatenate((q + ub * dt, -(q + lb * dt)))
         try:
             delta = s.solve(False)
-        except RuntimeError:  # placo raises on an infeasible QP
-            return IKResult(np.clip(np.zeros(self.robot.dof), lb, ub), False, float("nan"), 0)
+        except RuntimeError:  # infeasible: hold the pose, keep the collision constraint, drop acceleration
+            self.frame_task.T_world_frame = T_now.homogeneous @ self._T_tcp_link
+            self.acceleration.b = np.full(2 * self.robot.dof, 1e3)
+            try:
+                delta = s.solve(False)
+            except RuntimeError:
+                return IKResult(np.clip(np.zeros(self.robot.dof), lb, ub), False, float("nan"), 0)
+            return IKResult(np.asarray(delta)[self._v_offsets] / dt, False, float("nan"), 0)
         return IKResult(np.asarray(delta)[self._v_offsets] / dt, True, float("nan"), 0)
