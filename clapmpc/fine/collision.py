@@ -42,10 +42,7 @@ class CollisionRows:
     distances: np.ndarray  # (k,) [m]
     pairs: np.ndarray  # indices into CollisionModel.pair_names
     near: int = 0  # geometry pairs within the influence distance (≥ rows: one row per link pair)
-
-    @property
-    def min_distance(self) -> float:
-        return float(self.distances.min()) if self.distances.size else float("inf")
+    min_distance: float = float("inf")  # closest active pair [m]
 
 
 _normal = attrgetter("normal")
@@ -221,12 +218,12 @@ class CollisionModel:
             return self._empty
         d = np.fromiter([r.min_distance for r in self._active_results], np.float64, n_active)
         pairs, dist = np.empty(n_active, dtype=np.int64), np.empty(n_active)
-        k, near = select_near(
-            d, self._active_idx, self._group, self.influence_distance, self.per_link_pair, pairs, dist
+        k, near, n_self, smallest = select_near(
+            d, self._active_idx, self._group, self._is_self, self.influence_distance, self.per_link_pair, pairs, dist
         )
         if k == 0:
             return self._empty
-        return self._rows_for(pairs[:k], dist[:k], data, near)
+        return self._rows_for(pairs[:k], dist[:k], data, near, n_self > 0, smallest)
 
     def _refresh(self, dt: float) -> None:
         """Broad phase: keep active the pairs that can come within reach before the next refresh."""
@@ -247,13 +244,16 @@ class CollisionModel:
                 self.gdata.deactivateCollisionPair(int(k))
         self._active = mask.copy()
 
-    def _rows_for(self, idx: np.ndarray, dist: np.ndarray, data: pin.Data, near: int) -> CollisionRows:
+    def _rows_for(self, idx: np.ndarray, dist: np.ndarray, data: pin.Data, near: int, any_self: bool,
+                  smallest: float) -> CollisionRows:  # fmt: skip
         results = [self._results[k] for k in idx]
         k = len(results)
         normals = np.array(list(map(_normal, results)))
         p1 = np.array(list(map(_point1, results)))
         is_self = self._is_self
-        p2 = np.array([_point2(r) if is_self[i] else _ZERO3 for r, i in zip(results, idx, strict=True)])
+        p2 = p1  # unused by rows of robot–obstacle pairs
+        if any_self:
+            p2 = np.array([_point2(r) if is_self[i] else _ZERO3 for r, i in zip(results, idx, strict=True)])
         G = np.empty((k, self._n_arm))
         h = np.empty(k)
         damper_rows(
@@ -272,7 +272,7 @@ class CollisionModel:
             G,
             h,
         )
-        return CollisionRows(G, h, dist, idx, near)
+        return CollisionRows(G, h, dist, idx, near, smallest)
 
     def distances(self, q: np.ndarray) -> np.ndarray:
         """Distances of every enabled pair at full configuration ``q`` [m] (slow; for checks)."""

@@ -116,19 +116,23 @@ def select_near(
     d: np.ndarray,  # (m,) distances of the active pairs [m]
     active: np.ndarray,  # (m,) their pair indices, ascending
     group: np.ndarray,  # (n_pairs,) link-pair group of each pair; a group's pairs are contiguous
+    is_self: np.ndarray,  # (n_pairs,) both objects are robot links
     influence: float,
     per_group: bool,
     out_pairs: np.ndarray,  # out (m,) selected pair indices
     out_d: np.ndarray,  # out (m,)
-) -> tuple[int, int]:
+) -> tuple[int, int, int, float]:
     """Pairs within ``influence``: all of them, or the closest of each group.
 
-    Returns (selected, within influence).
+    Returns (selected, within influence, self pairs selected, smallest distance).
     """
     count = 0
     near = 0
+    n_self = 0
+    smallest = np.inf
     last_group = -1
     for i in range(d.shape[0]):
+        smallest = min(smallest, d[i])
         if d[i] >= influence:
             continue
         near += 1
@@ -141,8 +145,9 @@ def select_near(
         out_pairs[count] = active[i]
         out_d[count] = d[i]
         count += 1
+        n_self += is_self[active[i]]
         last_group = g
-    return count, near
+    return count, near, n_self, smallest
 
 
 @njit(cache=True)
