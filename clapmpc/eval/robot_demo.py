@@ -13,7 +13,8 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-from clapmpc.fine.obstacles import Obstacle
+from clapmpc.fine.collision import CollisionModel
+from clapmpc.fine.obstacles import Obstacle, add_to_mjspec
 from clapmpc.fine.reference import JointReference
 from clapmpc.fine.stage import FineStage, Status
 from clapmpc.intent import Intent, Primitive
@@ -113,8 +114,6 @@ class PickPlaceResult:
 
 
 def _pick_scene(robot: RobotModel, pick: np.ndarray, wall: Obstacle) -> mujoco.MjModel:
-    from clapmpc.fine.obstacles import add_to_mjspec
-
     spec = robot.mjspec.copy()
     spec.worldbody.add_geom(type=mujoco.mjtGeom.mjGEOM_PLANE, size=[2, 2, 0.1], rgba=[0.85, 0.8, 0.7, 1])
     spec.worldbody.add_light(pos=[0, 0, 3], dir=[0, 0, -1])
@@ -198,7 +197,5 @@ def run_pick_and_place(robot: RobotModel, video: str | Path | None = None) -> Pi
 
 
 def _wall_probe(robot: RobotModel, wall: Obstacle):  # type: ignore[no-untyped-def]
-    from clapmpc.fine.collision import CollisionModel
-
     cm = CollisionModel(robot, [wall], influence_distance=1.0, safety_distance=0.0, self_collision=False)
     return lambda q: float(cm.distances(robot.full_q(q)).min())

@@ -10,10 +10,11 @@ from dataclasses import dataclass, field
 from typing import Literal
 
 import coal
+import mujoco
 import numpy as np
 
 from clapmpc.errors import ClapmpcError
-from clapmpc.geometry.se3 import Array
+from clapmpc.geometry.se3 import Array, matrix_to_quat
 
 ShapeKind = Literal["box", "cylinder", "sphere", "convex"]
 
@@ -58,6 +59,17 @@ class Obstacle:
         T[:3, 3] = center
         return cls(name, "box", tuple(float(s) for s in size), T)
 
+    @classmethod
+    def from_points(cls, name: str, points: np.ndarray) -> Obstacle:
+        """The convex hull of world points (one convex piece of a point cloud, say)."""
+        pts = np.asarray(points, dtype=float)
+        if pts.ndim != 2 or pts.shape[1] != 3 or not np.all(np.isfinite(pts)):
+            raise ClapmpcError(f"obstacle {name!r}: points must be a finite N×3 array, got shape {pts.shape}")
+        center = pts.mean(axis=0)
+        T = np.eye(4)
+        T[:3, 3] = center
+        return cls(name, "convex", (), T, pts - center)
+
     def coal_geometry(self) -> coal.CollisionGeometry:
         """The shape as a coal collision geometry."""
         if self.kind == "box":
@@ -78,10 +90,6 @@ class Obstacle:
 
 def add_to_mjspec(spec: object, obstacles: list[Obstacle] | tuple[Obstacle, ...]) -> None:
     """Add obstacles as static MuJoCo geoms named ``obstacle/<name>`` to an ``MjSpec``."""
-    import mujoco
-
-    from clapmpc.geometry.se3 import matrix_to_quat
-
     world = spec.worldbody  # type: ignore[attr-defined]
     for ob in obstacles:
         T = ob.T_world_obstacle

@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 from enum import StrEnum
 
 import numpy as np
+import pinocchio as pin
 
 from clapmpc.errors import TargetError
 from clapmpc.fine.alignment import Waypoint, expand
@@ -231,8 +232,6 @@ def _reach(robot: RobotModel, samples: int = 400) -> tuple[np.ndarray, float]:
     """(shoulder position, farthest TCP distance from it over random configurations) [m]."""
     rng = np.random.default_rng(0)
     shoulder_joint = robot.model.getJointId(robot.spec.arm.joints[0])
-    import pinocchio as pin
-
     data = robot.model.createData()
     pin.forwardKinematics(robot.model, data, robot.full_q(robot.home))
     shoulder = np.asarray(data.oMi[shoulder_joint].translation).copy()

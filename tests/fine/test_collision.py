@@ -137,3 +137,19 @@ def test_collision_model_repr_mentions_parameters(panda: RobotModel) -> None:
     text = repr(cm)
     for part in ("panda", "table", "0.07", "0.004", "12.0", f"pairs={cm.n_pairs}"):
         assert part in text
+
+
+def test_point_cloud_piece_matches_the_box_it_samples(panda: RobotModel) -> None:
+    """A convex obstacle from points (a piece of a point cloud) behaves as the shape they sample."""
+    rng = np.random.default_rng(0)
+    center, size = np.array([0.45, 0.05, 0.2]), np.array([0.1, 0.08, 0.06])
+    corners = center + size / 2 * np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)])
+    inside = center + (rng.random((50, 3)) - 0.5) * size
+    piece = Obstacle.from_points("piece", np.vstack([corners, inside]))
+    box = Obstacle.box("box", tuple(size), tuple(center))
+    q = panda.full_q(panda.home)
+    d_piece = CollisionModel(panda, [piece], self_collision=False).distances(q)
+    d_box = CollisionModel(panda, [box], self_collision=False).distances(q)
+    np.testing.assert_allclose(d_piece, d_box, atol=1e-6)
+    with pytest.raises(ClapmpcError, match="finite N×3"):
+        Obstacle.from_points("bad", np.array([[0.0, np.nan, 0.0]] * 4))

@@ -7,6 +7,7 @@ from dataclasses import dataclass, field
 from typing import Protocol
 
 import numpy as np
+import pinocchio as pin
 
 from clapmpc.fine.kernels import velocity_box
 from clapmpc.fine.obstacles import Obstacle
@@ -81,8 +82,6 @@ def lead_pose(target: IKTarget, horizon: float) -> np.ndarray:
     error at rate ``K`` [1/s], aiming at ``exp(ξ/K) · T_ref`` adds the reference twist ``ξ``
     to its feedback, to first order (``horizon = 1/K``; ``dt`` for one that closes it in a tick).
     """
-    import pinocchio as pin
-
     T = target.T_world_tcp.copy()
     T[:3, 3] += target.twist[:3] * horizon
     T[:3, :3] = pin.exp3(target.twist[3:] * horizon) @ T[:3, :3]

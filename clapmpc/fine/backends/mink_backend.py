@@ -13,10 +13,13 @@ import mink
 import mujoco
 import numpy as np
 
+from clapmpc.errors import ClapmpcError
 from clapmpc.fine.backends.base import IKConfig, IKResult, IKTarget, VelocityBounds, lead_pose
 from clapmpc.fine.obstacles import Obstacle, add_to_mjspec
+from clapmpc.geometry.se3 import matrix_to_quat
 from clapmpc.robot.model import RobotModel
 from clapmpc.robot.mujoco_model import TCP_SITE
+from clapmpc.robot.pinocchio_model import link_of
 
 
 class AccelerationLimit(mink.Limit):
@@ -134,8 +137,6 @@ class MinkBackend:
             self._limits.append(self._collision_limit)
 
     def _self_link_pairs(self) -> set[tuple[str, str]]:
-        from clapmpc.robot.pinocchio_model import link_of
-
         geom = self.robot.collision_model
         out = set()
         for p in geom.collisionPairs:
@@ -145,9 +146,6 @@ class MinkBackend:
         return out  # type: ignore[return-value]
 
     def move_obstacle(self, name: str, T_world_obstacle: np.ndarray) -> None:
-        from clapmpc.errors import ClapmpcError
-        from clapmpc.geometry.se3 import matrix_to_quat
-
         gid = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_GEOM, f"obstacle/{name}")
         if gid < 0:
             raise ClapmpcError(f"unknown obstacle {name!r}; known: {', '.join(self._obstacle_names)}")

@@ -17,6 +17,7 @@ import numpy as np
 import pinocchio as pin
 import placo
 
+from clapmpc.errors import ClapmpcError
 from clapmpc.fine.backends.base import IKConfig, IKResult, IKTarget, VelocityBounds, lead_pose
 from clapmpc.fine.obstacles import Obstacle
 from clapmpc.geometry.se3 import make_transform
@@ -136,8 +137,6 @@ class PlacoBackend:
         self._build()
 
     def move_obstacle(self, name: str, T_world_obstacle: np.ndarray) -> None:
-        from clapmpc.errors import ClapmpcError
-
         if name not in self._obstacle_ids:
             raise ClapmpcError(f"unknown obstacle {name!r}; known: {', '.join(sorted(self._obstacle_ids))}")
         T = np.asarray(T_world_obstacle, dtype=float)
