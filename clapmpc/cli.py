@@ -28,6 +28,8 @@ app = typer.Typer(
 )
 robot_app = typer.Typer(help="Robots: list, check, import from URDF.", no_args_is_help=True)
 app.add_typer(robot_app, name="robot")
+task_app = typer.Typer(help="Task families: list them.", no_args_is_help=True)
+app.add_typer(task_app, name="task")
 bench_app = typer.Typer(help="Benchmarks: print a table, optionally write JSON.", no_args_is_help=True)
 app.add_typer(bench_app, name="bench")
 console = Console(width=None if sys.stdout.isatty() else 140)
@@ -112,6 +114,73 @@ def robot_import(
     console.print(f"wrote {path}")
     passed = _print_checks(name, run_checks(RobotModel.from_spec(load_spec(path))))
     raise typer.Exit(0 if passed else 1)
+
+
+@task_app.command("list")
+def task_list() -> None:
+    """List the task families in tasks/ with their levels and variations."""
+    from clapmpc.sim.task_spec import available_families, load_family
+
+    table = Table("task", "levels", "variations", "steps", "example instruction")
+    for name, path in available_families().items():
+        try:
+            fam = load_family(path)
+        except ClapmpcError as exc:
+            table.add_row(name, "-", "-", "-", f"[red]invalid: {exc}[/red]")
+            continue
+        per_level = ", ".join(f"{lvl}: {len(fam.variations_of(lvl))}" for lvl in fam.levels())
+        table.add_row(name, " ".join(fam.levels()), per_level, str(len(fam.plan)), fam.instructions[0])
+    console.print(table)
+
+
+@app.command("run")
+def run(
+    task: Annotated[str, typer.Option("--task", help="task family (see `clapmpc task list`)")],
+    robot: Annotated[str, typer.Option("--robot", help="robot name or robot.toml")] = "panda",
+    planner: Annotated[str, typer.Option("--planner", help="oracle")] = "oracle",
+    episodes: Annotated[int, typer.Option("--episodes", min=1)] = 1,
+    level: Annotated[str, typer.Option("--level", help="L1, L2, L3 or L4")] = "L1",
+    seed: Annotated[int, typer.Option("--seed", help="first seed")] = 0,
+    video: Annotated[Path | None, typer.Option("--video", help="MP4 of the first episode")] = None,
+    json_path: Annotated[Path | None, typer.Option("--json", help="write the episodes as JSON")] = None,
+) -> None:
+    """Run episodes of a task with a planner and the fine stage; print success and timings."""
+    from clapmpc.errors import UnknownNameError
+    from clapmpc.robot.model import RobotModel
+    from clapmpc.sim.episode import run_episode
+    from clapmpc.sim.task_spec import check_level, find_family
+
+    if planner != "oracle":
+        raise UnknownNameError("planner", planner, ["oracle"])
+    family = find_family(task)
+    check_level(level)
+    variations = family.variations_of(level)
+    if not variations:
+        raise UnknownNameError(f"level of task {task!r}", level, family.levels())
+    model = RobotModel.from_name(robot)
+    table = Table("episode", "variation", "seed", "success", "failure", "sim s", "wall s", "instruction")
+    records = []
+    for k in range(episodes):
+        var, s = variations[k % len(variations)], seed + k
+        res = run_episode(family, model, var, s, video=video if k == 0 else None)
+        records.append(res.record())
+        table.add_row(
+            str(k),
+            str(var),
+            str(s),
+            "yes" if res.success else "[red]no[/red]",
+            res.failure or "",
+            f"{res.sim_seconds:.1f}",
+            f"{res.wall_seconds:.1f}",
+            res.instruction,
+        )
+    console.print(table)
+    rate = sum(bool(r["success"]) for r in records) / len(records)
+    console.print(f"success rate {rate:.0%} over {len(records)} episodes")
+    if video is not None:
+        console.print(f"video: {video}")
+    if json_path is not None:
+        _write_json(json_path, {"episodes": records, "success_rate": rate})
 
 
 @bench_app.command("fine")

@@ -1,0 +1,151 @@
+"""The task environment: a task instance in MuJoCo, stepped at control rate.
+
+``TaskEnv`` owns the simulation. It applies joint targets and a gripper width, renders camera
+observations on request, evaluates the success predicate, and exposes privileged state (object
+poses, joint positions) that only the oracle and the success check may use.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import mujoco
+import numpy as np
+
+from clapmpc.fine.obstacles import Obstacle
+from clapmpc.robot.check import MujocoRobot
+from clapmpc.robot.model import RobotModel
+from clapmpc.sim.cameras import Camera, render_cameras
+from clapmpc.sim.task import TaskInstance, instantiate
+from clapmpc.sim.task_spec import TaskFamily, parse_predicate
+
+LIFT_MARGIN = 0.005  # [m]
+
+
+@dataclass
+class Observation:
+    """What a planner may see: cameras, proprioception, the instruction."""
+
+    q: np.ndarray
+    dq: np.ndarray
+    gripper: float
+    instruction: str
+    cameras: dict[str, Camera] = field(default_factory=dict)
+
+
+class TaskEnv:
+    """One task instance in MuJoCo (see the module docstring)."""
+
+    def __init__(self, family: TaskFamily, robot: RobotModel, variation: int, seed: int):
+        self.task: TaskInstance = instantiate(family, robot, variation, seed)
+        self.robot = robot
+        self.model = self.task.scene.model
+        self.sim = MujocoRobot(robot, self.model)
+        self.dt = float(self.model.opt.timestep)
+        self._terms = parse_predicate(family.success, family.entity_names())
+        self._pressed: set[str] = set()
+        self.time = 0.0
+        self.reset()
+
+    # -- lifecycle ------------------------------------------------------------------------
+    def reset(self) -> None:
+        mujoco.mj_resetData(self.model, self.sim.data)
+        data = self.sim.data
+        data.qpos[:] = self.model.qpos0
+        data.qpos[self.robot.arm.mj_qpos] = self.robot.home
+        data.ctrl[self.sim.arm_act] = self.robot.home
+        if self.robot.gripper is not None and self.robot.spec.gripper is not None:
+            data.qpos[self.robot.gripper.mj_qpos] = self.robot.gripper_joint_values(self.robot.spec.gripper.open_width)
+            self.sim.command_gripper(self.robot.spec.gripper.open_width)
+        mujoco.mj_forward(self.model, data)
+        self._pressed.clear()
+        self.time = 0.0
+        self.initial_z = {name: self.object_pose(name)[2, 3] for name in self.task.scene.objects}
+
+    def step(self, q: np.ndarray, dq: np.ndarray | None, gripper: float | None) -> None:
+        """Apply joint targets (with velocity feed-forward) and a gripper width; advance one tick."""
+        self.sim.command_arm(q, dq)
+        if gripper is not None and self.robot.gripper is not None:
+            self.sim.command_gripper(gripper)
+        mujoco.mj_step(self.model, self.sim.data)
+        self.time += self.dt
+        for name, b in self.task.scene.buttons.items():
+            if self.sim.data.qpos[self._qadr(f"button/{name}")] < -0.6 * b.travel:
+                self._pressed.add(name)
+
+    # -- state ----------------------------------------------------------------------------
+    def _qadr(self, joint: str) -> int:
+        return int(self.model.jnt_qposadr[self.model.joint(joint).id])
+
+    def object_pose(self, name: str) -> np.ndarray:
+        """World pose of an object (privileged)."""
+        body = self.model.body(f"obj/{name}").id
+        T = np.eye(4)
+        T[:3, :3] = self.sim.data.xmat[body].reshape(3, 3)
+        T[:3, 3] = self.sim.data.xpos[body]
+        return T
+
+    def gripper_width(self) -> float:
+        return self.sim.gripper_width if self.robot.gripper is not None else 0.0
+
+    def observe(self, cameras: bool = False) -> Observation:
+        obs = Observation(
+            self.sim.q_arm,
+            self.sim.data.qvel[self.robot.arm.mj_dof].copy(),
+            self.gripper_width(),
+            self.task.instruction,
+        )
+        if cameras:
+            obs.cameras = render_cameras(self.model, self.sim.data, self.task.scene.cameras)
+        return obs
+
+    def obstacles(self) -> list[Obstacle]:
+        """The scene as collision obstacles for the fine stage (world frame), current poses."""
+        out = [Obstacle.box("table", (1.6, 1.4, 0.04), (0.45, 0.0, -0.02))]
+        m, d = self.model, self.sim.data
+        for g in range(m.ngeom):
+            name = m.geom(g).name
+            if not name or m.geom_contype[g] == 0 or name in ("table", "floor"):
+                continue
+            if not name.startswith(("obj/", "container/", "button/")):
+                continue
+            if m.geom_type[g] != mujoco.mjtGeom.mjGEOM_BOX and m.geom_type[g] != mujoco.mjtGeom.mjGEOM_CYLINDER:
+                continue
+            T = np.eye(4)
+            T[:3, :3] = d.geom_xmat[g].reshape(3, 3)
+            T[:3, 3] = d.geom_xpos[g]
+            size = m.geom_size[g]
+            if m.geom_type[g] == mujoco.mjtGeom.mjGEOM_BOX:
+                out.append(Obstacle(name, "box", tuple(2 * size[:3]), T))
+            else:
+                out.append(Obstacle(name, "cylinder", (float(size[0]), float(2 * size[1])), T))
+        return out
+
+    # -- success --------------------------------------------------------------------------
+    def success(self) -> bool:
+        return all(self._holds(fn, args) for fn, args in self._terms)
+
+    def _holds(self, fn: str, args: tuple[str, ...]) -> bool:
+        scene = self.task.scene
+        if fn == "pressed":
+            return args[0] in self._pressed
+        if fn == "lifted":
+            return bool(self.object_pose(args[0])[2, 3] - self.initial_z[args[0]] > float(args[1]))
+        if fn in ("on", "inside"):
+            a = self.object_pose(args[0])[:3, 3]
+            half_a = scene.objects[args[0]].height / 2
+            if fn == "on":
+                b = self.object_pose(args[1])[:3, 3]
+                ob = scene.objects[args[1]]
+                half_b = ob.height / 2
+                footprint = (ob.size[0] / 2 if ob.shape == "box" else ob.size[0]) + 0.01
+                return bool(np.hypot(*(a[:2] - b[:2])) < footprint and abs(a[2] - half_a - (b[2] + half_b)) < 0.015)
+            c = scene.containers[args[1]]
+            rel = a[:2] - np.asarray(c.position)
+            inner = (c.size[0] / 2 - 0.008, c.size[1] / 2 - 0.008) if c.kind == "bin" else (c.size[0], c.size[0])
+            return bool(abs(rel[0]) < inner[0] and abs(rel[1]) < inner[1] and a[2] - half_a < c.size[2])
+        raise AssertionError(fn)  # parse_predicate admits only the names above
+
+
+def make_env(family: TaskFamily, robot: RobotModel, variation: int, seed: int) -> TaskEnv:
+    return TaskEnv(family, robot, variation, seed)

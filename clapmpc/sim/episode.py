@@ -1,0 +1,139 @@
+"""One episode: a planner's intents tracked by the fine stage in a task environment."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from PIL import Image, ImageDraw
+
+from clapmpc.fine.stage import FineConfig, FineStage, Status
+from clapmpc.robot.model import RobotModel
+from clapmpc.sim.env import TaskEnv
+from clapmpc.sim.oracle import OraclePlanner
+from clapmpc.sim.render import FrameRenderer, write_video
+from clapmpc.sim.task_spec import TaskFamily
+
+OBSTACLE_UPDATE_EVERY = 10  # ticks between updates of the moving obstacles' poses
+SETTLE = 0.5  # [s] of simulation after the last intent, before success is checked
+
+
+@dataclass
+class EpisodeResult:
+    task: str
+    variation: int
+    level: str
+    seed: int
+    success: bool
+    sim_seconds: float
+    wall_seconds: float
+    instruction: str = ""
+    steps: list[dict[str, object]] = field(default_factory=list)  # per intent: text, status, seconds
+    failure: str | None = None
+
+    def record(self) -> dict[str, object]:
+        return {
+            "task": self.task,
+            "variation": self.variation,
+            "level": self.level,
+            "seed": self.seed,
+            "success": self.success,
+            "sim_seconds": round(self.sim_seconds, 3),
+            "wall_seconds": round(self.wall_seconds, 3),
+            "instruction": self.instruction,
+            "failure": self.failure,
+            "steps": self.steps,
+        }
+
+
+def run_episode(
+    family: TaskFamily,
+    robot: RobotModel,
+    variation: int,
+    seed: int,
+    video: str | Path | None = None,
+    fine: FineConfig | None = None,
+) -> EpisodeResult:
+    """Run the oracle planner through the fine stage until the plan ends or the horizon passes."""
+    t0 = time.perf_counter()
+    env = TaskEnv(family, robot, variation, seed)
+    stage = FineStage(robot, env.obstacles(), fine, dt=env.dt)
+    moving = [name for name in (f"obj/{o}" for o in env.task.scene.objects)]
+    planner = OraclePlanner(env)
+    planner.reset(env.task.instruction)
+    recorder = _video(env, video)
+    result = EpisodeResult(family.family, variation, env.task.level, seed, False, 0.0, 0.0, env.task.instruction)
+    ticks = 0
+    while env.time < family.horizon:
+        intent = planner.plan(env.observe())
+        if intent is None:
+            break
+        stage.set_intent(intent)
+        start = env.time
+        while env.time < family.horizon:
+            cmd = stage.step()
+            env.step(cmd.q, cmd.dq, cmd.gripper_width)
+            ticks += 1
+            if ticks % OBSTACLE_UPDATE_EVERY == 0:
+                for name in moving:
+                    stage.move_obstacle(name, env.object_pose(name.removeprefix("obj/")))
+            if recorder is not None:
+                recorder.tick(env, intent.step_text)
+            if cmd.status in (Status.REACHED, Status.BLOCKED, Status.UNREACHABLE):
+                break
+        result.steps.append(
+            {"text": intent.step_text, "status": stage.status.value, "seconds": round(env.time - start, 3)}
+        )
+        if stage.status is not Status.REACHED:
+            result.failure = stage.status.value if env.time < family.horizon else "timeout"
+            break
+    settle_until = env.time + SETTLE
+    hold = stage.step()
+    while env.time < settle_until:
+        env.step(hold.q, None, hold.gripper_width)
+        if recorder is not None:
+            recorder.tick(env, "")
+    result.success = env.success()
+    if not result.success and result.failure is None:
+        result.failure = "timeout" if env.time >= family.horizon else "predicate"
+    result.sim_seconds = env.time
+    if recorder is not None:
+        recorder.close()
+    result.wall_seconds = time.perf_counter() - t0
+    return result
+
+
+def _video(env: TaskEnv, path: str | Path | None) -> _Recorder | None:
+    return None if path is None else _Recorder(env, path)
+
+
+class _Recorder:
+    """Frames of the front camera with the instruction and the current step written on them."""
+
+    def __init__(self, env: TaskEnv, path: str | Path):
+        self.path = path
+        self.renderer = FrameRenderer(env.model, 360, 480)
+        self.every = max(1, round(1.0 / (25 * env.dt)))
+        self.frames: list[np.ndarray] = []
+        self.count = 0
+
+    def tick(self, env: TaskEnv, step_text: str) -> None:
+        if self.count % self.every == 0:
+            frame = self.renderer.render(env.sim.data, "cam/front")
+            self.frames.append(_caption(frame, env.task.instruction, step_text))
+        self.count += 1
+
+    def close(self) -> None:
+        self.renderer.close()
+        write_video(self.frames, self.path, 25)
+
+
+def _caption(frame: np.ndarray, instruction: str, step: str) -> np.ndarray:
+    img = Image.fromarray(frame)
+    draw = ImageDraw.Draw(img)
+    draw.rectangle((0, 0, img.width, 34), fill=(0, 0, 0))
+    draw.text((6, 3), instruction, fill=(255, 255, 255))
+    draw.text((6, 18), f"step: {step}" if step else "", fill=(255, 220, 120))
+    return np.asarray(img)
