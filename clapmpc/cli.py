@@ -248,7 +248,11 @@ def main() -> None:
     try:
         app(prog_name="clapmpc")
     except ClapmpcError as exc:
-        print(f"error: {exc}", file=sys.stderr)
+        print(f"error: {' '.join(str(exc).split())}", file=sys.stderr)  # one line, whatever a library said
+        sys.exit(2)
+    except OSError as exc:  # an unwritable --out or --json, a full disk…
+        where = f"{exc.filename}: " if exc.filename else ""
+        print(f"error: {where}{exc.strerror or exc}", file=sys.stderr)
         sys.exit(2)
 
 

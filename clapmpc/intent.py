@@ -68,10 +68,16 @@ class Intent:
         R = T[:3, :3]
         if not np.allclose(R.T @ R, np.eye(3), atol=1e-6) or np.linalg.det(R) < 0:
             raise TargetError(f"{self.primitive.value}: target rotation is not orthonormal")
+        if not np.allclose(T[3], [0.0, 0.0, 0.0, 1.0]):
+            raise TargetError(f"{self.primitive.value}: the last row of the target pose must be [0, 0, 0, 1]")
         for name in ("approach", "direction"):
             v = np.asarray(getattr(self, name), dtype=float)
             if not np.all(np.isfinite(v)):
                 raise TargetError(f"{self.primitive.value}: {name} must be finite, got {v.tolist()}")
+        if np.linalg.norm(self.approach) < 1e-9:
+            raise TargetError(f"{self.primitive.value}: the approach direction must be non-zero")
+        if not self.timeout > 0:
+            raise TargetError(f"{self.primitive.value}: timeout must be positive, got {self.timeout}")
         if not np.isfinite(self.distance) or (self.gripper_width is not None and not np.isfinite(self.gripper_width)):
             raise TargetError(f"{self.primitive.value}: distance and gripper width must be finite")
         if self.primitive in (Primitive.PUSH, Primitive.PULL) and np.linalg.norm(self.direction) < 1e-9:

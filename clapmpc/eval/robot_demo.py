@@ -16,7 +16,7 @@ import numpy as np
 from clapmpc.fine.collision import CollisionModel
 from clapmpc.fine.obstacles import Obstacle, add_to_mjspec
 from clapmpc.fine.reference import JointReference
-from clapmpc.fine.stage import FineStage, Status
+from clapmpc.fine.stage import FineStage, RobotState, Status
 from clapmpc.intent import Intent, Primitive
 from clapmpc.robot.check import MujocoRobot
 from clapmpc.robot.model import RobotModel
@@ -172,7 +172,7 @@ def run_pick_and_place(robot: RobotModel, video: str | Path | None = None) -> Pi
     for intent in intents:
         stage.set_intent(intent)
         for _ in range(int(intent.timeout / dt)):
-            cmd = stage.step()
+            cmd = stage.step(RobotState(sim.q_arm, None, sim.gripper_width))
             sim.command_arm(cmd.q, cmd.dq)
             if cmd.gripper_width is not None:
                 sim.command_gripper(cmd.gripper_width)

@@ -74,7 +74,8 @@ def expand(intent: Intent, T_current: Array, open_width: float, symmetric_grippe
     width = intent.gripper_width
     p = intent.primitive
     if p is Primitive.REACH:
-        return [Waypoint(T, width, GRIPPER_SETTLE if width is not None else 0.0, label="reach", tolerance=0.001)]
+        hold = GRIPPER_SETTLE if width is not None else 0.0
+        return [Waypoint(T, width, hold, bool(intent.allowed_contacts), "reach", 0.001)]
     if p is Primitive.GRASP:
         return [
             Waypoint(_shifted(T, -PRE_GRASP * approach), open_width, 0.0, label="pre-grasp"),

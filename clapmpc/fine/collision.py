@@ -132,6 +132,9 @@ class CollisionModel:
         self._results = [self.gdata.distanceResults[k] for k in range(n)]  # live views, updated in place
         self._j1 = np.array([objs[a].parentJoint for a, _ in pairs], dtype=int)
         self._j2 = np.array([objs[b].parentJoint for _, b in pairs], dtype=int)
+        self._involves = {
+            gid: np.array([gid in (a, b) for a, b in pairs], dtype=bool) for gid in self._obstacle_geom.values()
+        }
         support = np.zeros((self.model.njoints, self.model.nv), dtype=bool)
         for j in range(1, self.model.njoints):
             for s in self.model.supports[j]:
@@ -177,8 +180,14 @@ class CollisionModel:
         if name not in self._obstacle_geom:
             raise ClapmpcError(f"unknown obstacle {name!r}; known: {', '.join(sorted(self._obstacle_geom))}")
         T = np.asarray(T_world_obstacle, dtype=float)
-        self.geom.geometryObjects[self._obstacle_geom[name]].placement = pin.SE3(T[:3, :3].copy(), T[:3, 3].copy())
-        self._refresh_pending = True
+        gid = self._obstacle_geom[name]
+        self.geom.geometryObjects[gid].placement = pin.SE3(T[:3, :3].copy(), T[:3, 3].copy())
+        # its pairs may have come closer: keep them all active until the next broad phase
+        mask = self._active | (self._enabled & self._involves[gid])
+        if (mask != self._active).any():
+            self._set_active(mask)
+            self._active_idx = np.flatnonzero(self._active).astype(np.int64)
+            self._active_results = [self._results[k] for k in self._active_idx]
 
     def allow_contacts(self, obstacles: Iterable[str] = (), links: Iterable[str] | None = None) -> None:
         """Let ``links`` (default: the gripper's) touch ``obstacles``; every other pair stays on."""

@@ -27,17 +27,19 @@ def _log3(R: np.ndarray, out: np.ndarray) -> None:
         out[0] = f * (R[2, 1] - R[1, 2])
         out[1] = f * (R[0, 2] - R[2, 0])
         out[2] = f * (R[1, 0] - R[0, 1])
-    else:  # near π: axis from the diagonal of (R + I) / 2
+    else:  # near π: (R + I) / 2 ≈ a aᵀ; its largest-diagonal column gives a with consistent signs
+        k = 0
+        for i in range(1, 3):
+            if R[i, i] > R[k, k]:
+                k = i
+        norm = np.sqrt(max(1e-300, (R[k, k] + 1.0) * 0.5))
         for i in range(3):
-            out[i] = np.sqrt(max(0.0, (R[i, i] + 1.0) * 0.5))
-        if R[2, 1] - R[1, 2] < 0.0 and out[0] > 0.0:
-            out[0] = -out[0]
-        if R[0, 2] - R[2, 0] < 0.0 and out[1] > 0.0:
-            out[1] = -out[1]
-        if R[1, 0] - R[0, 1] < 0.0 and out[2] > 0.0:
-            out[2] = -out[2]
+            out[i] = (R[i, k] + (1.0 if i == k else 0.0)) * 0.5 / norm
+        # below π the antisymmetric part fixes the overall sign
+        s = out[0] * (R[2, 1] - R[1, 2]) + out[1] * (R[0, 2] - R[2, 0]) + out[2] * (R[1, 0] - R[0, 1])
+        sign = -1.0 if s < 0.0 else 1.0
         for i in range(3):
-            out[i] *= theta
+            out[i] *= sign * theta
 
 
 @njit(cache=True)

@@ -21,6 +21,7 @@ import pinocchio as pin
 from clapmpc.errors import TargetError
 from clapmpc.fine.alignment import Waypoint, expand
 from clapmpc.fine.backends import IKConfig, IKTarget, make_backend
+from clapmpc.fine.collision import CollisionModel
 from clapmpc.fine.obstacles import Obstacle
 from clapmpc.fine.reference import PoseReference
 from clapmpc.geometry.se3 import pose_error
@@ -82,6 +83,7 @@ class FineStage:
         self.config = config = config or FineConfig()
         self.dt = dt
         self.backend = make_backend(config.backend, robot, obstacles, config.ik, config.solver)
+        self._probe = CollisionModel(robot, obstacles, self_collision=config.ik.self_collision)
         tcp = robot.spec.tcp
         self.reference = PoseReference(
             (tcp.linear_velocity, tcp.linear_acceleration, tcp.linear_jerk),
@@ -113,12 +115,15 @@ class FineStage:
 
     def set_obstacles(self, obstacles: Sequence[Obstacle]) -> None:
         self.backend.set_obstacles(obstacles)
+        self.backend.set_gripper(self.gripper)
+        self._probe.set_obstacles(obstacles)
         self._contacts = None
         self._set_contacts(self._wanted_contacts())
 
     def move_obstacle(self, name: str, T_world_obstacle: np.ndarray) -> None:
         """Move an obstacle (one being carried, say) without rebuilding anything."""
         self.backend.move_obstacle(name, T_world_obstacle)
+        self._probe.move_obstacle(name, T_world_obstacle)
 
     def set_intent(self, intent: Intent) -> list[Waypoint]:
         """Validate ``intent``, expand it into waypoints and start on the first.
@@ -156,7 +161,7 @@ class FineStage:
         self.dq = result.dq
         self.q = np.clip(self.q + self.dq * dt, self.robot.lower, self.robot.upper)
         self.elapsed += dt
-        self._update_status(result.feasible, result.active_pairs, dt)
+        self._update_status(result.feasible, dt)
         return self._command(result.min_distance)
 
     def _command(self, min_distance: float) -> Command:
@@ -175,6 +180,12 @@ class FineStage:
         self._best_error = np.inf
         self._since_progress = 0.0
 
+    def _near_obstacle(self) -> bool:
+        """Is anything watched within the influence distance? (Asked once, when the arm stalls.)"""
+        self._probe.allow_contacts(self._contacts or ())
+        d = self._probe.distances(self.robot.full_q(self.q, self.gripper))
+        return bool(d.size and d.min() < self.config.ik.influence_distance)
+
     def _wanted_contacts(self) -> tuple[str, ...]:
         if self.intent is None or not self.waypoints:
             return ()
@@ -185,7 +196,7 @@ class FineStage:
             self.backend.allow_contacts(names)
             self._contacts = names
 
-    def _update_status(self, feasible: bool, active_pairs: int, dt: float) -> None:
+    def _update_status(self, feasible: bool, dt: float) -> None:
         wp = self.waypoints[self.index]
         last = self.index == len(self.waypoints) - 1
         if self._hold_left is not None:  # pose reached: gripper set, waiting
@@ -199,8 +210,9 @@ class FineStage:
         dp, dr = pose_error(self.robot.tcp_pose(self.q, self.gripper), wp.T_world_tcp)
         rot_tol = self.config.rotation_tolerance if last else 4 * self.config.rotation_tolerance
         if self.reference.finished and dp <= wp.tolerance and dr <= rot_tol:
-            if wp.gripper_width is not None:
+            if wp.gripper_width is not None and wp.gripper_width != self.gripper:
                 self.gripper = wp.gripper_width
+                self.backend.set_gripper(self.gripper)  # its collision model moves the fingers too
             self._hold_left = wp.hold
             if wp.hold <= 0.0:
                 self._hold_left = None
@@ -209,7 +221,8 @@ class FineStage:
                 else:
                     self._start(self.index + 1)
             return
-        if not feasible:
+        timed_out = self.intent is not None and self.elapsed > self.intent.timeout
+        if not feasible and not timed_out:
             self.status = Status.INFEASIBLE
             return
         if dp < self._best_error - self.config.stall_progress:
@@ -219,9 +232,8 @@ class FineStage:
             self._since_progress += dt
         if self.status in (Status.BLOCKED, Status.UNREACHABLE):
             return  # holding where it stopped (see below) until the next intent
-        timed_out = self.intent is not None and self.elapsed > self.intent.timeout
         if (self.reference.finished and self._since_progress > self.config.stall_time) or timed_out:
-            self.status = Status.BLOCKED if active_pairs > 0 or timed_out else Status.UNREACHABLE
+            self.status = Status.BLOCKED if timed_out or self._near_obstacle() else Status.UNREACHABLE
             # stop pushing towards a target it cannot reach: hold the current pose and come to rest
             self.reference.reset(self.robot.tcp_pose(self.q, self.gripper))
         else:

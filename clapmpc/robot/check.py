@@ -110,8 +110,10 @@ def check_fk(robot: RobotModel, samples: int = FK_SAMPLES, seed: int = 0) -> lis
         mujoco.mj_kinematics(sim.model, sim.data)
         T_mj = sim.tcp_pose()
         T_pin = robot.tcp_pose(q, width)
-        dp = max(dp, float(np.linalg.norm(T_mj[:3, 3] - T_pin[:3, 3])))
-        dr = max(dr, rotation_angle(T_mj[:3, :3].T @ T_pin[:3, :3]))
+        dp = float(np.fmax(dp, np.linalg.norm(T_mj[:3, 3] - T_pin[:3, 3])))
+        dr = float(np.fmax(dr, rotation_angle(T_mj[:3, :3].T @ T_pin[:3, :3])))
+        if not (np.all(np.isfinite(T_mj)) and np.all(np.isfinite(T_pin))):
+            dp = dr = float("inf")
     detail = f"{samples} random configurations"
     return [
         CheckResult("fk_position", dp, FK_TOLERANCE, dp <= FK_TOLERANCE, "m", detail),

@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import math
 import re
-import shutil
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -35,6 +34,7 @@ from clapmpc.robot.urdf import (
     attach_urdf,
     bound_continuous_joints,
     parse_urdf,
+    read_srdf,
     read_urdf,
     share_dirs,
 )
@@ -131,24 +131,6 @@ def find_srdf(urdf_path: Path) -> Path | None:
         if candidate.is_file():
             return candidate
     return None
-
-
-def read_srdf(path: Path) -> tuple[list[tuple[str, str]], dict[str, float]]:
-    """(disabled collision pairs, joint values of the first group state) from an SRDF."""
-    try:
-        root = ET.parse(path).getroot()
-    except ET.ParseError as exc:
-        raise RobotSpecError(f"malformed XML: {exc}", file=path) from None
-    pairs = [(e.get("link1", ""), e.get("link2", "")) for e in root.findall("disable_collisions")]
-    state: dict[str, float] = {}
-    group_state = root.find("group_state")
-    if group_state is not None:
-        for j in group_state.findall("joint"):
-            try:
-                state[j.get("name", "")] = float(j.get("value", "nan"))
-            except ValueError:
-                continue
-    return [p for p in pairs if all(p)], state
 
 
 class CollisionSampler:
@@ -371,9 +353,17 @@ def _toml(value: Any) -> str:
 
 
 def write_spec(plan: ImportPlan, out_dir: Path) -> Path:
-    """Write ``out_dir/<name>/robot.toml`` (and copies of attached URDFs); return its path."""
+    """Write ``out_dir/<name>/robot.toml`` and return its path; nothing is left behind on error.
+
+    Attached URDFs are referenced where they are (their meshes may be relative to them).
+    """
+    if not re.fullmatch(r"[A-Za-z0-9_\-]+", plan.name):
+        raise RobotSpecError("a robot name may hold only letters, digits, '_' and '-'", field="--name")
     folder = Path(out_dir) / plan.name
-    folder.mkdir(parents=True, exist_ok=True)
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise RobotSpecError(f"cannot create {folder}: {exc.strerror}", field="--out") from None
     lines = [f"# Imported by `clapmpc robot import` from {plan.urdf_path.name}.", f"name = {_toml(plan.name)}", ""]
     lines.append("[urdf]")
     ref = _package_reference(plan.urdf_path)
@@ -385,11 +375,8 @@ def write_spec(plan: ImportPlan, out_dir: Path) -> Path:
     else:
         lines.append(f"file = {_toml(str(plan.urdf_path))}")
     for att in plan.attach:
-        src = Path(att["file"])
-        dst = folder / src.name
-        if src.resolve() != dst.resolve():
-            shutil.copyfile(src, dst)
-        lines += ["", "[[attach]]", f"file = {_toml(src.name)}", f"parent = {_toml(att['parent'])}"]
+        src = Path(att["file"]).resolve()
+        lines += ["", "[[attach]]", f"file = {_toml(str(src))}", f"parent = {_toml(att['parent'])}"]
     lines += [
         "",
         "[arm]",
@@ -408,8 +395,12 @@ def write_spec(plan: ImportPlan, out_dir: Path) -> Path:
     path = folder / SPEC_FILENAME
     tmp = path.with_suffix(".toml.tmp")
     tmp.write_text("\n".join(lines))
+    try:
+        load_spec(tmp)  # what we write must parse
+    except RobotSpecError:
+        tmp.unlink()
+        raise
     tmp.replace(path)
-    load_spec(path)  # what we wrote must parse
     return path
 
 

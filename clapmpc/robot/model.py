@@ -18,7 +18,7 @@ from clapmpc.geometry.se3 import Array, make_transform
 from clapmpc.robot import mujoco_model
 from clapmpc.robot.pinocchio_model import add_tcp_frame, build_pinocchio, set_collision_pairs
 from clapmpc.robot.spec import RobotSpec, find_spec
-from clapmpc.robot.urdf import UrdfDoc, compose_urdf, gripper_coupling
+from clapmpc.robot.urdf import UrdfDoc, compose_urdf, gripper_coupling, read_srdf, spec_srdf_path
 
 DEFAULT_ACCELERATION_PER_VELOCITY = 4.0  # [1/s]: a_max = 4 · v_max unless the spec says
 DEFAULT_JERK_PER_ACCELERATION = 25.0  # [1/s]: j_max = 25 · a_max unless the spec says
@@ -73,8 +73,24 @@ class RobotModel:
         doc = compose_urdf(spec)
         _check_arm_chain(spec, doc)
         gripper_joints = spec.gripper.joints if spec.gripper else ()
+        wrist = doc.joints[spec.arm.joints[-1]].child
         for i, name in enumerate(gripper_joints):
             _require_joint(spec, doc, name, f"gripper.joints[{i}]")
+            if name in spec.arm.joints:
+                raise RobotSpecError(
+                    f"joint {name!r} is also an arm joint", file=spec.source, field=f"gripper.joints[{i}]"
+                )
+            if wrist not in {j.parent for j in doc.path_to_root(doc.joints[name].child)}:
+                raise RobotSpecError(
+                    f"joint {name!r} is not after the wrist ({wrist!r})", file=spec.source, field=f"gripper.joints[{i}]"
+                )
+        _check_tcp(spec, doc, wrist)
+        disabled = list(spec.collision.disabled_pairs)
+        srdf = spec_srdf_path(spec)
+        if srdf is not None:
+            if not srdf.is_file():
+                raise RobotSpecError(f"SRDF file not found: {srdf}", file=spec.source, field="urdf.srdf")
+            disabled += [p for p in read_srdf(srdf)[0] if p[0] in doc.links and p[1] in doc.links]
         lower = np.array([doc.joints[j].lower for j in spec.arm.joints], dtype=float)
         upper = np.array([doc.joints[j].upper for j in spec.arm.joints], dtype=float)
         home = np.array(spec.arm.home, dtype=float)
@@ -99,7 +115,7 @@ class RobotModel:
                     raise RobotSpecError(
                         f"unknown link {link!r}", file=spec.source, field=f"collision.disabled_pairs[{i}]"
                     )
-        set_collision_pairs(model, geom, spec.collision.disabled_pairs)
+        set_collision_pairs(model, geom, disabled)
         tcp_id = add_tcp_frame(model, spec.tcp.frame, make_transform(spec.tcp.xyz, spec.tcp.rpy), spec.source)
 
         mjspec = mujoco_model.build_mjspec(spec, doc, T_world_base)
@@ -206,6 +222,29 @@ def _check_arm_chain(spec: RobotSpec, doc: UrdfDoc) -> None:
                 file=spec.source,
                 field=f"arm.joints[{i}]",
             )
+
+
+def _check_tcp(spec: RobotSpec, doc: UrdfDoc, wrist: str) -> None:
+    """The TCP must ride on the last arm joint: only fixed joints between the wrist and it."""
+    if spec.tcp.frame not in doc.links:
+        return  # reported with the available frames when the models are built
+    between = []
+    for joint in doc.path_to_root(spec.tcp.frame):
+        if joint.child == wrist:
+            break
+        between.append(joint)
+    else:
+        if spec.tcp.frame != wrist:
+            raise RobotSpecError(
+                f"frame {spec.tcp.frame!r} does not follow the last arm joint", file=spec.source, field="tcp.frame"
+            )
+    moving = [j.name for j in between if j.type != "fixed"]
+    if moving:
+        raise RobotSpecError(
+            f"movable joints {moving} lie between the last arm joint and {spec.tcp.frame!r}",
+            file=spec.source,
+            field="tcp.frame",
+        )
 
 
 def _velocity_limits(spec: RobotSpec, doc: UrdfDoc) -> np.ndarray:

@@ -29,7 +29,8 @@ def build_pinocchio(urdf: str, source: str, T_world_base: Array) -> tuple[pin.Mo
     for jid in range(1, model.njoints):
         if model.parents[jid] == 0:
             model.jointPlacements[jid] = base * model.jointPlacements[jid]
-    for frame in model.frames[1:]:
+    for fid in range(1, len(model.frames)):  # index: iterating model.frames yields copies
+        frame = model.frames[fid]
         if frame.parentJoint == 0:
             frame.placement = base * frame.placement
     for obj in geom.geometryObjects:

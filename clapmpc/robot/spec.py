@@ -37,7 +37,7 @@ Positive = Annotated[float, Field(gt=0.0)]
 
 
 class _Frozen(BaseModel):
-    model_config = ConfigDict(frozen=True, extra="forbid")
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
 
 
 class UrdfSource(_Frozen):

@@ -176,9 +176,13 @@ def _parse_joint(elem: ET.Element, source: str) -> UrdfJoint:
         effort=_opt_float(limit, "effort", f"{where} limit", source),
         mimic=mimic,
     )
+    if jtype in ACTUATED_TYPES and np.linalg.norm(joint.axis) < 1e-9:
+        raise RobotSpecError(f"axis {joint.axis} has zero length", file=source, field=where)
     if jtype in ("revolute", "prismatic"):
         if joint.lower is None or joint.upper is None:
             raise RobotSpecError("a revolute or prismatic joint needs <limit lower upper>", file=source, field=where)
+        if joint.effort is None or joint.velocity is None:
+            raise RobotSpecError("<limit> needs 'effort' and 'velocity' (URDF requires both)", file=source, field=where)
         if joint.lower > joint.upper:
             raise RobotSpecError(
                 f"inconsistent limits: lower {joint.lower} > upper {joint.upper}", file=source, field=where
@@ -202,6 +206,13 @@ def parse_urdf(text: str, source: str | Path) -> UrdfDoc:
     links = tuple(link.get("name", "") for link in root.findall("link"))
     if "" in links:
         raise RobotSpecError("a <link> has no name", file=source)
+    twice = sorted({n for n in links if links.count(n) > 1})
+    if twice:
+        raise RobotSpecError(f"link names used twice: {twice}", file=source)
+    joint_names = [j.get("name") for j in root.findall("joint")]
+    twice = sorted({str(n) for n in joint_names if joint_names.count(n) > 1})
+    if twice:
+        raise RobotSpecError(f"joint names used twice: {twice}", file=source)
     joints: dict[str, UrdfJoint] = {}
     for elem in root.findall("joint"):  # direct children only: <transmission> also has <joint>
         joint = _parse_joint(elem, source)
@@ -262,7 +273,16 @@ def attach_urdf(
     xyz: tuple[float, float, float] = (0.0, 0.0, 0.0),
     rpy: tuple[float, float, float] = (0.0, 0.0, 0.0),
 ) -> None:
-    """Merge ``part`` into the URDF tree ``root``, its root link fixed to ``parent``."""
+    """Merge ``part`` into the URDF tree ``root``, its root link fixed to ``parent``.
+
+    Raises:
+        RobotSpecError: ``part`` uses link or joint names the robot already has.
+    """
+    clash = (set(part.links) & {e.get("name") for e in root.findall("link")}) | (
+        set(part.joints) & {e.get("name") for e in root.findall("joint")}
+    )
+    if clash:
+        raise RobotSpecError(f"names already in the robot: {sorted(clash)}", file=part.source)
     part_root = copy.deepcopy(part.root)
     absolutize_meshes(part_root, Path(part.source).parent, part.source)
     for elem in part_root:
@@ -272,6 +292,24 @@ def attach_urdf(
     ET.SubElement(fixed, "parent", link=parent)
     ET.SubElement(fixed, "child", link=part.root_link)
     ET.SubElement(fixed, "origin", xyz=" ".join(map(str, xyz)), rpy=" ".join(map(str, rpy)))
+
+
+def read_srdf(path: Path) -> tuple[list[tuple[str, str]], dict[str, float]]:
+    """(disabled collision pairs, joint values of the first group state) from an SRDF."""
+    try:
+        root = ET.parse(path).getroot()
+    except ET.ParseError as exc:
+        raise RobotSpecError(f"malformed XML: {exc}", file=path) from None
+    pairs = [(e.get("link1", ""), e.get("link2", "")) for e in root.findall("disable_collisions")]
+    state: dict[str, float] = {}
+    group_state = root.find("group_state")
+    if group_state is not None:
+        for j in group_state.findall("joint"):
+            try:
+                state[j.get("name", "")] = float(j.get("value", "nan"))
+            except ValueError:
+                continue
+    return [p for p in pairs if all(p)], state
 
 
 def spec_urdf_path(spec: RobotSpec) -> Path:
@@ -310,11 +348,6 @@ def compose_urdf(spec: RobotSpec) -> UrdfDoc:
                 file=spec.source,
                 field=f"attach[{i}].parent",
             )
-        clash = (set(part.links) & {e.get("name") for e in root.findall("link")}) | (
-            set(part.joints) & {e.get("name") for e in root.findall("joint")}
-        )
-        if clash:
-            raise RobotSpecError(f"names already in the robot: {sorted(clash)}", file=att_path)
         attach_urdf(root, part, att.parent, att.xyz, att.rpy)
     bound_continuous_joints(root, set(spec.arm.joints))
     return parse_urdf(ET.tostring(root, encoding="unicode"), spec.source)
@@ -344,18 +377,6 @@ def mujoco_urdf_string(doc: UrdfDoc) -> str:
     ext = ET.SubElement(root, "mujoco")
     ET.SubElement(ext, "compiler", strippath="false", fusestatic="false", discardvisual="false", balanceinertia="true")
     return ET.tostring(root, encoding="unicode")
-
-
-def fixed_placement(doc: UrdfDoc, link: str, ancestor: str) -> Array:
-    """Placement of ``link`` in ``ancestor`` through a chain of fixed joints only."""
-    T = np.eye(4)
-    while link != ancestor:
-        joint = doc.parent_joint(link)
-        if joint is None or joint.type != "fixed":
-            raise ValueError(f"{link!r} is not fixed to {ancestor!r}")
-        T = joint.origin @ T
-        link = joint.parent
-    return T
 
 
 def gripper_coupling(spec: RobotSpec, doc: UrdfDoc) -> tuple[tuple[float, ...], tuple[float, ...]]:

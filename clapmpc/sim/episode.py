@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 from PIL import Image, ImageDraw
 
-from clapmpc.fine.stage import FineConfig, FineStage, Status
+from clapmpc.fine.stage import FineConfig, FineStage, RobotState, Status
 from clapmpc.robot.model import RobotModel
 from clapmpc.sim.env import TaskEnv
 from clapmpc.sim.oracle import OraclePlanner
@@ -73,7 +73,7 @@ def run_episode(
         stage.set_intent(intent)
         start = env.time
         while env.time < family.horizon:
-            cmd = stage.step()
+            cmd = stage.step(RobotState(env.sim.q_arm, None, env.gripper_width()))  # fingers where they are
             env.step(cmd.q, cmd.dq, cmd.gripper_width)
             ticks += 1
             if ticks % OBSTACLE_UPDATE_EVERY == 0:

@@ -26,7 +26,7 @@ Level = Literal["L1", "L2", "L3", "L4"]
 
 
 class _Frozen(BaseModel):
-    model_config = ConfigDict(frozen=True, extra="forbid")
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
 
 
 class ObjectEntry(_Frozen):

@@ -111,3 +111,19 @@ def _backend(robot: RobotModel):
     if robot.name not in _BACKENDS:
         _BACKENDS[robot.name] = make_backend("pinocchio", robot, ())
     return _BACKENDS[robot.name]
+
+
+def test_rotation_log_kernel_matches_pinocchio_near_pi() -> None:
+    import pinocchio as pin
+
+    from clapmpc.fine.kernels import _log3
+
+    rng = np.random.default_rng(0)
+    axes = [np.array([1.0, -1.0, 0.0]), np.array([0.0, 1.0, 1.0]), *rng.normal(size=(20, 3))]
+    for axis in axes:
+        axis = axis / np.linalg.norm(axis)
+        for angle in (1e-8, 0.3, 2.0, np.pi - 1e-3, np.pi - 1e-6, np.pi):
+            R = pin.exp3(axis * angle)
+            out = np.empty(3)
+            _log3(R, out)
+            np.testing.assert_allclose(pin.exp3(out), R, atol=1e-6)

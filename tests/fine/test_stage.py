@@ -187,3 +187,16 @@ def test_drives_mujoco_through_three_poses(robot: RobotModel) -> None:
 def test_repr_mentions_backend(panda: RobotModel) -> None:
     text = repr(FineStage(panda, dt=0.004))
     assert "panda" in text and "PinocchioQPBackend" in text and "0.004" in text
+
+
+@pytest.mark.parametrize("backend", ["pinocchio", "mink", "placo"])
+def test_every_backend_reports_blocked_at_the_table(panda: RobotModel, backend: str) -> None:
+    table = Obstacle.box("table", (1.2, 1.2, 0.04), (0.5, 0.0, -0.02))
+    stage = FineStage(panda, [table], FineConfig(backend=backend))
+    T = panda.tcp_pose(panda.home).copy()
+    T[:3, 3] = [0.5, 0.0, -0.05]
+    stage.set_intent(Intent(Primitive.REACH, T))
+    for _ in range(3000):
+        if stage.step().status is Status.BLOCKED:
+            break
+    assert stage.status is Status.BLOCKED

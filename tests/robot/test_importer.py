@@ -49,7 +49,7 @@ def test_import_with_a_gripper_file(erd_robots: Path, tmp_path: Path) -> None:
     assert plan.gripper_joints == ["gripper_left_joint", "gripper_right_joint"]
     assert plan.attach[0]["parent"] == "tool0"
     path = write_spec(plan, tmp_path)
-    assert (path.parent / "gripper.urdf").is_file()
+    assert load_spec(path).attach[0].file == str(gripper.resolve())
     assert all(r.passed for r in run_checks(RobotModel.from_spec(load_spec(path))))
 
 

@@ -164,3 +164,64 @@ def test_continuous_arm_joint_is_bounded(tmp_path: Path) -> None:
     robot = build(write_toy(tmp_path, urdf=urdf))
     assert robot.lower[0] == pytest.approx(-2 * np.pi) and robot.upper[0] == pytest.approx(2 * np.pi)
     assert robot.model.nq == robot.mjmodel.nq
+
+
+def test_base_pose_moves_every_body_frame(tmp_path: Path) -> None:
+    """Frames fixed to the universe (the base link) move with the base pose, as in MuJoCo."""
+    import pinocchio as pin
+
+    spec = SPEC + "[base]\nxyz = [0.3, -0.2, 0.1]\nrpy = [0.0, 0.0, 0.7]\n"
+    robot = build(write_toy(tmp_path, spec=spec))
+    q = np.array([0.2, 0.4, -0.3])
+    data = robot.model.createData()
+    pin.framesForwardKinematics(robot.model, data, robot.full_q(q, 0.03))
+    sim = MujocoRobot(robot)
+    sim.data.qpos[robot.arm.mj_qpos] = q
+    sim.data.qpos[robot.gripper.mj_qpos] = robot.gripper_joint_values(0.03)
+    mujoco.mj_kinematics(sim.model, sim.data)
+    for link in robot.urdf.links:
+        fid = robot.model.getFrameId(link)
+        np.testing.assert_allclose(data.oMf[fid].translation, sim.data.body(link).xpos, atol=1e-9, err_msg=link)
+
+
+@pytest.mark.parametrize(
+    ("old", "new", "field"),
+    [
+        ("home = [0.0, 0.3, 0.3]", "home = [0.0, nan, 0.3]", "arm.home[1]"),
+        ('frame = "tool_tcp"', 'frame = "tool_tcp"\nxyz = [0.0, inf, 0.0]', "tcp.xyz[1]"),
+    ],
+)
+def test_non_finite_numbers_are_rejected(tmp_path: Path, old: str, new: str, field: str) -> None:
+    with pytest.raises(RobotSpecError, match="finite") as info:
+        load_spec(write_toy(tmp_path, spec=SPEC.replace(old, new)))
+    assert info.value.field == field
+
+
+@pytest.mark.parametrize(
+    ("old", "new", "field", "words"),
+    [
+        (
+            'joints = ["j1", "j2", "j3"]\nhome = [0.0, 0.3, 0.3]',
+            'joints = ["j1", "j2"]\nhome = [0.0, 0.3]',
+            "tcp.frame",
+            "movable joints ['j3']",
+        ),
+        (
+            'joints = ["left_finger_joint", "right_finger_joint"]',
+            'joints = ["j3", "right_finger_joint"]',
+            "gripper.joints[0]",
+            "also an arm joint",
+        ),
+        ('frame = "tool_tcp"', 'frame = "base"', "tcp.frame", "does not follow the last arm joint"),
+    ],
+)
+def test_tcp_and_gripper_must_follow_the_wrist(tmp_path: Path, old: str, new: str, field: str, words: str) -> None:
+    with pytest.raises(RobotSpecError, match=words.replace("[", r"\[").replace("]", r"\]")) as info:
+        build(write_toy(tmp_path, spec=SPEC.replace(old, new)))
+    assert info.value.field == field
+
+
+def test_urdf_limit_needs_effort_and_velocity(tmp_path: Path) -> None:
+    urdf = toy_urdf().replace('velocity="2.0" effort="50"', 'velocity="2.0"', 1)
+    with pytest.raises(RobotSpecError, match="needs 'effort' and 'velocity'"):
+        build(write_toy(tmp_path, urdf=urdf))

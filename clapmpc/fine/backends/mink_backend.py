@@ -58,6 +58,7 @@ class MinkBackend:
         self.config = config or IKConfig()
         self.solver_name = solver
         self._allowed: set[str] = set()
+        self._width = robot.spec.gripper.open_width if robot.spec.gripper is not None else 0.0
         self._bounds = VelocityBounds(robot.lower, robot.upper, robot.velocity_limits, robot.acceleration_limits, 1.0)
         self.set_obstacles(obstacles)
 
@@ -71,8 +72,8 @@ class MinkBackend:
         self._obstacle_names = [f"obstacle/{o.name}" for o in obstacles]
         q0 = np.zeros(self.model.nq)
         q0[self.robot.arm.mj_qpos] = self.robot.home
-        if self.robot.gripper is not None and self.robot.spec.gripper is not None:
-            q0[self.robot.gripper.mj_qpos] = self.robot.gripper_joint_values(self.robot.spec.gripper.open_width)
+        if self.robot.gripper is not None:
+            q0[self.robot.gripper.mj_qpos] = self.robot.gripper_joint_values(self._width)
         self._q = q0
         self.configuration = mink.Configuration(self.model, q0)
         cfg = self.config
@@ -158,6 +159,7 @@ class MinkBackend:
         self._build_collision_limit()
 
     def set_gripper(self, width: float) -> None:
+        self._width = width
         if self.robot.gripper is not None:
             self._q[self.robot.gripper.mj_qpos] = self.robot.gripper_joint_values(width)
 

@@ -41,6 +41,7 @@ class PlacoBackend:
         self.config = config or IKConfig()
         self.solver_name = solver  # placo uses its own QP solver
         self._allowed: set[str] = set()
+        self._width = robot.spec.gripper.open_width if robot.spec.gripper is not None else 0.0
         self._bounds = VelocityBounds(robot.lower, robot.upper, robot.velocity_limits, robot.acceleration_limits, 1.0)
         T_link_tcp = make_transform(robot.spec.tcp.xyz, robot.spec.tcp.rpy)
         self._T_link_tcp = T_link_tcp
@@ -62,10 +63,7 @@ class PlacoBackend:
             for obj in rw.collision_model.geometryObjects:  # convex hulls, as the default backend
                 obj.geometry = ours[obj.name].geometry
             self._add_obstacles(rw)
-            pairs_path = os.path.join(tmp, "pairs.json")
-            with open(pairs_path, "w") as fh:
-                json.dump(self._pairs(rw), fh)
-            rw.load_collision_pairs(pairs_path)
+            self._load_pairs(rw)
         self._offsets = np.array([rw.get_joint_offset(j) for j in robot.spec.arm.joints])
         self._v_offsets = np.array([rw.get_joint_v_offset(j) for j in robot.spec.arm.joints])
         self._gripper_offsets = (
@@ -74,8 +72,8 @@ class PlacoBackend:
         for name, v in zip(robot.spec.arm.joints, robot.velocity_limits, strict=True):
             rw.set_velocity_limit(name, float(v))
         self._state_q = np.array(rw.state.q)
-        if self._gripper_offsets is not None and robot.spec.gripper is not None:
-            self._state_q[self._gripper_offsets] = robot.gripper_joint_values(robot.spec.gripper.open_width)
+        if self._gripper_offsets is not None:
+            self._state_q[self._gripper_offsets] = robot.gripper_joint_values(self._width)
         self.solver = s = placo.KinematicsSolver(rw)
         s.mask_fbase(True)
         if robot.gripper is not None:
@@ -147,10 +145,21 @@ class PlacoBackend:
         ]
 
     def allow_contacts(self, obstacles: Iterable[str]) -> None:
-        self._allowed = set(obstacles)
-        self._build()
+        allowed = set(obstacles)
+        if allowed == self._allowed:
+            return
+        self._allowed = allowed
+        self._load_pairs(self.wrapper)  # only the pair list changes: no new robot or solver
+
+    def _load_pairs(self, rw: placo.RobotWrapper) -> None:
+        with tempfile.TemporaryDirectory() as tmp:
+            path = os.path.join(tmp, "pairs.json")
+            with open(path, "w") as fh:
+                json.dump(self._pairs(rw), fh)
+            rw.load_collision_pairs(path)
 
     def set_gripper(self, width: float) -> None:
+        self._width = width
         if self._gripper_offsets is not None:
             self._state_q[self._gripper_offsets] = self.robot.gripper_joint_values(width)
 
