@@ -189,7 +189,7 @@ def bench_fine(
     ticks: Annotated[int, typer.Option("--ticks", min=100, help="control ticks per row")] = 3000,
 ) -> None:
     """Per-tick time, tracking and collision behaviour of every IK backend and solver (Panda)."""
-    from clapmpc.eval.bench_fine import rows_json, run_bench
+    from clapmpc.eval.bench_fine import check_targets, rows_json, run_bench
 
     with console.status("benchmarking") as status:
         rows = run_bench(ticks, progress=lambda msg: status.update(f"benchmarking {msg}"))
@@ -226,8 +226,55 @@ def bench_fine(
             closing,
         )
     console.print(table)
+    met = check_targets(rows)
+    for name, ok in met.items():
+        console.print(f"{'[green]met[/green]' if ok else '[red]missed[/red]'}  {name}")
     if json_path is not None:
         _write_json(json_path, rows_json(rows))
+    raise typer.Exit(0 if all(met.values()) else 1)
+
+
+@bench_app.command("oracle")
+def bench_oracle(
+    robot: Annotated[str, typer.Option("--robot", help="robot name")] = "panda",
+    seeds: Annotated[int, typer.Option("--seeds", min=1, help="seeds per variation")] = 50,
+    tasks: Annotated[str | None, typer.Option("--tasks", help="comma-separated families (default: all)")] = None,
+    workers: Annotated[int, typer.Option("--workers", min=1)] = 2,
+    json_path: Annotated[Path | None, typer.Option("--json", help="also write rows and episodes as JSON")] = None,
+) -> None:
+    """Oracle + fine stage success per task family and level (every variation × seeds)."""
+    from rich.progress import Progress
+
+    from clapmpc.eval.bench_oracle import run_oracle_bench
+    from clapmpc.robot.spec import find_spec
+
+    find_spec(robot)  # fail fast on an unknown robot
+    with Progress(console=console) as bar:
+        job = bar.add_task("episodes", total=None)
+        result = run_oracle_bench(
+            robot,
+            seeds,
+            tasks.split(",") if tasks else None,
+            workers,
+            progress=lambda done, total: bar.update(job, completed=done, total=total),
+        )
+    table = Table(
+        "task",
+        "level",
+        "episodes",
+        "success",
+        "failures",
+        "sim s / episode",
+        title=f"clapmpc bench oracle ({robot}, {seeds} seeds per variation)",
+    )
+    for r in result["rows"]:
+        fails = ", ".join(f"{k}: {v}" for k, v in r["failures"].items()) or "-"
+        table.add_row(
+            r["task"], r["level"], str(r["episodes"]), f"{r['success_rate']:.1%}", fails, f"{r['sim_seconds_mean']:.1f}"
+        )
+    console.print(table)
+    if json_path is not None:
+        _write_json(json_path, result)
 
 
 @app.command("demo")

@@ -3,7 +3,7 @@
 Two scenarios on the Panda, 1 kHz, the same moving targets for every row:
 
 * ``free``: the TCP follows a vertical circle in free space (0 active collision pairs);
-* ``contact``: the TCP circles low between two blocks on the table and is commanded 2 cm into
+* ``contact``: the TCP circles low between two blocks on the table and is commanded 1 cm below
   the table top, so the hand, fingers and link 7 keep ≥ 15 pairs within the influence distance.
 
 Each row reports the median and 90th percentile of the time one backend takes per tick, the
@@ -237,5 +237,28 @@ def run_bench(
     return out
 
 
+TARGETS = {  # the default backend with ≥ 15 pairs within the influence distance
+    "median_us <= 50": lambda r: r.median_us <= 50.0,
+    "3x faster than the mink reference": lambda r: (
+        r.ratio_to_mink_reference is not None and r.ratio_to_mink_reference <= 1 / 3
+    ),
+    "no penetration": lambda r: r.max_penetration_mm == 0.0,
+    "closing speed at 5 mm <= 150 mm/s": lambda r: (r.closing_speed_mm_s_at_5mm or 0.0) <= 150.0,
+    ">= 15 pairs within the influence distance": lambda r: r.active_pairs >= 15,
+}
+
+
+def check_targets(rows: list[BenchRow]) -> dict[str, bool]:
+    """Which targets the default backend (pinocchio + daqp) meets in the contact scenario."""
+    row = next(r for r in rows if r.backend == "pinocchio" and r.solver == "daqp" and r.scenario == "contact")
+    return {name: bool(test(row)) for name, test in TARGETS.items()}
+
+
 def rows_json(rows: list[BenchRow]) -> dict[str, object]:
-    return {"dt": DT, "safety_distance": SAFETY, "influence_distance": INFLUENCE, "rows": [asdict(r) for r in rows]}
+    return {
+        "dt": DT,
+        "safety_distance": SAFETY,
+        "influence_distance": INFLUENCE,
+        "rows": [asdict(r) for r in rows],
+        "targets": check_targets(rows),
+    }

@@ -4,6 +4,7 @@
     grasp(pose, width)               → pre-grasp (back along the approach) → pose → close → lift
     place(pose)                      → above → pose → open → retreat above
     push(pose, direction, distance)  → above the start → behind it → along the direction → up
+                                       (along the approach, as a drawer shut: behind → push → back)
     pull(handle, direction, distance)→ grasp the handle → along the direction → open → back off
     press(pose)                      → above → pose → above
     release                          → open → retreat against the approach
@@ -26,6 +27,8 @@ LIFT = 0.10  # [m]
 ABOVE = 0.10  # [m]
 BEHIND = 0.04  # [m] push start behind the contact
 GRIPPER_SETTLE = 0.5  # [s] wait for the fingers after a width change
+BACK_OFF = 0.05  # [m] retreat from a released handle
+SETTLE = 0.3  # [s] for the arm to catch up with its command against a resisting joint
 
 
 @dataclass(frozen=True)
@@ -90,6 +93,13 @@ def expand(intent: Intent, T_current: Array, open_width: float, symmetric_grippe
         ]
     if p is Primitive.PUSH:
         start = _shifted(T, -BEHIND * direction)
+        end = _shifted(T, intent.distance * direction)
+        if float(approach @ direction) > 0.5:  # pushing along the approach (a drawer shut): straight in and out
+            return [
+                Waypoint(start, width, GRIPPER_SETTLE if width is not None else 0.0, label="behind"),
+                Waypoint(end, open_width, GRIPPER_SETTLE, True, "push"),  # open: let go of a wedged handle
+                Waypoint(_shifted(end, -BACK_OFF * direction - BEHIND * direction), None, 0.0, True, "back off"),
+            ]
         return [
             Waypoint(_shifted(start, ABOVE * up), width, 0.0, label="above"),
             Waypoint(start, None, 0.0, True, "behind"),
@@ -101,9 +111,9 @@ def expand(intent: Intent, T_current: Array, open_width: float, symmetric_grippe
         return [
             Waypoint(_shifted(T, -PRE_GRASP * approach), open_width, 0.0, label="pre-grasp"),
             Waypoint(T, width if width is not None else 0.0, GRIPPER_SETTLE, True, "grasp handle", 0.001),
-            Waypoint(end, None, 0.0, True, "pull"),
+            Waypoint(end, None, SETTLE, True, "pull"),
             Waypoint(end, open_width, GRIPPER_SETTLE, True, "let go"),
-            Waypoint(_shifted(end, -PRE_GRASP * approach), None, 0.0, True, "back off"),
+            Waypoint(_shifted(end, -BACK_OFF * approach), None, 0.0, True, "back off"),
         ]
     if p is Primitive.PRESS:
         return [

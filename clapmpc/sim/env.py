@@ -16,6 +16,7 @@ from clapmpc.fine.obstacles import Obstacle
 from clapmpc.robot.check import MujocoRobot
 from clapmpc.robot.model import RobotModel
 from clapmpc.sim.cameras import Camera, render_cameras
+from clapmpc.sim.scene import TABLE_CENTER_X, TABLE_SIZE
 from clapmpc.sim.task import TaskInstance, instantiate
 from clapmpc.sim.task_spec import TaskFamily, parse_predicate
 
@@ -52,6 +53,8 @@ class TaskEnv:
         mujoco.mj_resetData(self.model, self.sim.data)
         data = self.sim.data
         data.qpos[:] = self.model.qpos0
+        for joint, value in self.task.scene.initial_qpos.items():
+            data.qpos[self._qadr(joint)] = value
         data.qpos[self.robot.arm.mj_qpos] = self.robot.home
         data.ctrl[self.sim.arm_act] = self.robot.home
         if self.robot.gripper is not None and self.robot.spec.gripper is not None:
@@ -101,25 +104,41 @@ class TaskEnv:
 
     def obstacles(self) -> list[Obstacle]:
         """The scene as collision obstacles for the fine stage (world frame), current poses."""
-        out = [Obstacle.box("table", (1.6, 1.4, 0.04), (0.45, 0.0, -0.02))]
-        m, d = self.model, self.sim.data
+        sx, sy = TABLE_SIZE
+        out = [Obstacle.box("table", (sx, sy, 0.04), (TABLE_CENTER_X, 0.0, -0.02))]
+        m = self.model
         for g in range(m.ngeom):
             name = m.geom(g).name
             if not name or m.geom_contype[g] == 0 or name in ("table", "floor"):
                 continue
-            if not name.startswith(("obj/", "container/", "button/")):
+            if not name.startswith(("obj/", "container/", "button/", "cabinet/")):
                 continue
-            if m.geom_type[g] != mujoco.mjtGeom.mjGEOM_BOX and m.geom_type[g] != mujoco.mjtGeom.mjGEOM_CYLINDER:
-                continue
-            T = np.eye(4)
-            T[:3, :3] = d.geom_xmat[g].reshape(3, 3)
-            T[:3, 3] = d.geom_xpos[g]
-            size = m.geom_size[g]
-            if m.geom_type[g] == mujoco.mjtGeom.mjGEOM_BOX:
-                out.append(Obstacle(name, "box", tuple(2 * size[:3]), T))
-            else:
-                out.append(Obstacle(name, "cylinder", (float(size[0]), float(2 * size[1])), T))
+            out.append(self._geom_obstacle(g))
         return out
+
+    def moving_obstacles(self) -> list[str]:
+        """Obstacles that can move: free objects and drawers (their poses need refreshing)."""
+        return [o.name for o in self.obstacles() if o.name.startswith("obj/") or "/drawer" in o.name]
+
+    def obstacle_pose(self, name: str) -> np.ndarray:
+        g = self.model.geom(name).id
+        T = np.eye(4)
+        T[:3, :3] = self.sim.data.geom_xmat[g].reshape(3, 3)
+        T[:3, 3] = self.sim.data.geom_xpos[g]
+        return T
+
+    def _geom_obstacle(self, g: int) -> Obstacle:
+        m = self.model
+        name = m.geom(g).name
+        T = self.obstacle_pose(name)
+        size = m.geom_size[g]
+        if m.geom_type[g] == mujoco.mjtGeom.mjGEOM_BOX:
+            return Obstacle(name, "box", tuple(2 * size[:3]), T)
+        if m.geom_type[g] == mujoco.mjtGeom.mjGEOM_CYLINDER:
+            return Obstacle(name, "cylinder", (float(size[0]), float(2 * size[1])), T)
+        if m.geom_type[g] == mujoco.mjtGeom.mjGEOM_CAPSULE:  # a handle bar: as a cylinder with its caps
+            return Obstacle(name, "cylinder", (float(size[0]), float(2 * (size[1] + size[0]))), T)
+        return Obstacle(name, "sphere", (float(m.geom_rbound[g]),), T)
 
     # -- success --------------------------------------------------------------------------
     def success(self) -> bool:
@@ -140,11 +159,35 @@ class TaskEnv:
                 half_b = ob.height / 2
                 footprint = (ob.size[0] / 2 if ob.shape == "box" else ob.size[0]) + 0.01
                 return bool(np.hypot(*(a[:2] - b[:2])) < footprint and abs(a[2] - half_a - (b[2] + half_b)) < 0.015)
+            if args[1] in scene.cabinets:  # inside the (open) drawer the plan uses
+                k = self._drawer_of(args[1])
+                g = self.model.geom(f"cabinet/{args[1]}/drawer{k}/panel0").id  # its bottom
+                bottom = self.sim.data.geom_xpos[g]
+                d = scene.cabinets[args[1]].drawers[k]
+                rel = a - bottom
+                return bool(
+                    abs(rel[0]) < d.depth / 2 - 0.01
+                    and abs(rel[1]) < d.width / 2 - 0.01
+                    and rel[2] - half_a < d.drawer_height
+                )
             c = scene.containers[args[1]]
             rel = a[:2] - np.asarray(c.position)
             inner = (c.size[0] / 2 - 0.008, c.size[1] / 2 - 0.008) if c.kind == "bin" else (c.size[0], c.size[0])
             return bool(abs(rel[0]) < inner[0] and abs(rel[1]) < inner[1] and a[2] - half_a < c.size[2])
+        if fn in ("drawer_open", "drawer_closed"):
+            fraction = self.drawer_fraction(args[0], self._drawer_of(args[0]))
+            return fraction >= float(args[1]) if fn == "drawer_open" else fraction <= float(args[1])
         raise AssertionError(fn)  # parse_predicate admits only the names above
+
+    def _drawer_of(self, cabinet: str) -> int:
+        step = next((s for s in self.task.plan if s.object == cabinet and "drawer" in s.primitive), None)
+        return step.drawer if step is not None else 0
+
+    def drawer_fraction(self, cabinet: str, drawer: int) -> float:
+        """How far a drawer is open, 0 (closed) to 1 (fully open)."""
+        name = f"cabinet/{cabinet}/drawer{drawer}"
+        travel = self.task.scene.cabinets[cabinet].drawers[drawer].travel
+        return float(self.sim.data.qpos[self._qadr(name)]) / travel
 
 
 def make_env(family: TaskFamily, robot: RobotModel, variation: int, seed: int) -> TaskEnv:

@@ -60,7 +60,7 @@ def run_episode(
     t0 = time.perf_counter()
     env = TaskEnv(family, robot, variation, seed)
     stage = FineStage(robot, env.obstacles(), fine, dt=env.dt)
-    moving = [name for name in (f"obj/{o}" for o in env.task.scene.objects)]
+    moving = env.moving_obstacles()
     planner = OraclePlanner(env)
     planner.reset(env.task.instruction)
     recorder = _video(env, video)
@@ -78,7 +78,7 @@ def run_episode(
             ticks += 1
             if ticks % OBSTACLE_UPDATE_EVERY == 0:
                 for name in moving:
-                    stage.move_obstacle(name, env.object_pose(name.removeprefix("obj/")))
+                    stage.move_obstacle(name, env.obstacle_pose(name))
             if recorder is not None:
                 recorder.tick(env, intent.step_text)
             if cmd.status in (Status.REACHED, Status.BLOCKED, Status.UNREACHABLE):
@@ -121,7 +121,7 @@ class _Recorder:
 
     def tick(self, env: TaskEnv, step_text: str) -> None:
         if self.count % self.every == 0:
-            frame = self.renderer.render(env.sim.data, "cam/front")
+            frame = self.renderer.render(env.sim.data, "cam/left")
             self.frames.append(_caption(frame, env.task.instruction, step_text))
         self.count += 1
 

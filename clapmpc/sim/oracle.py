@@ -16,6 +16,7 @@ from clapmpc.robot.mujoco_model import TCP_SITE
 from clapmpc.sim.env import Observation, TaskEnv
 
 DOWN = np.array([[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]])  # TCP z down, fingers along world y
+FORWARD = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])  # TCP z along +x, fingers vertical
 LIFT_HEIGHT = 0.15  # [m]
 MIN_TCP_HEIGHT = 0.022  # [m] keeps the fingertips off the table
 PLACE_CLEARANCE = 0.012  # [m] released this far above the support
@@ -144,9 +145,74 @@ class OraclePlanner:
         env = self.env
         held = self._held()
         half = env.task.scene.objects[held].height / 2 if held else 0.0
+        if container in env.task.scene.cabinets:  # into the open drawer
+            k = env._drawer_of(container)
+            bottom = env.obstacle_pose(f"cabinet/{container}/drawer{k}/panel0")[:3, 3]
+            center = bottom + np.array([0.0, 0.0, half + 0.03])
+            return self._place_at(center, text, f"cabinet/{container}/drawer{k}/panel0")
         c = env.task.scene.containers[container]
         center = np.array([c.position[0], c.position[1], 0.008 + half + 0.03])
+        inside = [
+            env.object_pose(n)[:3, 3]
+            for n in env.task.scene.objects
+            if n != held
+            and abs(env.object_pose(n)[0, 3] - c.position[0]) < c.size[0] / 2
+            and abs(env.object_pose(n)[1, 3] - c.position[1]) < c.size[1] / 2
+        ]
+        if inside:  # the free quarter of the bin farthest from what is already in it
+            q = min(c.size[0], c.size[1]) / 4
+            spots = [center + np.array([sx * q, sy * q, 0.0]) for sx in (-1, 1) for sy in (-1, 1)]
+            center = max(spots, key=lambda s: min(np.linalg.norm(s[:2] - p[:2]) for p in inside))
         return self._place_at(center, text, f"container/{container}")
+
+    def _handle(self, cabinet: str, drawer: int) -> np.ndarray:
+        return self.env.obstacle_pose(f"cabinet/{cabinet}/drawer{drawer}/handle")[:3, 3]
+
+    def _drawer_geoms(self, cabinet: str, drawer: int) -> tuple[str, ...]:
+        prefix = f"cabinet/{cabinet}/drawer{drawer}/"
+        return tuple(o for o in self.env.moving_obstacles() if o.startswith(prefix))
+
+    def _pull_drawer(self, cabinet: str, text: str) -> Intent:
+        env = self.env
+        step = env.task.plan[self._next - 1]
+        d = env.task.scene.cabinets[cabinet].drawers[step.drawer]
+        opened = env.drawer_fraction(cabinet, step.drawer)
+        T = np.eye(4)
+        T[:3, :3] = FORWARD
+        T[:3, 3] = self._handle(cabinet, step.drawer)
+        return Intent(
+            Primitive.PULL,
+            T,
+            gripper_width=0.0,
+            approach=(1.0, 0.0, 0.0),
+            direction=(-1.0, 0.0, 0.0),
+            distance=max(0.0, step.fraction - opened) * d.travel + 0.01,
+            step_text=text,
+            allowed_contacts=self._drawer_geoms(cabinet, step.drawer),
+            roi=self._roi(T[:3, 3]),
+            metadata={"object": cabinet, "drawer": step.drawer},
+        )
+
+    def _push_drawer(self, cabinet: str, text: str) -> Intent:
+        env = self.env
+        step = env.task.plan[self._next - 1]
+        d = env.task.scene.cabinets[cabinet].drawers[step.drawer]
+        opened = env.drawer_fraction(cabinet, step.drawer)
+        T = np.eye(4)
+        T[:3, :3] = FORWARD
+        T[:3, 3] = self._handle(cabinet, step.drawer)
+        return Intent(
+            Primitive.PUSH,
+            T,
+            gripper_width=0.0,
+            approach=(1.0, 0.0, 0.0),
+            direction=(1.0, 0.0, 0.0),
+            distance=opened * d.travel + 0.005,
+            step_text=text,
+            allowed_contacts=self._drawer_geoms(cabinet, step.drawer),
+            roi=self._roi(T[:3, 3]),
+            metadata={"object": cabinet, "drawer": step.drawer},
+        )
 
     def _press(self, button: str, text: str) -> Intent:
         env = self.env

@@ -92,7 +92,7 @@ class DrawerSpec:
     drawer_height: float = 0.08
     travel: float = 0.18  # [m] full opening
     handle_length: float = 0.10
-    handle_offset: float = 0.035  # [m] handle bar in front of the drawer face
+    handle_offset: float = 0.05  # [m] handle bar in front of the drawer face
 
 
 @dataclass(frozen=True)
@@ -117,6 +117,7 @@ class Scene:
     buttons: dict[str, ButtonSpec] = field(default_factory=dict)
     cabinets: dict[str, CabinetSpec] = field(default_factory=dict)
     cameras: tuple[str, ...] = ()
+    initial_qpos: dict[str, float] = field(default_factory=dict)  # joint → value at reset (open drawers)
 
     def body(self, name: str) -> int:
         return int(self.model.body(name).id)
@@ -354,8 +355,6 @@ class SceneBuilder:
             model = self.spec.compile()
         except ValueError as exc:
             raise TaskSpecError(f"MuJoCo cannot compile the scene: {exc}") from None
-        for name, value in self._initial_qpos.items():
-            model.qpos0[model.jnt_qposadr[model.joint(name).id]] = value
         cameras = tuple(f"cam/{c}" for c in CAMERAS)
         return Scene(
             model,
@@ -365,6 +364,7 @@ class SceneBuilder:
             dict(self.buttons),
             dict(self.cabinets),
             cameras,
+            dict(self._initial_qpos),
         )
 
 

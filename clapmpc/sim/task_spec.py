@@ -21,7 +21,7 @@ from clapmpc.robot.spec import _field_path
 
 LEVELS = ("L1", "L2", "L3", "L4")
 TASKS_PATH_ENV = "CLAPMPC_TASKS_PATH"
-PREDICATES = {"lifted": 2, "on": 2, "inside": 2, "pressed": 1}
+PREDICATES = {"lifted": 2, "on": 2, "inside": 2, "pressed": 1, "drawer_open": 2, "drawer_closed": 2}
 Level = Literal["L1", "L2", "L3", "L4"]
 
 
@@ -52,7 +52,7 @@ class ButtonEntry(_Frozen):
 class DrawerEntry(_Frozen):
     height: float = Field(gt=0)
     handle_length: float = 0.10
-    handle_offset: float = 0.035
+    handle_offset: float = 0.05
     travel: float = 0.18
 
 
@@ -84,11 +84,11 @@ class Placement(_Frozen):
 class Step(_Frozen):
     """One key frame of the plan."""
 
-    primitive: Literal["grasp", "lift", "place_on", "place_in", "press"]
+    primitive: Literal["grasp", "lift", "place_on", "place_in", "press", "pull_drawer", "push_drawer"]
     object: str  # the entity acted on (the held object for lift; the target for place_*)
     text: str  # step instruction template
-    drawer: int = 0
-    fraction: float = 0.8  # drawer opening / closing target
+    drawer: int = Field(default=0, ge=0)  # which drawer of a cabinet
+    fraction: float = Field(default=0.8, ge=0.0, le=1.0)  # how far to open a drawer
 
 
 class Variation(_Frozen):

@@ -18,14 +18,19 @@ from clapmpc.sim.task_spec import available_families, find_family, load_family
 FAMILIES = sorted(available_families())
 
 
+TABLETOP = ["pick_and_lift", "put_on", "put_in_bin", "stack_blocks", "press_button", "stack_three", "two_in_bin"]
+
+
 def test_suite_has_the_families() -> None:
-    assert {"pick_and_lift", "put_on", "put_in_bin", "stack_blocks", "press_button"} <= set(FAMILIES)
+    assert set(TABLETOP) | {"open_drawer", "close_drawer", "drawer_and_put"} <= set(FAMILIES)
+    levels = {lvl for name in FAMILIES for lvl in find_family(name).levels()}
+    assert levels == {"L1", "L2", "L3", "L4"}
 
 
 @pytest.mark.parametrize("name", FAMILIES)
 def test_every_spec_parses_with_levels(name: str) -> None:
     family = find_family(name)
-    assert "L1" in family.levels() and "L2" in family.levels()
+    assert family.levels() and set(family.levels()) <= {"L1", "L2", "L3", "L4"}
     assert all("{" not in t or "}" in t for t in family.instructions)
 
 
@@ -96,11 +101,17 @@ def test_pressed_latches_when_the_cap_goes_down(panda: RobotModel) -> None:
     assert env.success()
 
 
-@pytest.mark.parametrize("name", FAMILIES)
+@pytest.mark.parametrize("name", TABLETOP)
 def test_oracle_solves_one_episode(name: str, robot: RobotModel) -> None:
     result = run_episode(find_family(name), robot, 0, 3)
     assert result.success, result.record()
     assert all(s["status"] == "reached" for s in result.steps)
+
+
+@pytest.mark.parametrize("name", ["open_drawer", "close_drawer"])
+def test_oracle_works_drawers_with_the_panda(name: str, panda: RobotModel) -> None:
+    result = run_episode(find_family(name), panda, 0, 0)
+    assert result.success, result.record()
 
 
 def test_bad_spec_files(tmp_path: Path) -> None:
