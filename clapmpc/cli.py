@@ -183,6 +183,29 @@ def run(
         _write_json(json_path, {"episodes": records, "success_rate": rate})
 
 
+@app.command("collect")
+def collect_cmd(
+    task: Annotated[str, typer.Option("--task", help="task family")],
+    out: Annotated[Path, typer.Option("--out", help="HDF5 file to write (or resume)")],
+    level: Annotated[str, typer.Option("--level")] = "L1",
+    episodes: Annotated[int, typer.Option("--episodes", min=1)] = 20,
+    robot: Annotated[str, typer.Option("--robot")] = "panda",
+) -> None:
+    """Record oracle demonstrations: every key frame's RGB-D views with the oracle's intent as label."""
+    from rich.progress import Progress
+
+    from clapmpc.data.writer import collect
+
+    with Progress(console=console) as bar:
+        job = bar.add_task(f"collecting {task}/{level}", total=episodes)
+        stats = collect(
+            task, robot, level, episodes, out, progress=lambda done, total, ok: bar.update(job, completed=done)
+        )
+    console.print(
+        f"{out}: {stats['written']} new episodes ({stats['successes']} successful), {stats['already']} already there"
+    )
+
+
 @bench_app.command("fine")
 def bench_fine(
     json_path: Annotated[Path | None, typer.Option("--json", help="also write the rows as JSON")] = None,

@@ -13,6 +13,7 @@ import mujoco
 import numpy as np
 
 from clapmpc.fine.obstacles import Obstacle
+from clapmpc.intent import Intent
 from clapmpc.robot.check import MujocoRobot
 from clapmpc.robot.model import RobotModel
 from clapmpc.sim.cameras import Camera, render_cameras
@@ -32,6 +33,15 @@ class Observation:
     gripper: float
     instruction: str
     cameras: dict[str, Camera] = field(default_factory=dict)
+
+
+@dataclass
+class KeyFrame:
+    """One labelled key frame of a demonstration: what was seen, what the oracle asked for."""
+
+    obs: Observation
+    intent: Intent
+    memory: list[str]  # step instructions completed before this one
 
 
 class TaskEnv:

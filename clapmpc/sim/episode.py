@@ -5,13 +5,14 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from PIL import Image, ImageDraw
 
 from clapmpc.fine.stage import FineConfig, FineStage, RobotState, Status
 from clapmpc.robot.model import RobotModel
-from clapmpc.sim.env import TaskEnv
+from clapmpc.sim.env import KeyFrame, TaskEnv
 from clapmpc.sim.oracle import OraclePlanner
 from clapmpc.sim.render import FrameRenderer, write_video
 from clapmpc.sim.task_spec import TaskFamily
@@ -32,6 +33,7 @@ class EpisodeResult:
     instruction: str = ""
     steps: list[dict[str, object]] = field(default_factory=list)  # per intent: text, status, seconds
     failure: str | None = None
+    proprio: dict[str, np.ndarray] | None = None  # the low-rate trajectory, when asked for
 
     def record(self) -> dict[str, object]:
         return {
@@ -55,8 +57,15 @@ def run_episode(
     seed: int,
     video: str | Path | None = None,
     fine: FineConfig | None = None,
+    keyframes: list[Any] | None = None,
+    proprio_hz: float | None = None,
 ) -> EpisodeResult:
-    """Run the oracle planner through the fine stage until the plan ends or the horizon passes."""
+    """Run the oracle planner through the fine stage until the plan ends or the horizon passes.
+
+    With ``keyframes`` (a list), each key frame's camera observation, the intent planned from it
+    and the planner's memory of completed steps are appended to it; with ``proprio_hz``,
+    ``result.proprio`` holds the joint trajectory at that rate.
+    """
     t0 = time.perf_counter()
     env = TaskEnv(family, robot, variation, seed)
     stage = FineStage(robot, env.obstacles(), fine, dt=env.dt)
@@ -66,16 +75,26 @@ def run_episode(
     recorder = _video(env, video)
     result = EpisodeResult(family.family, variation, env.task.level, seed, False, 0.0, 0.0, env.task.instruction)
     ticks = 0
+    every = max(1, round(1.0 / (proprio_hz * env.dt))) if proprio_hz else 0
+    track: dict[str, list[Any]] = {"t": [], "q": [], "dq": [], "gripper": []}
     while env.time < family.horizon:
-        intent = planner.plan(env.observe())
+        obs = env.observe(cameras=keyframes is not None)
+        intent = planner.plan(obs)
         if intent is None:
             break
+        if keyframes is not None:
+            keyframes.append(KeyFrame(obs, intent, list(planner.memory)))
         stage.set_intent(intent)
         start = env.time
         while env.time < family.horizon:
             cmd = stage.step(RobotState(env.sim.q_arm, None, env.gripper_width()))  # fingers where they are
             env.step(cmd.q, cmd.dq, cmd.gripper_width)
             ticks += 1
+            if every and ticks % every == 0:
+                track["t"].append(env.time)
+                track["q"].append(env.sim.q_arm)
+                track["dq"].append(env.sim.data.qvel[robot.arm.mj_dof].copy())
+                track["gripper"].append(env.gripper_width())
             if ticks % OBSTACLE_UPDATE_EVERY == 0:
                 for name in moving:
                     stage.move_obstacle(name, env.obstacle_pose(name))
@@ -99,6 +118,8 @@ def run_episode(
     if not result.success and result.failure is None:
         result.failure = "timeout" if env.time >= family.horizon else "predicate"
     result.sim_seconds = env.time
+    if every:
+        result.proprio = {k: np.asarray(v, dtype=float) for k, v in track.items()}
     if recorder is not None:
         recorder.close()
     result.wall_seconds = time.perf_counter() - t0

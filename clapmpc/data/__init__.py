@@ -1,0 +1,1 @@
+"""Demonstration datasets: schema, writer, reader (HDF5)."""
