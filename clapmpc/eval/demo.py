@@ -16,6 +16,28 @@ from clapmpc.robot.check import results_json, run_checks
 from clapmpc.robot.model import RobotModel
 
 
+def _oracle_tasks(out: Path, robots: list[str], video: bool, console: Console) -> dict[str, Any]:
+    """One oracle episode of every task family, per robot (a video of the first family)."""
+    from clapmpc.sim.episode import run_episode
+    from clapmpc.sim.task_spec import available_families, find_family
+
+    table = Table("task", "level", *robots, title="oracle + fine stage, one episode per family and robot")
+    results: dict[str, Any] = {}
+    models = {name: RobotModel.from_name(name) for name in robots}
+    for k, task in enumerate(sorted(available_families())):
+        family = find_family(task)
+        level = family.levels()[0]
+        cells = []
+        for name, model in models.items():
+            clip = out / f"{name}_{task}.mp4" if video and k == 0 else None
+            res = run_episode(family, model, family.variations_of(level)[0], 0, video=clip)
+            results.setdefault(task, {})[name] = res.record()
+            cells.append("success" if res.success else f"[red]{res.failure}[/red]")
+        table.add_row(task, level, *cells)
+    console.print(table)
+    return results
+
+
 def run_demo(out: Path, robots: list[str], video: bool = True, console: Console | None = None) -> dict[str, Any]:
     """For each robot: the checks, a joint-space tour, and a fine-stage pick-and-place over a wall.
 
@@ -60,6 +82,7 @@ def run_demo(out: Path, robots: list[str], video: bool = True, console: Console 
             videos,
         )
     console.print(table)
+    summary["tasks"] = _oracle_tasks(out, robots, video, console)
     path = out / "summary.json"
     path.write_text(json.dumps(summary, indent=2))
     console.print(f"summary: {path}")
