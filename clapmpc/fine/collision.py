@@ -105,11 +105,7 @@ class CollisionModel:
     def _add_obstacle_object(self, obstacle: Obstacle) -> None:
         if obstacle.name in self._obstacle_geom:
             raise ClapmpcError(f"two obstacles are named {obstacle.name!r}")
-        T = obstacle.T_world_obstacle
-        obj = pin.GeometryObject(
-            f"obstacle/{obstacle.name}", 0, 0, pin.SE3(T[:3, :3].copy(), T[:3, 3].copy()), obstacle.coal_geometry()
-        )
-        self._obstacle_geom[obstacle.name] = self.geom.addGeometryObject(obj)
+        self._obstacle_geom[obstacle.name] = self.geom.addGeometryObject(obstacle.geometry_object())
         self.obstacles[obstacle.name] = obstacle
 
     def _build_pairs(self) -> None:

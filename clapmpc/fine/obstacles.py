@@ -12,6 +12,7 @@ from typing import Literal
 import coal
 import mujoco
 import numpy as np
+import pinocchio as pin
 
 from clapmpc.errors import ClapmpcError
 from clapmpc.geometry.se3 import Array, matrix_to_quat
@@ -69,6 +70,13 @@ class Obstacle:
         T = np.eye(4)
         T[:3, 3] = center
         return cls(name, "convex", (), T, pts - center)
+
+    def geometry_object(self) -> pin.GeometryObject:
+        """The obstacle as a Pinocchio geometry object fixed to the world (``obstacle/<name>``)."""
+        T = self.T_world_obstacle
+        return pin.GeometryObject(
+            f"obstacle/{self.name}", 0, 0, pin.SE3(T[:3, :3].copy(), T[:3, 3].copy()), self.coal_geometry()
+        )
 
     def coal_geometry(self) -> coal.CollisionGeometry:
         """The shape as a coal collision geometry."""

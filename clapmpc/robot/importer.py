@@ -25,7 +25,7 @@ import numpy as np
 import pinocchio as pin
 
 from clapmpc.errors import RobotSpecError
-from clapmpc.robot.pinocchio_model import build_pinocchio, link_of
+from clapmpc.robot.pinocchio_model import build_pinocchio, colliding_link_pairs, link_of, set_collision_pairs
 from clapmpc.robot.spec import SPEC_FILENAME, load_spec
 from clapmpc.robot.urdf import (
     ACTUATED_TYPES,
@@ -140,13 +140,8 @@ class CollisionSampler:
         self.doc = doc
         self.model, self.geom = build_pinocchio(doc.to_string(), doc.source, np.eye(4))
         self.data = self.model.createData()
-        self.geom.removeAllCollisionPairs()
         self.links = [link_of(self.model, o) for o in self.geom.geometryObjects]
-        objs = self.geom.geometryObjects
-        for i in range(len(objs)):
-            for j in range(i + 1, len(objs)):
-                if objs[i].parentJoint != objs[j].parentJoint and self.links[i] != self.links[j]:
-                    self.geom.addCollisionPair(pin.CollisionPair(i, j))
+        set_collision_pairs(self.model, self.geom, ())  # every pair of shapes on different joints
         self.gdata = pin.GeometryData(self.geom)
 
     def adjacent_pairs(self) -> set[frozenset[str]]:
@@ -169,13 +164,7 @@ class CollisionSampler:
         return out
 
     def colliding(self, q: np.ndarray) -> set[frozenset[str]]:
-        pin.computeCollisions(self.model, self.data, self.geom, self.gdata, q, False)
-        out = set()
-        for k, res in enumerate(self.gdata.collisionResults):
-            if res.isCollision():
-                p = self.geom.collisionPairs[k]
-                out.add(frozenset((self.links[p.first], self.links[p.second])))
-        return out
+        return {frozenset(p) for p in colliding_link_pairs(self.model, self.data, self.geom, self.gdata, q)}
 
     def all_pairs(self) -> set[frozenset[str]]:
         return {frozenset((self.links[p.first], self.links[p.second])) for p in self.geom.collisionPairs}

@@ -74,7 +74,11 @@ def build_mjspec(spec: RobotSpec, doc: UrdfDoc, T_world_base: Array) -> mujoco.M
         cam = spec.wrist_camera
         body = mj.body(cam.parent)
         if body is None:
-            raise RobotSpecError(f"unknown link {cam.parent!r}", file=spec.source, field="wrist_camera.parent")
+            raise RobotSpecError(
+                f"unknown link {cam.parent!r}; available: {', '.join(doc.links)}",
+                file=spec.source,
+                field="wrist_camera.parent",
+            )
         T = make_transform(cam.xyz, cam.rpy)
         body.add_camera(name=WRIST_CAMERA, pos=T[:3, 3], quat=matrix_to_quat(T[:3, :3]), fovy=cam.fovy)
     for a, b in spec.collision.disabled_pairs:

@@ -262,8 +262,8 @@ def available_robots() -> list[str]:
 def find_spec(name: str) -> RobotSpec:
     """Load a robot spec by name, or from a path to a spec file or folder."""
     candidate = Path(name)
-    if candidate.suffix == ".toml" or (candidate.is_dir() and (candidate / SPEC_FILENAME).is_file()):
-        return load_spec(candidate)
+    if candidate.suffix == ".toml" or os.sep in name or (candidate.is_dir() and (candidate / SPEC_FILENAME).is_file()):
+        return load_spec(candidate)  # a path: "file not found" if nothing is there
     for robot, spec in _iter_specs():
         if robot == name:
             return load_spec(spec)

@@ -334,6 +334,8 @@ def spec_srdf_path(spec: RobotSpec) -> Path | None:
 def compose_urdf(spec: RobotSpec) -> UrdfDoc:
     """The spec's URDF with attachments merged, mesh paths absolute, arm joints bounded."""
     main_path = spec_urdf_path(spec)
+    if not main_path.is_file():
+        raise RobotSpecError(f"URDF file not found: {main_path}", file=spec.source, field="urdf.file")
     doc = read_urdf(main_path)
     root = copy.deepcopy(doc.root)
     absolutize_meshes(root, main_path.parent, str(main_path))

@@ -65,8 +65,8 @@ def _table_run(robot: RobotModel, backend: str) -> tuple[float, Status]:
 
 _MINK_PENETRATES = pytest.mark.xfail(
     strict=True,
-    reason="known limitation of the mink backend: mink's CollisionAvoidanceLimit lets the fingers into the table "
-    "(20-30 mm) when the target lies inside it; its bound only stops further approach once d < d_min",
+    reason="known limitation of the mink backend: on the Panda, mink's CollisionAvoidanceLimit lets the fingers "
+    "into the table when the target lies inside it; its bound only stops further approach once d < d_min",
 )
 
 
@@ -74,11 +74,13 @@ _MINK_PENETRATES = pytest.mark.xfail(
     "backend",
     [
         "pinocchio",
-        pytest.param("mink", marks=_MINK_PENETRATES),
+        "mink",
         "placo",
     ],
 )
-def test_target_inside_table_never_penetrates(robot: RobotModel, backend: str) -> None:
+def test_target_inside_table_never_penetrates(robot: RobotModel, backend: str, request: pytest.FixtureRequest) -> None:
+    if backend == "mink" and robot.name == "panda":
+        request.applymarker(_MINK_PENETRATES)
     worst, status = _table_run(robot, backend)
     assert worst >= -1e-3, f"penetration {-worst * 1000:.1f} mm"
     assert status is not Status.REACHED

@@ -169,7 +169,8 @@ class MinkBackend:
         self._acceleration.dq_prev = dq
         cfg = self.config
         self.frame_task.set_target(mink.SE3.from_matrix(lead_pose(target, 1.0 / cfg.position_gain)))
-        self.frame_task.gain = min(1.0, cfg.position_gain * dt)  # mink's gain is per tick: K·dt
+        self.frame_task.gain = min(1.0, cfg.position_gain * dt)  # mink's gains are per tick: K·dt
+        self.posture_task.gain = min(1.0, cfg.posture_gain * dt)
         if self._collision_limit is not None:
             # mink bounds Δd ≤ gain·(d − d_safe)/dt on Δq = q̇·dt: gain = γ·dt² gives ḋ ≥ −γ (d − d_safe)
             self._collision_limit.gain = self.config.collision_gain * dt * dt

@@ -100,11 +100,7 @@ class PlacoBackend:
     def _add_obstacles(self, rw: placo.RobotWrapper) -> None:
         self._obstacle_ids: dict[str, int] = {}
         for ob in self._obstacles:
-            T = ob.T_world_obstacle
-            obj = pin.GeometryObject(
-                f"obstacle/{ob.name}", 0, 0, pin.SE3(T[:3, :3].copy(), T[:3, 3].copy()), ob.coal_geometry()
-            )
-            self._obstacle_ids[ob.name] = rw.collision_model.addGeometryObject(obj)
+            self._obstacle_ids[ob.name] = rw.collision_model.addGeometryObject(ob.geometry_object())
 
     def _pairs(self, rw: placo.RobotWrapper) -> list[list[int]]:
         geom = rw.collision_model
