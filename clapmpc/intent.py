@@ -58,6 +58,7 @@ class Intent:
     confidence: float = 1.0
     roi: tuple[tuple[float, float, float], tuple[float, float, float]] | None = None
     tokens: tuple[int, ...] = ()
+    q_target: tuple[float, ...] | None = None  # REACH in joint space instead (a retract) [rad]
     metadata: dict[str, object] = field(default_factory=dict, compare=False)
 
     def validate(self) -> None:
@@ -76,6 +77,8 @@ class Intent:
                 raise TargetError(f"{self.primitive.value}: {name} must be finite, got {v.tolist()}")
         if np.linalg.norm(self.approach) < 1e-9:
             raise TargetError(f"{self.primitive.value}: the approach direction must be non-zero")
+        if self.q_target is not None and not np.all(np.isfinite(self.q_target)):
+            raise TargetError(f"{self.primitive.value}: joint target must be finite, got {list(self.q_target)}")
         if not self.timeout > 0:
             raise TargetError(f"{self.primitive.value}: timeout must be positive, got {self.timeout}")
         if not np.isfinite(self.distance) or (self.gripper_width is not None and not np.isfinite(self.gripper_width)):

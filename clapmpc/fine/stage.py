@@ -23,7 +23,7 @@ from clapmpc.fine.alignment import Waypoint, expand
 from clapmpc.fine.backends import IKConfig, IKTarget, make_backend
 from clapmpc.fine.collision import CollisionModel
 from clapmpc.fine.obstacles import Obstacle
-from clapmpc.fine.reference import PoseReference
+from clapmpc.fine.reference import JointReference, PoseReference
 from clapmpc.geometry.se3 import pose_error
 from clapmpc.intent import Intent
 from clapmpc.robot.model import RobotModel
@@ -91,6 +91,9 @@ class FineStage:
             dt,
         )
         self._shoulder, self.reach = _reach(robot)
+        self._joint_ref = JointReference(
+            robot.velocity_limits, robot.acceleration_limits, robot.jerk_limits, dt, robot.lower, robot.upper
+        )
         g = robot.spec.gripper
         self.open_width = g.open_width if g is not None else 0.0
         self.reset(robot.home)
@@ -141,8 +144,15 @@ class FineStage:
                 f"{self.robot.name} ends at {limit:.2f} m "
                 f"({self.config.workspace_factor} × its reach {self.reach:.2f} m)"
             )
-        T_now = self.robot.tcp_pose(self.q, self.gripper)
         self.intent = intent
+        if intent.q_target is not None:  # a jerk-limited joint-space move (a retract), no IK
+            q_target = np.asarray(intent.q_target, dtype=float)
+            self._joint_ref.reset(self.q, self.dq)
+            self._joint_ref.set_target(q_target)  # raises TargetError outside the joint limits
+            self.waypoints = [Waypoint(self.robot.tcp_pose(q_target, self.gripper), None, 0.0, False, "joint move")]
+            self.index, self.status, self.elapsed = 0, Status.TRACKING, 0.0
+            return self.waypoints
+        T_now = self.robot.tcp_pose(self.q, self.gripper)
         self.waypoints = expand(intent, T_now, self.open_width, self.robot.gripper is not None)
         self._start(0)
         return self.waypoints
@@ -156,6 +166,8 @@ class FineStage:
         if self.status in (Status.IDLE, Status.REACHED) or not self.waypoints:
             self.dq[:] = 0.0
             return self._command(float("inf"))
+        if self.intent is not None and self.intent.q_target is not None:
+            return self._joint_step(dt)
         T_ref, twist = self.reference.step()
         result = self.backend.solve(self.q, self.dq, IKTarget(T_ref, twist), dt)
         self.dq = result.dq
@@ -163,6 +175,15 @@ class FineStage:
         self.elapsed += dt
         self._update_status(result.feasible, dt)
         return self._command(result.min_distance)
+
+    def _joint_step(self, dt: float) -> Command:
+        q, dq = self._joint_ref.step()
+        self.q, self.dq = np.clip(q, self.robot.lower, self.robot.upper), dq.copy()
+        self.elapsed += dt
+        if self._joint_ref.finished:
+            self.status = Status.REACHED
+            self.reference.reset(self.robot.tcp_pose(self.q, self.gripper))
+        return self._command(float("inf"))
 
     def _command(self, min_distance: float) -> Command:
         label = self.waypoints[self.index].label if self.waypoints else ""

@@ -38,15 +38,29 @@ class OraclePlanner:
         self.memory: list[str] = []  # completed step instructions
         self._next = 0
         self._tip = tip_below_tcp(env.robot)
+        self._retracted = False
 
     def reset(self, instruction: str) -> None:
-        self.memory, self._next = [], 0
+        self.memory, self._next, self._retracted = [], 0, False
 
     def plan(self, obs: Observation) -> Intent | None:
         """The next step's intent, or None once every step was issued."""
         task = self.env.task
         if self._next >= len(task.plan):
             return None
+        previous = task.plan[self._next - 1] if self._next else None
+        if previous is not None and "drawer" in previous.primitive and not self._retracted:
+            # after working a drawer sideways, come back to the home pose before a top-down step
+            self._retracted = True
+            robot = self.env.robot
+            return Intent(
+                Primitive.REACH,
+                robot.tcp_pose(robot.home),
+                step_text="move back",
+                q_target=tuple(robot.home.tolist()),
+                metadata={"retract": True},
+            )
+        self._retracted = False
         if self._next:
             self.memory.append(task.step_texts[self._next - 1])
         step, text = task.plan[self._next], task.step_texts[self._next]

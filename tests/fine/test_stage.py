@@ -202,3 +202,22 @@ def test_every_backend_reports_blocked_at_the_table(panda: RobotModel, backend: 
         if stage.step().status is Status.BLOCKED:
             break
     assert stage.status is Status.BLOCKED
+
+
+def test_joint_space_intent_reaches_its_configuration(panda: RobotModel) -> None:
+    stage = FineStage(panda)
+    goal = panda.home + np.array([0.3, -0.2, 0.1, 0.2, -0.1, 0.2, 0.3])
+    T = panda.tcp_pose(goal)
+    stage.set_intent(Intent(Primitive.REACH, T, q_target=tuple(goal.tolist())))
+    for _ in range(5000):
+        cmd = stage.step()
+        assert np.all(cmd.q >= panda.lower) and np.all(cmd.q <= panda.upper)
+        assert np.all(np.abs(cmd.dq) <= panda.velocity_limits + 1e-9)
+        if cmd.status is Status.REACHED:
+            break
+    assert stage.status is Status.REACHED
+    np.testing.assert_allclose(stage.q, goal, atol=1e-9)
+    bad = panda.home.copy()
+    bad[0] = 10.0
+    with pytest.raises(TargetError):
+        stage.set_intent(Intent(Primitive.REACH, T, q_target=tuple(bad.tolist())))
