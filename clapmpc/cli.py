@@ -148,15 +148,12 @@ def run(
     from clapmpc.errors import UnknownNameError
     from clapmpc.robot.model import RobotModel
     from clapmpc.sim.episode import run_episode
-    from clapmpc.sim.task_spec import check_level, find_family
+    from clapmpc.sim.task_spec import find_family
 
     if planner != "oracle":
         raise UnknownNameError("planner", planner, ["oracle"])
     family = find_family(task)
-    check_level(level)
-    variations = family.variations_of(level)
-    if not variations:
-        raise UnknownNameError(f"level of task {task!r}", level, family.levels())
+    variations = family.variations_at(level)
     model = RobotModel.from_name(robot)
     table = Table("episode", "variation", "seed", "success", "failure", "sim s", "wall s", "instruction")
     records = []

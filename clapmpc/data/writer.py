@@ -95,15 +95,10 @@ def collect(
     """
     from clapmpc.robot.model import RobotModel
     from clapmpc.sim.episode import run_episode
-    from clapmpc.sim.task_spec import check_level, find_family
+    from clapmpc.sim.task_spec import find_family
 
     family = find_family(family_name)
-    check_level(level)
-    variations = family.variations_of(level)
-    if not variations:
-        from clapmpc.errors import UnknownNameError
-
-        raise UnknownNameError(f"level of task {family_name!r}", level, family.levels())
+    variations = family.variations_at(level)
     robot = RobotModel.from_name(robot_name)
     writer = DemoWriter(out, robot.name)
     done = writer.done()

@@ -19,7 +19,7 @@ from gymnasium import spaces
 from clapmpc.robot.model import RobotModel
 from clapmpc.sim.cameras import RESOLUTION
 from clapmpc.sim.env import TaskEnv
-from clapmpc.sim.task_spec import check_level, find_family
+from clapmpc.sim.task_spec import find_family
 
 
 class ManipulationEnv(gym.Env[dict[str, Any], np.ndarray]):
@@ -37,12 +37,8 @@ class ManipulationEnv(gym.Env[dict[str, Any], np.ndarray]):
         render_mode: str | None = None,
     ):
         self.family = find_family(task)
-        self.level = check_level(level)
-        self.variations = self.family.variations_of(level)
-        if not self.variations:
-            from clapmpc.errors import UnknownNameError
-
-            raise UnknownNameError(f"level of task {task!r}", level, self.family.levels())
+        self.level = level
+        self.variations = self.family.variations_at(level)
         self.robot = robot if isinstance(robot, RobotModel) else RobotModel.from_name(robot)
         self.cameras, self.camera_every, self.render_mode = cameras, max(1, camera_every), render_mode
         n = self.robot.dof

@@ -186,7 +186,8 @@ class OraclePlanner:
         prefix = f"cabinet/{cabinet}/drawer{drawer}/"
         return tuple(o for o in self.env.moving_obstacles() if o.startswith(prefix))
 
-    def _pull_drawer(self, cabinet: str, text: str) -> Intent:
+    def _drawer_intent(self, cabinet: str, text: str, pull: bool) -> Intent:
+        """Grasp the handle and pull it out, or push it in: horizontally, along the drawer's slide."""
         env = self.env
         step = env.task.plan[self._next - 1]
         d = env.task.scene.cabinets[cabinet].drawers[step.drawer]
@@ -194,39 +195,25 @@ class OraclePlanner:
         T = np.eye(4)
         T[:3, :3] = FORWARD
         T[:3, 3] = self._handle(cabinet, step.drawer)
+        distance = max(0.0, step.fraction - opened) * d.travel + 0.01 if pull else opened * d.travel + 0.005
         return Intent(
-            Primitive.PULL,
+            Primitive.PULL if pull else Primitive.PUSH,
             T,
             gripper_width=0.0,
             approach=(1.0, 0.0, 0.0),
-            direction=(-1.0, 0.0, 0.0),
-            distance=max(0.0, step.fraction - opened) * d.travel + 0.01,
+            direction=(-1.0, 0.0, 0.0) if pull else (1.0, 0.0, 0.0),
+            distance=distance,
             step_text=text,
             allowed_contacts=self._drawer_geoms(cabinet, step.drawer),
             roi=self._roi(T[:3, 3]),
             metadata={"object": cabinet, "drawer": step.drawer},
         )
 
+    def _pull_drawer(self, cabinet: str, text: str) -> Intent:
+        return self._drawer_intent(cabinet, text, pull=True)
+
     def _push_drawer(self, cabinet: str, text: str) -> Intent:
-        env = self.env
-        step = env.task.plan[self._next - 1]
-        d = env.task.scene.cabinets[cabinet].drawers[step.drawer]
-        opened = env.drawer_fraction(cabinet, step.drawer)
-        T = np.eye(4)
-        T[:3, :3] = FORWARD
-        T[:3, 3] = self._handle(cabinet, step.drawer)
-        return Intent(
-            Primitive.PUSH,
-            T,
-            gripper_width=0.0,
-            approach=(1.0, 0.0, 0.0),
-            direction=(1.0, 0.0, 0.0),
-            distance=opened * d.travel + 0.005,
-            step_text=text,
-            allowed_contacts=self._drawer_geoms(cabinet, step.drawer),
-            roi=self._roi(T[:3, 3]),
-            metadata={"object": cabinet, "drawer": step.drawer},
-        )
+        return self._drawer_intent(cabinet, text, pull=False)
 
     def _press(self, button: str, text: str) -> Intent:
         env = self.env

@@ -140,6 +140,14 @@ class TaskFamily(_Frozen):
     def variations_of(self, level: str) -> list[int]:
         return [i for i, v in enumerate(self.variations) if v.level == level]
 
+    def variations_at(self, level: str) -> list[int]:
+        """The variations of ``level``; an unknown level, or one this family lacks, is an error."""
+        check_level(level)
+        found = self.variations_of(level)
+        if not found:
+            raise UnknownNameError(f"level of task {self.family!r}", level, self.levels())
+        return found
+
 
 def parse_predicate(text: str, names: list[str]) -> list[tuple[str, tuple[str, ...]]]:
     """``on(a, b) and lifted(c, 0.1)`` → [("on", ("a", "b")), ("lifted", ("c", "0.1"))]."""
