@@ -163,3 +163,17 @@ def test_camera_observation(panda: RobotModel) -> None:
     p_cam = z * np.linalg.inv(cam.K) @ np.array([u, v, 1.0])
     p_world = cam.T_world_cam[:3, :3] @ p_cam + cam.T_world_cam[:3, 3]
     assert np.linalg.norm(p_world - env.object_pose("item")[:3, 3]) < 0.03
+
+
+def test_drawer_predicates_on_constructed_states(panda: RobotModel) -> None:
+    env = TaskEnv(find_family("open_drawer"), panda, 0, 0)
+    adr = env.model.jnt_qposadr[env.model.joint("cabinet/cabinet/drawer0").id]
+    assert not env.success()
+    env.sim.data.qpos[adr] = 0.7 * env.task.scene.cabinets["cabinet"].drawers[0].travel
+    mujoco.mj_forward(env.model, env.sim.data)
+    assert env.success()
+    closing = TaskEnv(find_family("close_drawer"), panda, 0, 0)
+    assert closing.drawer_fraction("cabinet", 0) == pytest.approx(0.8)  # opened at reset
+    assert not closing.success()
+    closing.sim.data.qpos[closing.model.jnt_qposadr[closing.model.joint("cabinet/cabinet/drawer0").id]] = 0.0
+    assert closing.success()
