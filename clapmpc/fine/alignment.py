@@ -23,6 +23,8 @@ from clapmpc.geometry.se3 import Array, rotation_angle
 from clapmpc.intent import Intent, Primitive
 
 PRE_GRASP = 0.10  # [m] pre-grasp offset along the approach axis
+VIA = 0.006  # [m] tolerance of a waypoint that only leads to the next one (pre-grasp)
+HANDLE = 0.005  # [m] a handle bar is grasped along its length: millimetres do not matter
 LIFT = 0.10  # [m]
 ABOVE = 0.10  # [m]
 BEHIND = 0.04  # [m] push start behind the contact
@@ -40,7 +42,7 @@ class Waypoint:
     hold: float = 0.0  # [s] wait after reaching (and setting the gripper)
     contact: bool = False  # the fingers may touch the intent's allowed objects
     label: str = ""
-    tolerance: float = 0.002  # [m] position tolerance to count as reached
+    tolerance: float = 0.002  # [m] position tolerance to count as reached (the rotation's: see FineConfig)
 
 
 def _rz(angle: float) -> Array:
@@ -81,7 +83,7 @@ def expand(intent: Intent, T_current: Array, open_width: float, symmetric_grippe
         return [Waypoint(T, width, hold, bool(intent.allowed_contacts), "reach", 0.001)]
     if p is Primitive.GRASP:
         return [
-            Waypoint(_shifted(T, -PRE_GRASP * approach), open_width, 0.0, label="pre-grasp"),
+            Waypoint(_shifted(T, -PRE_GRASP * approach), open_width, 0.0, label="pre-grasp", tolerance=VIA),
             Waypoint(T, width if width is not None else 0.0, GRIPPER_SETTLE, True, "grasp", 0.001),
             Waypoint(_shifted(T, LIFT * up), None, 0.0, True, "lift"),
         ]
@@ -109,8 +111,8 @@ def expand(intent: Intent, T_current: Array, open_width: float, symmetric_grippe
     if p is Primitive.PULL:
         end = _shifted(T, intent.distance * direction)
         return [
-            Waypoint(_shifted(T, -PRE_GRASP * approach), open_width, 0.0, label="pre-grasp"),
-            Waypoint(T, width if width is not None else 0.0, GRIPPER_SETTLE, True, "grasp handle", 0.001),
+            Waypoint(_shifted(T, -PRE_GRASP * approach), open_width, 0.0, label="pre-grasp", tolerance=VIA),
+            Waypoint(T, width if width is not None else 0.0, GRIPPER_SETTLE, True, "grasp handle", HANDLE),
             Waypoint(end, None, SETTLE, True, "pull"),
             Waypoint(end, open_width, GRIPPER_SETTLE, True, "let go"),
             Waypoint(_shifted(end, -BACK_OFF * approach), None, 0.0, True, "back off"),

@@ -71,6 +71,7 @@ class FineConfig:
     stall_time: float = 0.5  # [s] without progress before blocked/unreachable
     stall_progress: float = 2e-4  # [m] progress that counts within stall_time
     rotation_tolerance: float = np.deg2rad(0.5)  # [rad] for the final waypoint
+    via_rotation_tolerance: float = np.deg2rad(3.0)  # [rad] for the waypoints before it
 
 
 class FineStage:
@@ -229,7 +230,7 @@ class FineStage:
                     self._start(self.index + 1)
             return
         dp, dr = pose_error(self.robot.tcp_pose(self.q, self.gripper), wp.T_world_tcp)
-        rot_tol = self.config.rotation_tolerance if last else 4 * self.config.rotation_tolerance
+        rot_tol = self.config.rotation_tolerance if last else self.config.via_rotation_tolerance
         if self.reference.finished and dp <= wp.tolerance and dr <= rot_tol:
             if wp.gripper_width is not None and wp.gripper_width != self.gripper:
                 self.gripper = wp.gripper_width
