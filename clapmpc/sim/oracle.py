@@ -162,7 +162,11 @@ class OraclePlanner:
         if container in env.task.scene.cabinets:  # into the open drawer
             k = env._drawer_of(container)
             bottom = env.obstacle_pose(f"cabinet/{container}/drawer{k}/panel0")[:3, 3]
-            center = bottom + np.array([0.0, 0.0, half + 0.03])
+            cab = env.task.scene.cabinets[container]
+            front = cab.position[0] - (max(d.depth for d in cab.drawers) + 0.02) / 2  # the cabinet's open face
+            drawer_front = bottom[0] - cab.drawers[k].depth / 2
+            x = min(bottom[0], (front + drawer_front) / 2)  # the middle of the part that is out
+            center = np.array([x, bottom[1], bottom[2] + half + 0.03])
             return self._place_at(center, text, f"cabinet/{container}/drawer{k}/panel0")
         c = env.task.scene.containers[container]
         center = np.array([c.position[0], c.position[1], 0.008 + half + 0.03])
