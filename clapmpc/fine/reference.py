@@ -9,6 +9,13 @@ import ruckig
 from clapmpc.errors import TargetError
 
 
+def _advance(otg: ruckig.Ruckig, inp: ruckig.InputParameter, out: ruckig.OutputParameter) -> bool:
+    """One ruckig period: the output becomes the next input. True once at the target."""
+    result = otg.update(inp, out)
+    out.pass_to_input(inp)
+    return bool(result == ruckig.Result.Finished)
+
+
 class JointReference:
     """A jerk-limited joint-space reference from the current state to a target.
 
@@ -69,9 +76,7 @@ class JointReference:
     def step(self) -> tuple[np.ndarray, np.ndarray]:
         """Advance one period; return (position, velocity) of the reference."""
         if not self._finished:
-            result = self._otg.update(self._inp, self._out)
-            self._out.pass_to_input(self._inp)
-            self._finished = result == ruckig.Result.Finished
+            self._finished = _advance(self._otg, self._inp, self._out)
         return np.asarray(self._inp.current_position), np.asarray(self._inp.current_velocity)
 
     @property
@@ -152,9 +157,7 @@ class PoseReference:
     def step(self) -> tuple[np.ndarray, np.ndarray]:
         """Advance one period; return (T_world_ref, twist_ref = [v; ω] in the world)."""
         if not self._finished:
-            result = self._otg.update(self._inp, self._out)
-            self._out.pass_to_input(self._inp)
-            self._finished = result == ruckig.Result.Finished
+            self._finished = _advance(self._otg, self._inp, self._out)
             pos = np.asarray(self._inp.current_position)
             vel = np.asarray(self._inp.current_velocity)
             self.T[:3, :3] = self._R0 @ pin.exp3(pos[3:])

@@ -20,14 +20,14 @@ A minimal spec::
 from __future__ import annotations
 
 import os
-import tomllib
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Annotated, Any
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from clapmpc.errors import RobotSpecError, UnknownNameError
+from clapmpc.specfile import read_toml, validate
 
 SPEC_FILENAME = "robot.toml"
 ROBOTS_PATH_ENV = "CLAPMPC_ROBOTS_PATH"
@@ -196,29 +196,13 @@ class RobotSpec(_Frozen):
         return str(self.spec_path) if self.spec_path is not None else f"<robot {self.name}>"
 
 
-def _field_path(loc: tuple[Any, ...]) -> str:
-    out = ""
-    for part in loc:
-        out += f"[{part}]" if isinstance(part, int) else (f".{part}" if out else str(part))
-    return out
-
-
 def parse_spec(data: dict[str, Any], path: Path | None = None) -> RobotSpec:
     """Validate a spec given as a dict (the parsed TOML).
 
     Raises:
         RobotSpecError: naming the file, the first offending field and what was expected.
     """
-    try:
-        return RobotSpec.model_validate({**data, "spec_path": path})
-    except ValidationError as exc:
-        err = exc.errors()[0]
-        field = _field_path(tuple(err["loc"])) or None
-        msg = err["msg"].removeprefix("Value error, ")
-        more = len(exc.errors()) - 1
-        if more:
-            msg += f" (and {more} more problem{'s' if more > 1 else ''})"
-        raise RobotSpecError(msg, file=path, field=field) from None
+    return validate(RobotSpec, data, path, RobotSpecError)
 
 
 def load_spec(path: str | Path) -> RobotSpec:
@@ -226,15 +210,7 @@ def load_spec(path: str | Path) -> RobotSpec:
     path = Path(path)
     if path.is_dir():
         path = path / SPEC_FILENAME
-    if not path.is_file():
-        raise RobotSpecError("file not found", file=path)
-    try:
-        data = tomllib.loads(path.read_text())
-    except tomllib.TOMLDecodeError as exc:
-        raise RobotSpecError(f"malformed TOML: {exc}", file=path) from None
-    except UnicodeDecodeError:
-        raise RobotSpecError("not a UTF-8 text file", file=path) from None
-    return parse_spec(data, path.resolve())
+    return parse_spec(read_toml(path, RobotSpecError), path.resolve())
 
 
 def robots_dirs() -> list[Path]:

@@ -10,14 +10,13 @@ from __future__ import annotations
 
 import os
 import re
-import tomllib
 from pathlib import Path
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from clapmpc.errors import TaskSpecError, UnknownNameError
-from clapmpc.robot.spec import _field_path
+from clapmpc.specfile import read_toml, validate
 
 LEVELS = ("L1", "L2", "L3", "L4")
 TASKS_PATH_ENV = "CLAPMPC_TASKS_PATH"
@@ -170,19 +169,7 @@ def parse_predicate(text: str, names: list[str]) -> list[tuple[str, tuple[str, .
 def load_family(path: str | Path) -> TaskFamily:
     """Read and validate a task family file."""
     path = Path(path)
-    if not path.is_file():
-        raise TaskSpecError("file not found", file=path)
-    try:
-        data = tomllib.loads(path.read_text())
-    except tomllib.TOMLDecodeError as exc:
-        raise TaskSpecError(f"malformed TOML: {exc}", file=path) from None
-    try:
-        return TaskFamily.model_validate({**data, "spec_path": path.resolve()})
-    except ValidationError as exc:
-        err = exc.errors()[0]
-        raise TaskSpecError(
-            err["msg"].removeprefix("Value error, "), file=path, field=_field_path(tuple(err["loc"])) or None
-        ) from None
+    return validate(TaskFamily, read_toml(path, TaskSpecError), path.resolve(), TaskSpecError)
 
 
 def tasks_dirs() -> list[Path]:
