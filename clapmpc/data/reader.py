@@ -44,7 +44,8 @@ class KeyframeDataset(Dataset[dict[str, Any]]):
 
     An item: ``rgb`` (V, 3, H, W) float in [0, 1], ``depth`` (V, H, W), ``segmentation``,
     ``K`` (V, 3, 3), ``T_world_cam`` (V, 4, 4), ``q``, ``gripper``, the intent's ``T_world_tcp``,
-    ``gripper_width``, ``primitive``, and the texts ``instruction``, ``step_text``, ``memory``.
+    ``gripper_width``, ``primitive``, the texts ``instruction``, ``step_text``, ``memory``, the
+    ``referred`` entity and the episode's ``segments`` (entity → segmentation ids).
     """
 
     def __init__(self, path: str | Path, cameras: tuple[str, ...] | None = None, successes_only: bool = True):
@@ -87,6 +88,8 @@ class KeyframeDataset(Dataset[dict[str, Any]]):
                 "primitive": str(kf[S.INTENT].attrs["primitive"]),
                 "step_text": str(kf[S.INTENT].attrs["step_text"]),
                 "memory": json.loads(kf[S.INTENT].attrs["memory"]),
+                "referred": str(kf[S.INTENT].attrs["referred"]),
+                "segments": json.loads(demo.attrs["segments"]),
                 "instruction": str(demo.attrs["instruction"]),
                 "task": str(demo.attrs["task"]),
             }

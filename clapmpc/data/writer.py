@@ -29,6 +29,7 @@ def _write_keyframe(group: h5py.Group, kf: KeyFrame) -> None:
     it.attrs["primitive"] = i.primitive.value
     it.attrs["step_text"] = i.step_text
     it.attrs["memory"] = json.dumps(kf.memory)
+    it.attrs["referred"] = str(i.metadata.get("referred", ""))
     it["T_world_tcp"] = np.asarray(i.T_world_tcp, dtype=float)
     it["gripper_width"] = np.nan if i.gripper_width is None else float(i.gripper_width)
     it["approach"], it["direction"], it["distance"] = np.asarray(i.approach), np.asarray(i.direction), i.distance
@@ -117,6 +118,7 @@ def collect(
                 "seed": seed,
                 "instruction": result.instruction,
                 "success": result.success,
+                "segments": json.dumps(result.segments or {}),
             }
             writer.write(i, attrs, keyframes, result.proprio or {})
             new += 1

@@ -22,6 +22,7 @@ from clapmpc.sim.task import TaskInstance, instantiate
 from clapmpc.sim.task_spec import TaskFamily, parse_predicate
 
 LIFT_MARGIN = 0.005  # [m]
+ENTITY_PREFIXES = ("obj/", "container/", "button/", "cabinet/")
 
 
 @dataclass
@@ -112,6 +113,36 @@ class TaskEnv:
             obs.cameras = render_cameras(self.model, self.sim.data, self.task.scene.cameras)
         return obs
 
+    def entity_key(self, name: str) -> str:
+        """The scene prefix of a task entity: ``obj/item``, ``container/bin``, ``button/b``, ``cabinet/c``."""
+        scene = self.task.scene
+        for prefix, names in (
+            ("obj", scene.objects),
+            ("container", scene.containers),
+            ("button", scene.buttons),
+            ("cabinet", scene.cabinets),
+        ):
+            if name in names:
+                return f"{prefix}/{name}"
+        return ""
+
+    def segments(self) -> dict[str, list[int]]:
+        """Geom ids (the segmentation values) of each entity, of the table and of the robot."""
+        m = self.model
+        out: dict[str, list[int]] = {}
+        for g in range(m.ngeom):
+            name = m.geom(g).name
+            if name.startswith(ENTITY_PREFIXES):
+                key = "/".join(name.split("/")[:2])
+            elif name in ("table", "floor"):
+                key = name
+            elif m.geom_bodyid[g] != 0 and not m.body(m.geom_bodyid[g]).name.startswith(ENTITY_PREFIXES):
+                key = "robot"  # every other body is the robot's
+            else:
+                continue
+            out.setdefault(key, []).append(g)
+        return out
+
     def obstacles(self) -> list[Obstacle]:
         """The scene as collision obstacles for the fine stage (world frame), current poses."""
         sx, sy = TABLE_SIZE
@@ -121,7 +152,7 @@ class TaskEnv:
             name = m.geom(g).name
             if not name or m.geom_contype[g] == 0 or name in ("table", "floor"):
                 continue
-            if not name.startswith(("obj/", "container/", "button/", "cabinet/")):
+            if not name.startswith(ENTITY_PREFIXES):
                 continue
             out.append(self._geom_obstacle(g))
         return out

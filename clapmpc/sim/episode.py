@@ -34,6 +34,7 @@ class EpisodeResult:
     steps: list[dict[str, object]] = field(default_factory=list)  # per intent: text, status, seconds
     failure: str | None = None
     proprio: dict[str, np.ndarray] | None = None  # the low-rate trajectory, when asked for
+    segments: dict[str, list[int]] | None = None  # entity → geom ids, when key frames are recorded
 
     def record(self) -> dict[str, object]:
         return {
@@ -74,6 +75,8 @@ def run_episode(
     planner.reset(env.task.instruction)
     recorder = _video(env, video)
     result = EpisodeResult(family.family, variation, env.task.level, seed, False, 0.0, 0.0, env.task.instruction)
+    if keyframes is not None:
+        result.segments = env.segments()
     ticks = 0
     every = max(1, round(1.0 / (proprio_hz * env.dt))) if proprio_hz else 0
     track: dict[str, list[Any]] = {"t": [], "q": [], "dq": [], "gripper": []}

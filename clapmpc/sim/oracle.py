@@ -65,7 +65,8 @@ class OraclePlanner:
             self.memory.append(task.step_texts[self._next - 1])
         step, text = task.plan[self._next], task.step_texts[self._next]
         self._next += 1
-        intent = getattr(self, f"_{step.primitive}")(step.object, text)
+        intent: Intent = getattr(self, f"_{step.primitive}")(step.object, text)
+        intent.metadata["referred"] = self.env.entity_key(step.object)  # what the step instruction names
         return intent
 
     # -- per primitive ------------------------------------------------------------------

@@ -43,6 +43,10 @@ def test_round_trip(demos: Path) -> None:
     assert first["primitive"] == "grasp" and first["memory"] == []
     assert second["primitive"] == "place" and second["memory"] == [first["step_text"]]
     assert first["step_text"].startswith("grasp the ")
+    assert first["referred"] == "obj/item" and second["referred"] == "obj/base"
+    seg = first["segmentation"][0]  # the front camera sees the item's geoms under their ids
+    assert np.isin(seg.numpy(), first["segments"]["obj/item"]).sum() > 20
+    assert {"table", "robot", "obj/item", "obj/base"} <= set(first["segments"])
 
 
 def test_interrupted_collection_resumes_without_loss_or_duplicates(tmp_path: Path) -> None:
