@@ -2,20 +2,10 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import mujoco
 import numpy as np
 
-
-@dataclass
-class Camera:
-    rgb: np.ndarray  # (H, W, 3) uint8
-    depth: np.ndarray  # (H, W) float32 [m]
-    segmentation: np.ndarray  # (H, W) int32 MuJoCo geom id, -1 background
-    K: np.ndarray  # (3, 3) intrinsics [px]
-    T_world_cam: np.ndarray  # (4, 4) OpenCV convention (x right, y down, z forward)
-
+from clapmpc.observation import Camera
 
 RESOLUTION = (128, 128)  # (height, width)
 _MJ_TO_CV = np.diag([1.0, -1.0, -1.0])  # MuJoCo cameras look along −z with +y up

@@ -7,33 +7,23 @@ poses, joint positions) that only the oracle and the success check may use.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import mujoco
 import numpy as np
 
 from clapmpc.fine.obstacles import Obstacle
 from clapmpc.intent import Intent
+from clapmpc.observation import Observation
 from clapmpc.robot.check import MujocoRobot
 from clapmpc.robot.model import RobotModel
-from clapmpc.sim.cameras import Camera, render_cameras
+from clapmpc.sim.cameras import render_cameras
 from clapmpc.sim.scene import TABLE_CENTER_X, TABLE_SIZE
 from clapmpc.sim.task import TaskInstance, instantiate
 from clapmpc.sim.task_spec import TaskFamily, parse_predicate
 
 LIFT_MARGIN = 0.005  # [m]
 ENTITY_PREFIXES = ("obj/", "container/", "button/", "cabinet/")
-
-
-@dataclass
-class Observation:
-    """What a planner may see: cameras, proprioception, the instruction."""
-
-    q: np.ndarray
-    dq: np.ndarray
-    gripper: float
-    instruction: str
-    cameras: dict[str, Camera] = field(default_factory=dict)
 
 
 @dataclass
