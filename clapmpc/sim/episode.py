@@ -129,11 +129,11 @@ def run_episode(
     return result
 
 
-def _video(env: TaskEnv, path: str | Path | None) -> _Recorder | None:
-    return None if path is None else _Recorder(env, path)
+def _video(env: TaskEnv, path: str | Path | None) -> VideoRecorder | None:
+    return None if path is None else VideoRecorder(env, path)
 
 
-class _Recorder:
+class VideoRecorder:
     """Frames of the front camera with the instruction and the current step written on them."""
 
     def __init__(self, env: TaskEnv, path: str | Path):

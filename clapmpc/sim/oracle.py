@@ -69,6 +69,17 @@ class OraclePlanner:
         intent.metadata["referred"] = self.env.entity_key(step.object)  # what the step instruction names
         return intent
 
+    def replan(self, obs: Observation) -> Intent | None:
+        """The step that just failed, planned again from the current state."""
+        if self._retracted:  # the retract itself failed: issue it again
+            self._retracted = False
+            return self.plan(obs)
+        if self._next:
+            self._next -= 1
+            if self._next:
+                self.memory.pop()  # plan() records the step before the current one again
+        return self.plan(obs)
+
     # -- per primitive ------------------------------------------------------------------
     def _tcp(self) -> np.ndarray:
         return self.env.robot.tcp_pose(self.env.sim.q_arm, self.env.gripper_width())

@@ -1,0 +1,259 @@
+"""``CoarseToFinePolicy``: the coarse planner at its own rate, an intent FIFO, the fine stage every tick.
+
+    obs ──► planner.plan (once per key frame, or every ``plan_every`` ticks in token mode)
+                │ intents
+                ▼
+          IntentBuffer (FIFO) ──► FineStage.step every tick ──► Action (joint targets + gripper)
+
+The policy advances to the next buffered intent when the fine stage reports ``reached``; it asks
+the planner to re-plan when the fine stage is blocked, the target is unreachable, the intent's
+timeout passes, or (optionally) the planner's confidence is below a threshold. It needs nothing
+from the simulator: fill an :class:`~clapmpc.observation.Observation` and send the action's
+joint targets to any arm.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from enum import StrEnum
+
+import numpy as np
+
+from clapmpc.errors import TargetError
+from clapmpc.fine.obstacles import Obstacle
+from clapmpc.fine.stage import FineConfig, FineStage, RobotState, Status
+from clapmpc.intent import Intent, IntentBuffer
+from clapmpc.observation import Observation
+from clapmpc.policy.planner import CoarsePlanner
+from clapmpc.robot.model import RobotModel
+
+
+class Phase(StrEnum):
+    """Where the policy stands: running, finished (the planner said done), or given up."""
+
+    RUNNING = "running"
+    DONE = "done"
+    FAILED = "failed"
+
+
+@dataclass(frozen=True)
+class PolicyConfig:
+    """Rates and replanning rules.
+
+    Attributes:
+        fine: the fine stage's settings.
+        plan_every: in token mode, re-plan every this many control ticks even while intents
+            remain buffered (Libra-VLA's asynchronous planner runs once per K·H steps); 0 plans
+            only when the buffer runs empty (key-frame mode).
+        min_confidence: re-plan when a buffered intent's confidence is below this; 0 disables.
+        max_replans: consecutive failed attempts at one step before the policy gives up.
+        buffer_capacity: intents the FIFO holds.
+    """
+
+    fine: FineConfig = field(default_factory=FineConfig)
+    plan_every: int = 0
+    min_confidence: float = 0.0
+    max_replans: int = 2
+    buffer_capacity: int = 16
+
+    def __post_init__(self) -> None:
+        if self.plan_every < 0 or self.max_replans < 0 or self.buffer_capacity < 1:
+            raise ValueError("plan_every and max_replans must be ≥ 0 and buffer_capacity ≥ 1")
+        if not 0.0 <= self.min_confidence <= 1.0:
+            raise ValueError(f"min_confidence must lie in [0, 1], got {self.min_confidence}")
+
+
+@dataclass
+class Action:
+    """What the policy sends to the robot for one control tick.
+
+    Attributes:
+        q: arm joint position targets [rad]; ``dq`` their velocity feed-forward [rad/s].
+        gripper: gripper width to command [m] (None: leave it).
+        T_world_tcp: the TCP pose those joint targets give (for arms driven in Cartesian space).
+        status: the fine stage's status this tick.
+        intent: the intent being tracked (None before the first plan or after the last).
+    """
+
+    q: np.ndarray
+    dq: np.ndarray
+    gripper: float | None
+    T_world_tcp: np.ndarray
+    status: Status
+    intent: Intent | None
+
+
+@dataclass
+class StepRecord:
+    """One intent's outcome: what it was, how it ended, how long it took [s of control time]."""
+
+    text: str
+    primitive: str
+    status: str
+    seconds: float
+    attempt: int
+
+
+@dataclass
+class Latency:
+    """Per-stage timings: coarse [ms per call], fine [µs per tick]."""
+
+    coarse_ms: list[float] = field(default_factory=list)
+    fine_us: list[float] = field(default_factory=list)
+
+
+class CoarseToFinePolicy:
+    """See the module docstring."""
+
+    def __init__(
+        self,
+        robot: RobotModel,
+        planner: CoarsePlanner,
+        config: PolicyConfig | None = None,
+        obstacles: Sequence[Obstacle] = (),
+        dt: float = 0.002,
+    ):
+        self.robot = robot
+        self.planner = planner
+        self.config = config = config or PolicyConfig()
+        self.dt = dt
+        self.fine = FineStage(robot, obstacles, config.fine, dt=dt)
+        self.buffer = IntentBuffer(config.buffer_capacity)
+        self.latency = Latency()
+        self.reset("")
+
+    def __repr__(self) -> str:
+        return f"CoarseToFinePolicy(planner={self.planner.name!r}, fine={self.fine!r}, config={self.config})"
+
+    # -- lifecycle ------------------------------------------------------------------------
+    def reset(self, instruction: str, q: np.ndarray | None = None, gripper: float | None = None) -> None:
+        """Start a new task from joint positions ``q`` (default: the robot's home)."""
+        self.instruction = instruction
+        self.planner.reset(instruction)
+        self.fine.reset(self.robot.home if q is None else np.asarray(q, dtype=float), gripper)
+        self.buffer.clear()
+        self.current: Intent | None = None
+        self.phase = Phase.RUNNING
+        self.steps: list[StepRecord] = []
+        self.failure: str | None = None
+        self.latency = Latency()
+        self._attempt = 0
+        self._ticks = 0
+        self._since_plan = 0
+        self._intent_time = 0.0
+        self._need_plan = True
+        self._retry = False
+        self._planner_done = False
+
+    def set_obstacles(self, obstacles: Sequence[Obstacle]) -> None:
+        self.fine.set_obstacles(obstacles)
+
+    def move_obstacle(self, name: str, T_world_obstacle: np.ndarray) -> None:
+        self.fine.move_obstacle(name, T_world_obstacle)
+
+    # -- per tick -------------------------------------------------------------------------
+    def act(self, obs: Observation) -> Action:
+        """One control tick: plan if due, then one fine-stage step.
+
+        ``obs.cameras`` are needed only on ticks where :attr:`needs_cameras` is true (the planner
+        runs); leave them empty on the others to save rendering.
+        """
+        if self.phase is Phase.RUNNING and self._plan_due():
+            self._run_planner(obs)
+        t0 = time.perf_counter()
+        cmd = self.fine.step(RobotState(obs.q, obs.dq, obs.gripper))
+        self.latency.fine_us.append((time.perf_counter() - t0) * 1e6)
+        self._ticks += 1
+        self._since_plan += 1
+        if self.current is not None:
+            self._intent_time += self.dt
+            self._after_step(cmd.status)
+        T = self.robot.tcp_pose(cmd.q, cmd.gripper_width)
+        return Action(cmd.q, cmd.dq, cmd.gripper_width, T, cmd.status, self.current)
+
+    @property
+    def needs_cameras(self) -> bool:
+        """Will the next :meth:`act` call the planner (so the observation must carry images)?"""
+        return self.phase is Phase.RUNNING and self._plan_due()
+
+    @property
+    def done(self) -> bool:
+        return self.phase is not Phase.RUNNING
+
+    # -- internals ------------------------------------------------------------------------
+    def _plan_due(self) -> bool:
+        if self._need_plan:
+            return True
+        every = self.config.plan_every
+        return bool(every and self._since_plan >= every)
+
+    def _run_planner(self, obs: Observation) -> None:
+        retry = self._retry
+        t0 = time.perf_counter()
+        out = self.planner.replan(obs) if retry else self.planner.plan(obs)
+        self.latency.coarse_ms.append((time.perf_counter() - t0) * 1e3)
+        self._need_plan, self._retry, self._since_plan = False, False, 0
+        intents = [] if out is None else [out] if isinstance(out, Intent) else list(out)
+        if not intents:  # the planner believes the task is complete: finish what is buffered
+            self._planner_done = True
+            if self.current is None:
+                self._next_intent()
+            return
+        if self.config.plan_every:  # token mode: a fresh chunk replaces what was left of the old one
+            self.buffer.clear()
+        for intent in intents:
+            self.buffer.push(intent)  # validates: a NaN or malformed intent raises TargetError here
+        if self.current is None or self.config.plan_every:
+            self._next_intent()
+
+    def _next_intent(self) -> None:
+        while True:
+            intent = self.buffer.pop()
+            if intent is None:
+                self.current = None
+                if self._planner_done:
+                    self.phase = Phase.DONE
+                else:
+                    self._need_plan = True
+                return
+            if self.config.min_confidence and intent.confidence < self.config.min_confidence:
+                self._record(intent, "low_confidence")
+                self._fail_step("low_confidence")
+                return
+            try:
+                self.fine.set_intent(intent)
+            except TargetError:  # outside the workspace or the joint limits
+                self._record(intent, Status.UNREACHABLE.value)
+                self._fail_step(Status.UNREACHABLE.value)
+                return
+            self.current = intent
+            self._intent_time = 0.0
+            return
+
+    def _after_step(self, status: Status) -> None:
+        assert self.current is not None
+        if status is Status.REACHED:
+            self._record(self.current, status.value)
+            self._attempt, self.failure = 0, None
+            self._next_intent()
+        elif status in (Status.BLOCKED, Status.UNREACHABLE) or self._intent_time > self.current.timeout:
+            outcome = status.value if status is not Status.TRACKING else "timeout"
+            self._record(self.current, outcome)
+            self._fail_step(outcome)
+
+    def _fail_step(self, outcome: str) -> None:
+        self.current = None
+        self.buffer.clear()
+        self._attempt += 1
+        if self._attempt > self.config.max_replans:
+            self.phase, self.failure = Phase.FAILED, outcome
+            return
+        self.failure = outcome
+        self._need_plan, self._retry, self._planner_done = True, True, False
+
+    def _record(self, intent: Intent, status: str) -> None:
+        self.steps.append(
+            StepRecord(intent.step_text, intent.primitive.value, status, round(self._intent_time, 3), self._attempt)
+        )

@@ -1,0 +1,135 @@
+"""The coarse-to-fine policy in a scripted environment (no simulator): reaching, buffering, replanning."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from clapmpc.errors import TargetError
+from clapmpc.intent import Intent, Primitive
+from clapmpc.observation import Observation
+from clapmpc.policy.runtime import CoarseToFinePolicy, Phase, PolicyConfig
+from clapmpc.robot.model import RobotModel
+
+
+@pytest.fixture(scope="module")
+def panda() -> RobotModel:
+    return RobotModel.from_name("panda")
+
+
+class ScriptedPlanner:
+    """Hands out a fixed list of intents; ``replan`` hands out the ``retries`` list instead."""
+
+    name = "scripted"
+
+    def __init__(self, intents: list[Intent | list[Intent]], retries: list[Intent] | None = None):
+        self.script, self.retries = list(intents), list(retries or [])
+        self.calls: list[str] = []
+        self.instruction = ""
+
+    def reset(self, instruction: str) -> None:
+        self.instruction = instruction
+
+    def plan(self, obs: Observation) -> Intent | list[Intent] | None:
+        self.calls.append("plan")
+        return self.script.pop(0) if self.script else None
+
+    def replan(self, obs: Observation) -> Intent | list[Intent] | None:
+        self.calls.append("replan")
+        return self.retries.pop(0) if self.retries else None
+
+
+class KinematicArm:
+    """A perfect position-controlled arm: it is wherever it was last commanded."""
+
+    def __init__(self, robot: RobotModel):
+        self.robot, self.q, self.gripper = robot, robot.home.copy(), 0.08
+
+    def observe(self) -> Observation:
+        return Observation(self.q.copy(), np.zeros_like(self.q), self.gripper, "reach the targets")
+
+    def run(self, policy: CoarseToFinePolicy, max_ticks: int = 20000) -> int:
+        for tick in range(max_ticks):
+            if policy.done:
+                return tick
+            action = policy.act(self.observe())
+            self.q = action.q.copy()
+            if action.gripper is not None:
+                self.gripper = action.gripper
+        return max_ticks
+
+
+def _target(robot: RobotModel, dx: float, dy: float, dz: float) -> np.ndarray:
+    T = robot.tcp_pose(robot.home)
+    T[:3, 3] += (dx, dy, dz)
+    return T
+
+
+def test_reaches_each_target_through_act(panda: RobotModel) -> None:
+    targets = [_target(panda, 0.1, 0.05, -0.1), _target(panda, -0.05, -0.1, 0.0)]
+    reached: list[float] = []
+    planner = ScriptedPlanner([Intent(Primitive.REACH, T, step_text=f"go {k}") for k, T in enumerate(targets)])
+    policy = CoarseToFinePolicy(panda, planner)
+    arm = KinematicArm(panda)
+    policy.reset("reach the targets", arm.q)
+    for _ in range(20000):
+        if policy.done:
+            break
+        before = len(policy.steps)
+        action = policy.act(arm.observe())
+        arm.q = action.q.copy()
+        if len(policy.steps) > before:  # an intent just ended: where is the TCP?
+            reached.append(float(np.linalg.norm(panda.tcp_pose(arm.q)[:3, 3] - targets[len(reached)][:3, 3])))
+    assert policy.phase is Phase.DONE
+    assert [s.status for s in policy.steps] == ["reached", "reached"]
+    assert planner.calls == ["plan", "plan", "plan"]  # two intents, then "done"
+    assert max(reached) < 0.006
+    assert len(policy.latency.coarse_ms) == 3 and len(policy.latency.fine_us) > 100
+
+
+def test_unreachable_target_is_replanned(panda: RobotModel) -> None:
+    far = _target(panda, 3.0, 0.0, 0.0)  # far outside the workspace
+    good = _target(panda, 0.05, 0.0, -0.05)
+    planner = ScriptedPlanner([Intent(Primitive.REACH, far, step_text="too far")], [Intent(Primitive.REACH, good)])
+    policy = CoarseToFinePolicy(panda, planner)
+    KinematicArm(panda).run(policy)
+    assert planner.calls == ["plan", "replan", "plan"]
+    assert [s.status for s in policy.steps] == ["unreachable", "reached"]
+    assert policy.phase is Phase.DONE and policy.failure is None
+
+
+def test_gives_up_after_max_replans(panda: RobotModel) -> None:
+    far = _target(panda, 3.0, 0.0, 0.0)
+    planner = ScriptedPlanner([Intent(Primitive.REACH, far)], [Intent(Primitive.REACH, far)] * 5)
+    policy = CoarseToFinePolicy(panda, planner, PolicyConfig(max_replans=2))
+    KinematicArm(panda).run(policy)
+    assert policy.phase is Phase.FAILED and policy.failure == "unreachable"
+    assert planner.calls == ["plan", "replan", "replan"]
+
+
+def test_low_confidence_triggers_a_replan(panda: RobotModel) -> None:
+    T = _target(panda, 0.05, 0.0, 0.0)
+    planner = ScriptedPlanner([Intent(Primitive.REACH, T, confidence=0.1)], [Intent(Primitive.REACH, T)])
+    policy = CoarseToFinePolicy(panda, planner, PolicyConfig(min_confidence=0.5))
+    KinematicArm(panda).run(policy)
+    assert [s.status for s in policy.steps] == ["low_confidence", "reached"]
+    assert policy.phase is Phase.DONE
+
+
+def test_token_mode_plans_every_k_ticks_and_replaces_the_chunk(panda: RobotModel) -> None:
+    chunk = [Intent(Primitive.REACH, _target(panda, 0.0, 0.0, -0.001 * (k + 1))) for k in range(50)]
+    planner = ScriptedPlanner([chunk, chunk, chunk])
+    policy = CoarseToFinePolicy(panda, planner, PolicyConfig(plan_every=100))
+    arm = KinematicArm(panda)
+    for _ in range(250):
+        arm.q = policy.act(arm.observe()).q
+    assert planner.calls == ["plan", "plan", "plan"]  # at ticks 0, 100 and 200
+    assert len(policy.buffer) < len(chunk)
+
+
+def test_a_nan_intent_is_an_error_not_a_motion(panda: RobotModel) -> None:
+    T = _target(panda, 0.0, 0.0, 0.0)
+    T[0, 3] = np.nan
+    policy = CoarseToFinePolicy(panda, ScriptedPlanner([Intent(Primitive.REACH, T)]))
+    with pytest.raises(TargetError, match="finite"):
+        policy.act(KinematicArm(panda).observe())
