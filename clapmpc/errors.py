@@ -68,3 +68,11 @@ class CheckpointError(ClapmpcError):
 
 class DatasetError(ClapmpcError):
     """A dataset is missing, corrupt or does not follow the schema."""
+
+
+class ConfigError(ClapmpcError):
+    """A model or training configuration holds an invalid value or an unknown key."""
+
+
+class MissingExtraError(ClapmpcError):
+    """An optional feature needs a package (an install extra) or local files that are not there."""
