@@ -1,0 +1,295 @@
+"""CLAP-style language-aligned keypoint head: three canonical views + step text → per-view heatmaps.
+
+    views (B, 3, 7, S, S) ─► shared ViewEncoder ─► tokens (B, 3·(S/8)², D) + view embedding
+        ─► multi-view self-attention ─► visual tokens ──────────────┐ (InfoNCE with the sentence)
+        ─► FiLM(sentence) ─► BiCrossAttention(words ↔ tokens) × L   │
+        ─► ViewDecoder (skip and upsampling FiLM'd by sentence + pooled words) ─► heatmap logits (B, 3, S, S)
+    features at the keypoint (3 views) + sentence ─► MLP ─► yaw bin, width, gripper closed
+
+The loss is KL(target heatmap ‖ softmax over each view's pixels) + an InfoNCE alignment between the
+step sentence and the pre-language visual features at the target keypoint, across the batch, + the
+auxiliary grasp heads. Lifting heatmaps to 3D and zooming belongs to the caller (the model knows
+no geometry); :class:`KeypointPrediction` carries the heatmaps and their argmax pixels for that.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any, ClassVar
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from clapmpc.coarse import batch as K
+from clapmpc.coarse.layers import (
+    BiCrossAttention,
+    FiLM,
+    ModelConfig,
+    SelfAttention,
+    ViewDecoder,
+    ViewEncoder,
+    argmax_pixels,
+    check_nonnegative,
+    check_positive_int,
+    check_view_config,
+    heatmap_kl,
+    info_nce,
+    masked_cross_entropy,
+    masked_mean,
+    normalized_entropy,
+    pool_words,
+    require_keys,
+    sample_at,
+)
+from clapmpc.coarse.text import TextConfig, build_text_encoder
+from clapmpc.errors import ConfigError
+
+VIEWS = 3
+
+
+@dataclass(frozen=True)
+class KeypointConfig(ModelConfig):
+    """Configuration of :class:`KeypointModel`.
+
+    Attributes:
+        image_size: view side S [px], a multiple of 8.
+        dim: token width D.
+        channels: stem widths at S/2 and S/4.
+        heads: attention heads (divide ``dim``).
+        self_layers: multi-view self-attention layers over all views' tokens.
+        cross_layers: bidirectional word ↔ token cross-attention blocks.
+        yaw_bins: grasp-yaw classes over [0, π).
+        max_width: gripper width [m] that the width head's sigmoid spans.
+        embed_dim: size of the InfoNCE embedding space.
+        temperature: InfoNCE temperature.
+        heatmap_weight, align_weight, yaw_weight, width_weight, gripper_weight: loss weights.
+        text: the text encoder.
+    """
+
+    image_size: int = 96
+    dim: int = 64
+    channels: tuple[int, int] = (16, 32)
+    heads: int = 4
+    self_layers: int = 1
+    cross_layers: int = 1
+    yaw_bins: int = 12
+    max_width: float = 0.08
+    embed_dim: int = 64
+    temperature: float = 0.1
+    heatmap_weight: float = 1.0
+    align_weight: float = 0.2
+    yaw_weight: float = 0.2
+    width_weight: float = 1.0
+    gripper_weight: float = 0.2
+    text: TextConfig = field(default_factory=TextConfig)
+
+    def __post_init__(self) -> None:
+        owner = type(self).__name__
+        check_view_config(owner, self.image_size, self.dim, self.heads, self.channels)
+        check_positive_int(owner, cross_layers=self.cross_layers, yaw_bins=self.yaw_bins, embed_dim=self.embed_dim)
+        if not isinstance(self.self_layers, int) or self.self_layers < 0:
+            raise ConfigError(f"{owner}.self_layers: expected an integer ≥ 0, got {self.self_layers!r}")
+        check_nonnegative(
+            owner,
+            heatmap_weight=self.heatmap_weight,
+            align_weight=self.align_weight,
+            yaw_weight=self.yaw_weight,
+            width_weight=self.width_weight,
+            gripper_weight=self.gripper_weight,
+        )
+        for name in ("max_width", "temperature"):
+            value = getattr(self, name)
+            if not isinstance(value, int | float) or not math.isfinite(value) or value <= 0:
+                raise ConfigError(f"{owner}.{name}: expected a finite number > 0, got {value!r}")
+        if not isinstance(self.text, TextConfig):
+            raise ConfigError(f"{owner}.text: expected a TextConfig, got {type(self.text).__name__}")
+
+
+@dataclass
+class KeypointPrediction:
+    """What :meth:`KeypointModel.predict` returns.
+
+    Attributes:
+        heatmaps: (B, 3, S, S) softmax probabilities, each view sums to 1.
+        pixels: (B, 3, 2) float (row, col) [px] of each view's heatmap maximum.
+        yaw: (B,) grasp yaw [rad] in [0, π), the centre of the most likely bin.
+        width: (B,) gripper width [m].
+        gripper_closed: (B,) probability that the gripper is closed after the step.
+        view_confidence: (B, 3) 1 − normalized entropy of each view's heatmap.
+        confidence: (B,) mean of ``view_confidence``.
+    """
+
+    heatmaps: torch.Tensor
+    pixels: torch.Tensor
+    yaw: torch.Tensor
+    width: torch.Tensor
+    gripper_closed: torch.Tensor
+    view_confidence: torch.Tensor
+    confidence: torch.Tensor
+
+
+@dataclass
+class _Outputs:
+    logits: torch.Tensor  # (B, 3, S, S)
+    visual: torch.Tensor  # (B, 3, D, s, s) before language
+    fused: torch.Tensor  # (B·3, D, s, s) after language
+    f4: torch.Tensor  # (B·3, c2, S/4, S/4)
+    sentence: torch.Tensor  # (B, D)
+
+
+class KeypointModel(nn.Module):
+    """Language-aligned per-view keypoint heatmaps with grasp yaw, width and gripper heads (CLAP)."""
+
+    name: ClassVar[str] = "keypoint"
+    config_class: ClassVar[type[KeypointConfig]] = KeypointConfig
+    input_keys: ClassVar[tuple[str, ...]] = (K.VIEWS, K.VALID, K.TEXT)
+    target_keys: ClassVar[tuple[str, ...]] = (K.HEATMAPS, K.YAW_BIN, K.WIDTH, K.GRIPPER_CLOSED)
+
+    def __init__(self, config: KeypointConfig | None = None):
+        super().__init__()
+        self.config = config = config or KeypointConfig()
+        d, c2 = config.dim, config.channels[1]
+        self.text = build_text_encoder(config.text)
+        self.word_proj = nn.Linear(config.text.dim, d)
+        self.sentence_proj = nn.Linear(config.text.dim, d)
+        self.encoder = ViewEncoder(d, config.channels)
+        self.view_embed = nn.Parameter(torch.randn(VIEWS, d) * 0.02)
+        self.multiview = SelfAttention(d, config.heads, config.self_layers)
+        self.film = FiLM(d, d)
+        self.cross = nn.ModuleList(BiCrossAttention(d, config.heads) for _ in range(config.cross_layers))
+        self.decoder = ViewDecoder(d, config.channels, d, 1)
+        self.align_visual = nn.Linear(d, config.embed_dim)
+        self.align_text = nn.Linear(d, config.embed_dim)
+        self.aux = nn.Sequential(
+            nn.Linear(VIEWS * (c2 + d) + d, 2 * d), nn.GELU(), nn.Linear(2 * d, config.yaw_bins + 2)
+        )
+
+    def _run(self, views: torch.Tensor, valid: torch.Tensor, texts: list[str]) -> _Outputs:
+        b, v, c, s, _ = views.shape
+        if v != VIEWS or c != 7 or s != self.config.image_size:
+            raise ConfigError(
+                f"{self.name}: expected views (B, 3, 7, {self.config.image_size}, {self.config.image_size}), "
+                f"got {tuple(views.shape)}"
+            )
+        text = self.text(texts)
+        words = self.word_proj(text.words)
+        sentence = self.sentence_proj(text.sentence)
+        feats = self.encoder(views.reshape(b * v, c, s, s), valid.reshape(b * v, s, s))
+        d, h, w = feats.tokens.shape[1:]
+        tokens = feats.tokens.reshape(b, v, d, h * w).transpose(2, 3) + self.view_embed[None, :, None, :]
+        tokens = self.multiview(tokens.reshape(b, v * h * w, d))
+        visual = tokens.reshape(b, v, h, w, d).permute(0, 1, 4, 2, 3)
+        x = self.film(tokens, sentence)
+        for block in self.cross:
+            x, words = block(x, words, text.mask)
+        fused = x.reshape(b, v, h, w, d).permute(0, 1, 4, 2, 3).reshape(b * v, d, h, w)
+        # the decoder is modulated by the sentence plus the words as they read the views (DCVLF fusion)
+        cond = (sentence + pool_words(words, text.mask)).repeat_interleave(v, dim=0)
+        f4, logits = self.decoder(fused, feats, cond)
+        return _Outputs(logits.reshape(b, v, s, s), visual, fused, f4, sentence)
+
+    def _aux(self, out: _Outputs, pixels: torch.Tensor) -> torch.Tensor:
+        """Aux head logits (B, yaw_bins + 2) from the features at pixels (B, 3, 2)."""
+        b = pixels.shape[0]
+        flat = pixels.reshape(b * VIEWS, 2)
+        s = self.config.image_size
+        pooled = torch.cat([sample_at(out.f4, flat, s), sample_at(out.fused, flat, s)], dim=-1)
+        return self.aux(torch.cat([pooled.reshape(b, -1), out.sentence], dim=-1))
+
+    def _align(self, out: _Outputs, pixels: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """InfoNCE embeddings (B, E) of the pre-language visual features at pixels (B, 3, 2) and of the sentence."""
+        b = pixels.shape[0]
+        point = sample_at(out.visual.flatten(0, 1), pixels.reshape(b * VIEWS, 2), self.config.image_size)
+        point = point.reshape(b, VIEWS, -1).mean(1)
+        return self.align_visual(point), self.align_text(out.sentence)
+
+    def alignment_embeddings(
+        self, views: torch.Tensor, valid: torch.Tensor, texts: list[str], pixels: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """The two sides of the alignment loss: keypoint features and step sentences, each (B, E).
+
+        Args:
+            views: (B, 3, 7, S, S) canonical views.
+            valid: (B, 3, S, S) bool.
+            texts: B step instructions.
+            pixels: (B, 3, 2) (row, col) [px] of the keypoint in each view.
+        """
+        return self._align(self._run(views, valid, list(texts)), pixels.to(torch.float32))
+
+    def forward(self, batch: dict[str, Any]) -> tuple[torch.Tensor, dict[str, float]]:
+        """Training loss and metrics of one batch (keys in :mod:`clapmpc.coarse.batch`)."""
+        require_keys(batch, self.input_keys + self.target_keys, self.name)
+        cfg = self.config
+        texts = list(batch[K.TEXT])
+        out = self._run(batch[K.VIEWS], batch[K.VALID], texts)
+        target = batch[K.HEATMAPS].to(out.logits.dtype)
+        pixels = batch.get(K.TARGET_PIXELS)
+        pixels = argmax_pixels(target) if pixels is None else pixels.to(torch.float32)
+
+        heat = heatmap_kl(out.logits, target)
+        align = info_nce(*self._align(out, pixels), texts, cfg.temperature)
+
+        aux = self._aux(out, pixels)
+        yaw_loss, yaw_acc = masked_cross_entropy(aux[:, : cfg.yaw_bins], batch[K.YAW_BIN].long())
+        width = batch[K.WIDTH].to(aux.dtype)
+        keep_w = torch.isfinite(width)
+        width_err = F.smooth_l1_loss(
+            torch.sigmoid(aux[:, cfg.yaw_bins]), torch.nan_to_num(width) / cfg.max_width, reduction="none", beta=0.05
+        )
+        width_loss = masked_mean(width_err, keep_w)
+        closed = batch[K.GRIPPER_CLOSED].to(aux.dtype)
+        keep_g = torch.isfinite(closed)
+        grip_err = F.binary_cross_entropy_with_logits(aux[:, -1], torch.nan_to_num(closed), reduction="none")
+        grip_loss = masked_mean(grip_err, keep_g)
+
+        loss = (
+            cfg.heatmap_weight * heat
+            + cfg.align_weight * align
+            + cfg.yaw_weight * yaw_loss
+            + cfg.width_weight * width_loss
+            + cfg.gripper_weight * grip_loss
+        )
+        with torch.no_grad():
+            pixel_error = (argmax_pixels(out.logits) - argmax_pixels(target)).norm(dim=-1).mean()
+            grip_acc = ((aux[:, -1] > 0).to(closed.dtype) == closed)[keep_g].float().mean()
+        metrics = {
+            "loss": float(loss.detach()),
+            "heatmap_kl": heat.item(),
+            "align_nce": align.item(),
+            "yaw_ce": yaw_loss.item(),
+            "yaw_accuracy": yaw_acc.item(),
+            "width_loss": width_loss.item(),
+            "gripper_bce": grip_loss.item(),
+            "gripper_accuracy": grip_acc.item(),
+            "pixel_error": pixel_error.item(),
+        }
+        return loss, metrics
+
+    @torch.no_grad()
+    def predict(self, views: torch.Tensor, valid: torch.Tensor, texts: list[str]) -> KeypointPrediction:
+        """Heatmaps, keypoint pixels, yaw, width, gripper and confidence (call ``eval()`` first).
+
+        Args:
+            views: (B, 3, 7, S, S) canonical views.
+            valid: (B, 3, S, S) bool.
+            texts: B step instructions.
+        """
+        cfg = self.config
+        out = self._run(views, valid, list(texts))
+        probs = torch.softmax(out.logits.flatten(2), dim=-1).reshape(out.logits.shape)
+        pixels = argmax_pixels(probs)
+        aux = self._aux(out, pixels)
+        bin_width = math.pi / cfg.yaw_bins
+        yaw = (aux[:, : cfg.yaw_bins].argmax(-1).to(probs.dtype) + 0.5) * bin_width
+        view_conf = 1.0 - normalized_entropy(probs)
+        return KeypointPrediction(
+            heatmaps=probs,
+            pixels=pixels,
+            yaw=yaw,
+            width=torch.sigmoid(aux[:, cfg.yaw_bins]) * cfg.max_width,
+            gripper_closed=torch.sigmoid(aux[:, -1]),
+            view_confidence=view_conf,
+            confidence=view_conf.mean(-1),
+        )

@@ -1,0 +1,246 @@
+"""LGGD-style mask-then-grasp head: the top canonical view + instruction → object mask and grasp maps.
+
+    top view (B, 7, S, S) ─► ViewEncoder ─► tokens (B, (S/8)², D) ─► self-attention
+        ─► FiLM(sentence) ─► BiCrossAttention(words ↔ pixels) × L ─► ViewDecoder (FiLM'd skip)
+        ─► coarse maps (B, 5, S, S): mask logit, quality, cos 2θ, sin 2θ, width (pre-activation)
+    features at S/4 + coarse maps (unshuffled to S/4) ─► conv, FiLM ─► residual ─► refined maps
+
+Both stages are supervised (deep supervision): weighted BCE-with-logits for the mask and Smooth L1
+on the activated grasp maps (quality sigmoid, cos/sin tanh, width sigmoid) where ``grasp_weight``
+is positive (the referred object's pixels). Angles use the double-angle encoding, so a grasp and
+its yaw + π are the same target.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any, ClassVar
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from clapmpc.coarse import batch as K
+from clapmpc.coarse.layers import (
+    BiCrossAttention,
+    FiLM,
+    ModelConfig,
+    SelfAttention,
+    ViewDecoder,
+    ViewEncoder,
+    argmax_pixels,
+    check_nonnegative,
+    check_positive_int,
+    check_view_config,
+    pool_words,
+    require_keys,
+)
+from clapmpc.coarse.text import TextConfig, build_text_encoder
+from clapmpc.errors import ConfigError
+
+MAPS = 5  # mask, quality, cos 2θ, sin 2θ, width
+UPSAMPLE = 4  # S/4 features → S maps
+
+
+@dataclass(frozen=True)
+class MaskGraspConfig(ModelConfig):
+    """Configuration of :class:`MaskGraspModel`.
+
+    Attributes:
+        image_size: view side S [px], a multiple of 8.
+        dim: token width D.
+        channels: stem widths at S/2 and S/4.
+        heads: attention heads (divide ``dim``).
+        self_layers: self-attention layers over the view's tokens.
+        cross_layers: bidirectional word ↔ pixel cross-attention blocks.
+        max_width: gripper width [m] that a normalized width of 1 stands for.
+        mask_pos_weight: BCE weight of the object's pixels; None: negatives / positives of the batch
+            (clipped to [1, 100]).
+        mask_threshold: mask probability above which :meth:`MaskGraspModel.predict` looks for grasps.
+        coarse_weight: weight of the coarse stage's loss (the refined stage has weight 1).
+        grasp_weight: weight of the grasp-map loss relative to the mask loss.
+        text: the text encoder.
+    """
+
+    image_size: int = 96
+    dim: int = 64
+    channels: tuple[int, int] = (16, 32)
+    heads: int = 4
+    self_layers: int = 1
+    cross_layers: int = 1
+    max_width: float = 0.08
+    mask_pos_weight: float | None = None
+    mask_threshold: float = 0.5
+    coarse_weight: float = 0.5
+    grasp_weight: float = 1.0
+    text: TextConfig = field(default_factory=TextConfig)
+
+    def __post_init__(self) -> None:
+        owner = type(self).__name__
+        check_view_config(owner, self.image_size, self.dim, self.heads, self.channels)
+        check_positive_int(owner, cross_layers=self.cross_layers)
+        if not isinstance(self.self_layers, int) or self.self_layers < 0:
+            raise ConfigError(f"{owner}.self_layers: expected an integer ≥ 0, got {self.self_layers!r}")
+        check_nonnegative(owner, coarse_weight=self.coarse_weight, grasp_weight=self.grasp_weight)
+        if not isinstance(self.max_width, int | float) or not math.isfinite(self.max_width) or self.max_width <= 0:
+            raise ConfigError(f"{owner}.max_width: expected a finite number > 0 [m], got {self.max_width!r}")
+        if self.mask_pos_weight is not None:
+            check_nonnegative(owner, mask_pos_weight=self.mask_pos_weight)
+        if not isinstance(self.mask_threshold, int | float) or not 0 < self.mask_threshold < 1:
+            raise ConfigError(f"{owner}.mask_threshold: expected a probability in (0, 1), got {self.mask_threshold!r}")
+        if not isinstance(self.text, TextConfig):
+            raise ConfigError(f"{owner}.text: expected a TextConfig, got {type(self.text).__name__}")
+
+
+@dataclass
+class MaskGraspPrediction:
+    """What :meth:`MaskGraspModel.predict` returns (refined stage).
+
+    Attributes:
+        mask: (B, S, S) probability that a pixel belongs to the referred object.
+        grasp: (B, 4, S, S) quality [0, 1], cos 2θ, sin 2θ [-1, 1], normalized width [0, 1].
+        pixel: (B, 2) float (row, col) [px] of the best grasp inside the mask.
+        yaw: (B,) its yaw θ [rad] in [0, π) (θ and θ + π are the same grasp).
+        width: (B,) its gripper width [m].
+        quality: (B,) its quality.
+        confidence: (B,) its mask probability.
+    """
+
+    mask: torch.Tensor
+    grasp: torch.Tensor
+    pixel: torch.Tensor
+    yaw: torch.Tensor
+    width: torch.Tensor
+    quality: torch.Tensor
+    confidence: torch.Tensor
+
+
+def activate(maps: torch.Tensor) -> torch.Tensor:
+    """Pre-activation maps (B, 5, S, S) → mask probability, quality, cos, sin, width (B, 5, S, S)."""
+    return torch.cat([torch.sigmoid(maps[:, :2]), torch.tanh(maps[:, 2:4]), torch.sigmoid(maps[:, 4:])], dim=1)
+
+
+class MaskGraspModel(nn.Module):
+    """Language-conditioned object mask and dense planar grasp maps with residual refinement (LGGD)."""
+
+    name: ClassVar[str] = "mask"
+    config_class: ClassVar[type[MaskGraspConfig]] = MaskGraspConfig
+    input_keys: ClassVar[tuple[str, ...]] = (K.VIEWS, K.VALID, K.TEXT)
+    target_keys: ClassVar[tuple[str, ...]] = (K.MASK, K.GRASP, K.GRASP_WEIGHT)
+
+    def __init__(self, config: MaskGraspConfig | None = None):
+        super().__init__()
+        self.config = config = config or MaskGraspConfig()
+        d, c2 = config.dim, config.channels[1]
+        self.text = build_text_encoder(config.text)
+        self.word_proj = nn.Linear(config.text.dim, d)
+        self.sentence_proj = nn.Linear(config.text.dim, d)
+        self.encoder = ViewEncoder(d, config.channels)
+        self.context = SelfAttention(d, config.heads, config.self_layers)
+        self.film = FiLM(d, d)
+        self.cross = nn.ModuleList(BiCrossAttention(d, config.heads) for _ in range(config.cross_layers))
+        self.decoder = ViewDecoder(d, config.channels, d, MAPS)
+        self.refine_conv = nn.Sequential(
+            nn.Conv2d(c2 + MAPS * UPSAMPLE * UPSAMPLE, c2, 3, 1, 1), nn.GroupNorm(4, c2), nn.GELU()
+        )
+        self.refine_film = FiLM(d, c2)
+        residual = nn.Conv2d(c2, MAPS * UPSAMPLE * UPSAMPLE, 1)  # starts at zero: refined = coarse
+        nn.init.zeros_(residual.weight)
+        nn.init.zeros_(residual.bias)  # type: ignore[arg-type]
+        self.refine_out = nn.Sequential(residual, nn.PixelShuffle(UPSAMPLE))
+
+    def _run(self, views: torch.Tensor, valid: torch.Tensor, texts: list[str]) -> tuple[torch.Tensor, torch.Tensor]:
+        """Coarse and refined pre-activation maps, each (B, 5, S, S)."""
+        if views.dim() != 5 or views.shape[2] != 7 or views.shape[-1] != self.config.image_size:
+            raise ConfigError(
+                f"{self.name}: expected views (B, 3, 7, {self.config.image_size}, {self.config.image_size}), "
+                f"got {tuple(views.shape)}"
+            )
+        top, top_valid = views[:, 0], valid[:, 0]
+        text = self.text(texts)
+        words = self.word_proj(text.words)
+        sentence = self.sentence_proj(text.sentence)
+        feats = self.encoder(top, top_valid)
+        b, d, h, w = feats.tokens.shape
+        x = self.context(feats.tokens.flatten(2).transpose(1, 2))
+        x = self.film(x, sentence)
+        for block in self.cross:
+            x, words = block(x, words, text.mask)
+        fused = x.transpose(1, 2).reshape(b, d, h, w)
+        cond = sentence + pool_words(words, text.mask)  # the words as they read the view (DCVLF fusion)
+        f4, coarse = self.decoder(fused, feats, cond)
+        hidden = torch.cat([f4, F.pixel_unshuffle(activate(coarse), UPSAMPLE)], dim=1)
+        hidden = self.refine_film(self.refine_conv(hidden), cond)
+        return coarse, coarse + self.refine_out(hidden)
+
+    def _stage_loss(
+        self, maps: torch.Tensor, mask: torch.Tensor, grasp: torch.Tensor, weight: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(total, mask BCE, grasp Smooth L1) of one stage's pre-activation maps."""
+        pos_weight = self.config.mask_pos_weight
+        if pos_weight is None:
+            pos = mask.sum()
+            pos_weight = float(((mask.numel() - pos) / pos.clamp(min=1.0)).clamp(1.0, 100.0))
+        bce = F.binary_cross_entropy_with_logits(
+            maps[:, 0], mask, pos_weight=torch.tensor(pos_weight, dtype=maps.dtype, device=maps.device)
+        )
+        act = activate(maps)[:, 1:]
+        err = F.smooth_l1_loss(act, grasp, reduction="none", beta=0.1).mean(1)  # (B, S, S)
+        grasp_loss = (err * weight).sum() / weight.sum().clamp(min=1e-6)
+        return bce + self.config.grasp_weight * grasp_loss, bce, grasp_loss
+
+    def forward(self, batch: dict[str, Any]) -> tuple[torch.Tensor, dict[str, float]]:
+        """Training loss (both stages) and metrics of one batch (keys in :mod:`clapmpc.coarse.batch`)."""
+        require_keys(batch, self.input_keys + self.target_keys, self.name)
+        coarse, refined = self._run(batch[K.VIEWS], batch[K.VALID], list(batch[K.TEXT]))
+        mask = batch[K.MASK].to(coarse.dtype)
+        grasp = batch[K.GRASP].to(coarse.dtype)
+        weight = batch[K.GRASP_WEIGHT].to(coarse.dtype)
+        c_total, c_bce, c_grasp = self._stage_loss(coarse, mask, grasp, weight)
+        r_total, r_bce, r_grasp = self._stage_loss(refined, mask, grasp, weight)
+        loss = self.config.coarse_weight * c_total + r_total
+        with torch.no_grad():
+            pred = refined[:, 0] > 0
+            truth = mask > 0.5
+            inter = (pred & truth).flatten(1).sum(-1).float()
+            union = (pred | truth).flatten(1).sum(-1).float()
+            iou = torch.where(union > 0, inter / union.clamp(min=1), torch.ones_like(union)).mean()
+        metrics = {
+            "loss": float(loss.detach()),
+            "coarse_mask_bce": c_bce.item(),
+            "coarse_grasp_l1": c_grasp.item(),
+            "mask_bce": r_bce.item(),
+            "grasp_l1": r_grasp.item(),
+            "mask_iou": iou.item(),
+        }
+        return loss, metrics
+
+    @torch.no_grad()
+    def predict(self, views: torch.Tensor, valid: torch.Tensor, texts: list[str]) -> MaskGraspPrediction:
+        """Mask, grasp maps and the best grasp inside the mask (call ``eval()`` first).
+
+        Args:
+            views: (B, 3, 7, S, S) canonical views (only the top view, index 0, is used).
+            valid: (B, 3, S, S) bool.
+            texts: B instructions naming the object.
+        """
+        _, refined = self._run(views, valid, list(texts))
+        act = activate(refined)
+        prob, quality = act[:, 0], act[:, 1]
+        inside = prob >= self.config.mask_threshold
+        # Best quality inside the mask; where nothing passes the threshold, quality × mask probability.
+        score = torch.where(inside.flatten(1).any(-1)[:, None, None], quality * inside, quality * prob)
+        pixel = argmax_pixels(score)
+        r, c = pixel[:, 0].long(), pixel[:, 1].long()
+        at = act[torch.arange(act.shape[0]), :, r, c]  # (B, 5)
+        yaw = torch.remainder(0.5 * torch.atan2(at[:, 3], at[:, 2]), math.pi)
+        return MaskGraspPrediction(
+            mask=prob,
+            grasp=act[:, 1:],
+            pixel=pixel,
+            yaw=yaw,
+            width=at[:, 4] * self.config.max_width,
+            quality=at[:, 1],
+            confidence=at[:, 0],
+        )

@@ -1,0 +1,84 @@
+"""Registry of the learned coarse models: name → ``"module:Class"``, imported only when asked for.
+
+Every registered class follows one contract: ``name: ClassVar[str]``, ``__init__(config)`` with a
+frozen config dataclass that has ``to_dict``/``from_dict`` (found as ``config_class`` or from the
+``config`` annotation of ``__init__``), ``forward(batch) -> (loss, metrics)`` and ``predict(...)``.
+"""
+
+from __future__ import annotations
+
+import importlib
+import typing
+from typing import Any
+
+from torch import nn
+
+from clapmpc.errors import ClapmpcError, UnknownNameError
+
+MODELS: dict[str, str] = {
+    "planner": "clapmpc.coarse.step_planner:StepPlanner",
+    "keypoint": "clapmpc.coarse.keypoint:KeypointModel",
+    "mask": "clapmpc.coarse.mask_grasp:MaskGraspModel",
+    "tokens": "clapmpc.coarse.macro_tokens:MacroTokenModel",
+}
+
+
+def import_target(target: str) -> Any:
+    """Import ``"package.module:Attr"``.
+
+    Raises:
+        ClapmpcError: the string is malformed, or the module or attribute does not exist.
+    """
+    module_name, sep, attr = target.partition(":")
+    if not sep or not module_name or not attr:
+        raise ClapmpcError(f"model target {target!r}: expected 'package.module:Class'")
+    try:
+        module = importlib.import_module(module_name)
+    except ImportError as e:
+        raise ClapmpcError(f"model target {target!r}: cannot import {module_name} ({e})") from None
+    try:
+        return getattr(module, attr)
+    except AttributeError:
+        raise ClapmpcError(f"model target {target!r}: {module_name} has no attribute {attr!r}") from None
+
+
+def model_class(name: str, registry: typing.Mapping[str, str] | None = None) -> type[nn.Module]:
+    """The model class registered under ``name`` (its module is imported now).
+
+    Args:
+        name: a key of ``registry``.
+        registry: name → ``"module:Class"``; :data:`MODELS` by default.
+
+    Raises:
+        UnknownNameError: ``name`` is not registered (the message lists the registered names).
+        ClapmpcError: the registered class cannot be imported or is not a model.
+    """
+    registry = MODELS if registry is None else registry
+    if name not in registry:
+        raise UnknownNameError("coarse model", name, registry)
+    cls = import_target(registry[name])
+    if not (isinstance(cls, type) and issubclass(cls, nn.Module)):
+        raise ClapmpcError(f"coarse model {name!r}: {registry[name]} is not a torch.nn.Module subclass")
+    if getattr(cls, "name", None) != name:
+        raise ClapmpcError(f"coarse model {name!r}: {registry[name]} has name {getattr(cls, 'name', None)!r}")
+    return cls
+
+
+def config_class(cls: type[nn.Module]) -> type:
+    """The config dataclass of a model class: ``cls.config_class``, else the ``config`` annotation of ``__init__``.
+
+    Raises:
+        ClapmpcError: neither is present, or the class lacks ``from_dict``.
+    """
+    config_cls = getattr(cls, "config_class", None)
+    if config_cls is None:
+        try:
+            hints = typing.get_type_hints(cls.__init__)
+        except Exception as e:  # unresolvable annotations
+            raise ClapmpcError(f"{cls.__name__}: cannot read the config annotation of __init__ ({e})") from None
+        hint = hints.get("config")
+        candidates = [a for a in typing.get_args(hint) if a is not type(None)] if typing.get_args(hint) else [hint]
+        config_cls = candidates[0] if len(candidates) == 1 else None
+    if not isinstance(config_cls, type) or not hasattr(config_cls, "from_dict"):
+        raise ClapmpcError(f"{cls.__name__}: no config class with from_dict (set config_class or annotate config)")
+    return config_cls

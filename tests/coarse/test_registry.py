@@ -1,0 +1,101 @@
+"""The model registry and the contract every registered coarse model follows."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Iterator
+from typing import Any
+
+import pytest
+import torch
+from torch import nn
+
+from clapmpc.coarse.registry import MODELS, config_class, model_class
+from clapmpc.errors import ClapmpcError, UnknownNameError
+from tests.coarse import test_keypoint, test_macro_tokens, test_mask_grasp
+from tests.coarse.synthetic_views import one_thread, scenes
+
+
+def _planner() -> tuple[nn.Module, dict[str, Any]]:
+    from clapmpc.coarse.step_planner import DONE, StepExample, StepPlanner, StepPlannerConfig
+    from clapmpc.coarse.text import TextConfig
+
+    cfg = StepPlannerConfig(templates=(DONE, "grasp the {}"), text=TextConfig(dim=32, layers=1, heads=2, buckets=512))
+    model = StepPlanner(cfg)
+    examples = [StepExample("pick up the red block", (), "grasp the red block"), StepExample("stop", (), None)]
+    return model, model.make_batch(examples)
+
+
+def _view_model(cls_name: str, module: Any) -> Callable[[], tuple[nn.Module, dict[str, Any]]]:
+    def build() -> tuple[nn.Module, dict[str, Any]]:
+        return model_class(cls_name)(module.SMALL), scenes(1, size=32, seed=5)
+
+    return build
+
+
+# a small model and a batch for every registered name; a new registration must add one here
+EXAMPLES: dict[str, Callable[[], tuple[nn.Module, dict[str, Any]]]] = {
+    "planner": _planner,
+    "keypoint": _view_model("keypoint", test_keypoint),
+    "mask": _view_model("mask", test_mask_grasp),
+    "tokens": _view_model("tokens", test_macro_tokens),
+}
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _single_thread() -> Iterator[None]:
+    with one_thread():
+        yield
+
+
+def test_every_registered_model_has_an_example() -> None:
+    assert set(EXAMPLES) == set(MODELS)
+
+
+@pytest.mark.parametrize("name", sorted(MODELS))
+def test_contract(name: str) -> None:
+    torch.manual_seed(0)
+    cls = model_class(name)
+    assert cls.name == name
+    model, batch = EXAMPLES[name]()
+    assert isinstance(model, cls)
+    assert callable(getattr(model, "predict", None))
+    loss, metrics = model(batch)
+    assert isinstance(loss, torch.Tensor) and loss.dim() == 0 and math.isfinite(loss.item())
+    assert isinstance(metrics, dict) and metrics
+    assert all(isinstance(k, str) and isinstance(v, float) for k, v in metrics.items())
+    loss.backward()
+    cfg_cls = config_class(cls)
+    assert isinstance(model.config, cfg_cls)
+    d = model.config.to_dict()
+    assert cfg_cls.from_dict(d) == model.config
+    assert cfg_cls.from_dict(d).to_dict() == d
+
+
+def test_unknown_name_lists_the_valid_ones() -> None:
+    with pytest.raises(UnknownNameError, match="available: keypoint, mask, planner, tokens"):
+        model_class("heatmap")
+
+
+def test_lazy_targets_are_checked() -> None:
+    with pytest.raises(ClapmpcError, match="cannot import"):
+        model_class("x", {"x": "clapmpc.coarse.no_such_module:X"})
+    with pytest.raises(ClapmpcError, match="has no attribute"):
+        model_class("x", {"x": "clapmpc.coarse.keypoint:NoSuchClass"})
+    with pytest.raises(ClapmpcError, match=r"expected 'package\.module:Class'"):
+        model_class("x", {"x": "clapmpc.coarse.keypoint.KeypointModel"})
+    with pytest.raises(ClapmpcError, match=r"not a torch\.nn\.Module"):
+        model_class("x", {"x": "clapmpc.coarse.keypoint:KeypointConfig"})
+    with pytest.raises(ClapmpcError, match="has name 'keypoint'"):
+        model_class("x", {"x": "clapmpc.coarse.keypoint:KeypointModel"})
+
+
+def test_registry_imports_lazily() -> None:
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, clapmpc.coarse.registry; print(any(m.startswith('clapmpc.coarse.keypoint') for m in sys.modules))"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False"
