@@ -76,3 +76,7 @@ class ConfigError(ClapmpcError):
 
 class MissingExtraError(ClapmpcError):
     """An optional feature needs a package (an install extra) or local files that are not there."""
+
+
+class PerceptionError(ClapmpcError):
+    """Perception input is unusable: non-finite or negative depth, mismatched shapes, an empty cloud, an empty box."""
