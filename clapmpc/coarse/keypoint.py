@@ -1,7 +1,7 @@
 """CLAP-style language-aligned keypoint head: three canonical views + step text → per-view heatmaps.
 
     views (B, 3, 7, S, S) ─► shared ViewEncoder ─► tokens (B, 3·(S/8)², D) + view embedding
-        ─► multi-view self-attention ─► visual tokens ──────────────┐ (InfoNCE with the sentence)
+        ─► multi-view self-attention (pooled ×2) ─► visual tokens ──────────────┐ (InfoNCE with the sentence)
         ─► FiLM(sentence) ─► BiCrossAttention(words ↔ tokens) × L   │
         ─► ViewDecoder (skip and upsampling FiLM'd by sentence + pooled words) ─► heatmap logits (B, 3, S, S)
     features at the keypoint (3 views) + sentence ─► MLP ─► yaw bin, width, gripper closed
@@ -26,8 +26,8 @@ from clapmpc.coarse import batch as K
 from clapmpc.coarse.layers import (
     BiCrossAttention,
     FiLM,
+    GlobalContext,
     ModelConfig,
-    SelfAttention,
     ViewDecoder,
     ViewEncoder,
     argmax_pixels,
@@ -56,9 +56,10 @@ class KeypointConfig(ModelConfig):
     Attributes:
         image_size: view side S [px], a multiple of 8.
         dim: token width D.
-        channels: stem widths at S/2 and S/4.
+        stem: channels of the stem features at S/4.
         heads: attention heads (divide ``dim``).
-        self_layers: multi-view self-attention layers over all views' tokens.
+        context_layers: multi-view self-attention layers (at the pooled resolution) over all views' tokens.
+        context_pool: tokens are average-pooled by this factor for that attention (1: full resolution).
         cross_layers: bidirectional word ↔ token cross-attention blocks.
         yaw_bins: grasp-yaw classes over [0, π).
         max_width: gripper width [m] that the width head's sigmoid spans.
@@ -70,9 +71,10 @@ class KeypointConfig(ModelConfig):
 
     image_size: int = 96
     dim: int = 64
-    channels: tuple[int, int] = (16, 32)
+    stem: int = 16
     heads: int = 4
-    self_layers: int = 1
+    context_layers: int = 1
+    context_pool: int = 2
     cross_layers: int = 1
     yaw_bins: int = 12
     max_width: float = 0.08
@@ -87,10 +89,16 @@ class KeypointConfig(ModelConfig):
 
     def __post_init__(self) -> None:
         owner = type(self).__name__
-        check_view_config(owner, self.image_size, self.dim, self.heads, self.channels)
-        check_positive_int(owner, cross_layers=self.cross_layers, yaw_bins=self.yaw_bins, embed_dim=self.embed_dim)
-        if not isinstance(self.self_layers, int) or self.self_layers < 0:
-            raise ConfigError(f"{owner}.self_layers: expected an integer ≥ 0, got {self.self_layers!r}")
+        check_view_config(owner, self.image_size, self.dim, self.heads, self.stem)
+        check_positive_int(
+            owner,
+            context_pool=self.context_pool,
+            cross_layers=self.cross_layers,
+            yaw_bins=self.yaw_bins,
+            embed_dim=self.embed_dim,
+        )
+        if not isinstance(self.context_layers, int) or self.context_layers < 0:
+            raise ConfigError(f"{owner}.context_layers: expected an integer ≥ 0, got {self.context_layers!r}")
         check_nonnegative(
             owner,
             heatmap_weight=self.heatmap_weight,
@@ -150,16 +158,16 @@ class KeypointModel(nn.Module):
     def __init__(self, config: KeypointConfig | None = None):
         super().__init__()
         self.config = config = config or KeypointConfig()
-        d, c2 = config.dim, config.channels[1]
+        d, c2 = config.dim, config.stem
         self.text = build_text_encoder(config.text)
         self.word_proj = nn.Linear(config.text.dim, d)
         self.sentence_proj = nn.Linear(config.text.dim, d)
-        self.encoder = ViewEncoder(d, config.channels)
+        self.encoder = ViewEncoder(d, config.stem)
         self.view_embed = nn.Parameter(torch.randn(VIEWS, d) * 0.02)
-        self.multiview = SelfAttention(d, config.heads, config.self_layers)
+        self.context = GlobalContext(d, config.heads, config.context_layers, config.context_pool)
         self.film = FiLM(d, d)
         self.cross = nn.ModuleList(BiCrossAttention(d, config.heads) for _ in range(config.cross_layers))
-        self.decoder = ViewDecoder(d, config.channels, d, 1)
+        self.decoder = ViewDecoder(d, config.stem, d, 1)
         self.align_visual = nn.Linear(d, config.embed_dim)
         self.align_text = nn.Linear(d, config.embed_dim)
         self.aux = nn.Sequential(
@@ -178,10 +186,8 @@ class KeypointModel(nn.Module):
         sentence = self.sentence_proj(text.sentence)
         feats = self.encoder(views.reshape(b * v, c, s, s), valid.reshape(b * v, s, s))
         d, h, w = feats.tokens.shape[1:]
-        tokens = feats.tokens.reshape(b, v, d, h * w).transpose(2, 3) + self.view_embed[None, :, None, :]
-        tokens = self.multiview(tokens.reshape(b, v * h * w, d))
-        visual = tokens.reshape(b, v, h, w, d).permute(0, 1, 4, 2, 3)
-        x = self.film(tokens, sentence)
+        visual = self.context(feats.tokens.reshape(b, v, d, h, w) + self.view_embed[None, :, :, None, None])
+        x = self.film(visual.reshape(b, v, d, h * w).transpose(2, 3).reshape(b, v * h * w, d), sentence)
         for block in self.cross:
             x, words = block(x, words, text.mask)
         fused = x.reshape(b, v, h, w, d).permute(0, 1, 4, 2, 3).reshape(b * v, d, h, w)

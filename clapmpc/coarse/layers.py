@@ -7,6 +7,7 @@
 - :class:`XYZEmbedding`: 3D position embedding of the canonical views' world coordinates (CLAP).
 - :class:`ViewEncoder` / :class:`ViewDecoder`: a small patch-merging conv encoder to tokens (side S/8)
   with a skip at S/4, and a language-modulated upsampling decoder back to S.
+- :class:`GlobalContext`: multi-view self-attention at a pooled resolution (RVT-style view fusion).
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ from clapmpc.coarse.text import TextConfig
 from clapmpc.errors import ConfigError, DatasetError
 
 PATCH = 8
-"""Side [px] of one visual token of :class:`ViewEncoder` (three stride-2 stages)."""
+"""Side [px] of one visual token of :class:`ViewEncoder` (a 4×4 stem, then a 2×2 merge)."""
 
 
 class ModelConfig:
@@ -77,21 +78,16 @@ def check_nonnegative(owner: str, **values: Any) -> None:
             raise ConfigError(f"{owner}.{field}: expected a finite number ≥ 0, got {value!r}")
 
 
-def check_view_config(owner: str, image_size: int, dim: int, heads: int, channels: tuple[int, ...]) -> None:
+def check_view_config(owner: str, image_size: int, dim: int, heads: int, stem: int) -> None:
     """The checks every head with a :class:`ViewEncoder` shares."""
-    check_positive_int(owner, image_size=image_size, dim=dim, heads=heads)
+    check_positive_int(owner, image_size=image_size, dim=dim, heads=heads, stem=stem)
     if image_size % PATCH:
         raise ConfigError(f"{owner}.image_size: {image_size} is not a multiple of the patch size {PATCH}")
     if dim % heads:
         raise ConfigError(f"{owner}.dim: {dim} is not divisible by heads={heads}")
-    if not isinstance(channels, tuple) or len(channels) != 2:
-        raise ConfigError(f"{owner}.channels: expected two stem widths (S/2, S/4), got {channels!r}")
-    check_positive_int(owner, **{f"channels[{i}]": c for i, c in enumerate(channels)})
-    for i, c in enumerate(channels):
-        if c % 4:
-            raise ConfigError(f"{owner}.channels[{i}]: {c} is not a multiple of 4 (group norm groups)")
-    if dim % 4:
-        raise ConfigError(f"{owner}.dim: {dim} is not a multiple of 4 (group norm groups)")
+    for name, value in (("dim", dim), ("stem", stem)):
+        if value % 4:
+            raise ConfigError(f"{owner}.{name}: {value} is not a multiple of 4 (group norm groups)")
 
 
 def require_keys(batch: dict[str, Any], keys: tuple[str, ...], model: str) -> None:
@@ -126,34 +122,43 @@ def _ffn(dim: int, mult: int = 2) -> nn.Sequential:
 
 
 class BiCrossAttention(nn.Module):
-    """One bidirectional cross-attention block: pixels ← words and words ← pixels, then feed-forward.
+    """One bidirectional cross-attention block: pixels ← words and words ← pixels (LGGD's DCVLF).
 
-    Pre-norm residual updates; both directions read the inputs of the block, so neither side sees
-    the other's update of this block.
+    Pre-norm residual updates; both directions read the block's inputs. Each side is normalized and
+    projected to queries, keys and values once. The words get a feed-forward layer; the visual side
+    has none (a convolutional decoder follows, and it is the expensive side on a CPU).
     """
 
     def __init__(self, dim: int, heads: int):
         super().__init__()
+        self.heads = heads
         self.norm_visual = nn.LayerNorm(dim)
         self.norm_words = nn.LayerNorm(dim)
-        self.visual_from_words = nn.MultiheadAttention(dim, heads, batch_first=True)
-        self.words_from_visual = nn.MultiheadAttention(dim, heads, batch_first=True)
-        self.ffn_visual = _ffn(dim)
+        self.qkv_visual = nn.Linear(dim, 3 * dim)
+        self.qkv_words = nn.Linear(dim, 3 * dim)
+        self.out_visual = nn.Linear(dim, dim)
+        self.out_words = nn.Linear(dim, dim)
         self.ffn_words = _ffn(dim)
+
+    def _split(self, x: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        """(N, L, 3·D) → q, k, v, each (N, heads, L, D/heads)."""
+        n, length, d3 = x.shape
+        parts = x.view(n, length, 3, self.heads, d3 // (3 * self.heads)).unbind(2)
+        return tuple(p.transpose(1, 2) for p in parts)
 
     def forward(
         self, visual: torch.Tensor, words: torch.Tensor, word_mask: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """Update visual (N, L, D) and words (N, T, D); word_mask (N, T) is True for real words."""
-        v = self.norm_visual(visual)
-        w = self.norm_words(words)
-        pad = ~word_mask
-        pad[:, 0] = False  # a text without words still has one key (its zero padding slot)
-        dv, _ = self.visual_from_words(v, w, w, key_padding_mask=pad, need_weights=False)
-        dw, _ = self.words_from_visual(w, v, v, need_weights=False)
-        visual = visual + dv
-        words = words + dw
-        visual = visual + self.ffn_visual(visual)
+        qv, kv, vv = self._split(self.qkv_visual(self.norm_visual(visual)))
+        qw, kw, vw = self._split(self.qkv_words(self.norm_words(words)))
+        keys = word_mask.clone()
+        keys[:, 0] = True  # a text without words still has one key (its zero padding slot)
+        dv = F.scaled_dot_product_attention(qv, kw, vw, attn_mask=keys[:, None, None, :])
+        dw = F.scaled_dot_product_attention(qw, kv, vv)
+        n, t = words.shape[:2]
+        visual = visual + self.out_visual(dv.transpose(1, 2).reshape(n, visual.shape[1], -1))
+        words = words + self.out_words(dw.transpose(1, 2).reshape(n, t, -1))
         words = words + self.ffn_words(words)
         return visual, words * word_mask.unsqueeze(-1).to(words.dtype)
 
@@ -198,10 +203,25 @@ class XYZEmbedding(nn.Module):
         return self.proj(torch.cat([feats, valid], dim=1))
 
 
-def _conv(cin: int, cout: int, kernel: int = 3) -> nn.Sequential:
-    """3×3 conv (stride 1), or a ``kernel``×``kernel`` patch merge with stride ``kernel``; group norm; GELU."""
-    conv = nn.Conv2d(cin, cout, 3, 1, 1) if kernel == 3 else nn.Conv2d(cin, cout, kernel, kernel)
-    return nn.Sequential(conv, nn.GroupNorm(4, cout), nn.GELU())
+def _norm_act(conv: nn.Conv2d, channels: int) -> nn.Sequential:
+    return nn.Sequential(conv, nn.GroupNorm(4, channels), nn.ReLU())
+
+
+class ConvBlock(nn.Module):
+    """Residual depthwise-separable block: depthwise 3×3, group norm, pointwise 1×1, ReLU (cheap on a CPU)."""
+
+    def __init__(self, channels: int):
+        super().__init__()
+        self.body = nn.Sequential(
+            nn.Conv2d(channels, channels, 3, 1, 1, groups=channels),
+            nn.GroupNorm(4, channels),
+            nn.Conv2d(channels, channels, 1),
+            nn.ReLU(),
+        )
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """(N, C, H, W) → (N, C, H, W)."""
+        return x + self.body(x)
 
 
 @dataclass
@@ -210,7 +230,7 @@ class ViewFeatures:
 
     Attributes:
         tokens: (N, D, S/8, S/8) patch features with the xyz embedding added.
-        skip: (N, c2, S/4, S/4) stem features.
+        skip: (N, stem, S/4, S/4) stem features.
     """
 
     tokens: torch.Tensor
@@ -220,53 +240,94 @@ class ViewFeatures:
 class ViewEncoder(nn.Module):
     """A canonical view (N, 7, S, S) + valid (N, S, S) → patch tokens at S/8 and a skip at S/4.
 
-    The input is rgb mapped to [-1, 1], depth, xyz, all zeroed where invalid, plus the valid mask.
-    Downsampling merges 2×2 patches (cheap on a CPU); one 3×3 conv at S/4 adds spatial context.
+    A 4×4 patch stem over the 7 channels and the valid mask, then a 2×2 patch merge; the xyz
+    embedding of each token's mean valid world point is added to the tokens.
     """
 
-    def __init__(self, dim: int, channels: tuple[int, int]):
+    def __init__(self, dim: int, stem: int):
         super().__init__()
-        c1, c2 = channels
-        self.stem = nn.Sequential(_conv(8, c1, 2), _conv(c1, c2, 2), _conv(c2, c2))
-        self.merge = _conv(c2, dim, 2)
+        self.stem = _norm_act(nn.Conv2d(8, stem, 4, 4), stem)
+        self.merge = _norm_act(nn.Conv2d(stem, dim, 2, 2), dim)
         self.xyz = XYZEmbedding(dim)
 
     def forward(self, view: torch.Tensor, valid: torch.Tensor) -> ViewFeatures:
         """Encode N views (N, 7, S, S) with their valid masks (N, S, S)."""
         v = valid.unsqueeze(1).to(view.dtype)
-        x = torch.cat([view[:, :3] * 2 - 1, view[:, 3:]], dim=1) * v
-        skip = self.stem(torch.cat([x, v], dim=1))
+        skip = self.stem(torch.cat([view, v], dim=1))
         vf = F.avg_pool2d(v, PATCH)
         xyz = F.avg_pool2d(view[:, 4:7] * v, PATCH) / vf.clamp(min=1e-3)
         return ViewFeatures(tokens=self.merge(skip) + self.xyz(xyz, vf), skip=skip)
 
 
-def subpixel(cin: int, cout: int, factor: int) -> nn.Sequential:
-    """×``factor`` sub-pixel upsampling: 1×1 conv to factor²·cout channels, pixel shuffle."""
-    return nn.Sequential(nn.Conv2d(cin, factor * factor * cout, 1), nn.PixelShuffle(factor))
+class SubPixel(nn.Module):
+    """×r upsampling: each input cell predicts its r×r output pixels with one linear map (channels-last matmul).
+
+    Equal to a transposed r×r convolution with stride r, but several times faster on a CPU.
+    """
+
+    def __init__(self, cin: int, cout: int, factor: int):
+        super().__init__()
+        self.factor = factor
+        self.cout = cout
+        self.proj = nn.Linear(cin, cout * factor * factor)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """(N, cin, H, W) → (N, cout, r·H, r·W)."""
+        n, _, h, w = x.shape
+        r = self.factor
+        y = self.proj(x.permute(0, 2, 3, 1)).view(n, h, w, self.cout, r, r)
+        return y.permute(0, 3, 1, 4, 2, 5).reshape(n, self.cout, h * r, w * r)
 
 
 class ViewDecoder(nn.Module):
-    """Tokens (N, D, S/8) + encoder skip + sentence → features at S/4 and ``out`` maps at S.
+    """Tokens (N, D, S/8) + encoder skip + condition → features at S/4 and ``out`` maps at S.
 
-    Upsamples ×2 (sub-pixel), adds the FiLM-modulated skip (language-guided upsampling), applies a
-    3×3 conv, then a ×4 sub-pixel projection gives the full-resolution output maps.
+    Upsamples ×2 (transposed 2×2 conv), adds the FiLM-modulated skip (language-guided upsampling), applies a
+    depthwise-separable block, then :class:`SubPixel` ×4 (each S/4 cell predicts its 4×4 pixels)
+    gives the full-resolution maps.
     """
 
-    def __init__(self, dim: int, channels: tuple[int, int], cond_dim: int, out: int):
+    def __init__(self, dim: int, stem: int, cond_dim: int, out: int):
         super().__init__()
-        c2 = channels[1]
-        self.up = subpixel(dim, c2, 2)
-        self.film = FiLM(cond_dim, c2)
-        self.conv = _conv(c2, c2)
-        self.head = subpixel(c2, out, 4)
+        self.up = nn.ConvTranspose2d(dim, stem, 2, 2)
+        self.film = FiLM(cond_dim, stem)
+        self.block = ConvBlock(stem)
+        self.head = SubPixel(stem, out, 4)
 
     def forward(
         self, tokens: torch.Tensor, feats: ViewFeatures, cond: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        """Returns (features (N, c2, S/4, S/4), output maps (N, out, S, S))."""
-        f4 = self.conv(self.up(tokens) + self.film(feats.skip, cond))
+        """Returns (features (N, stem, S/4, S/4), output maps (N, out, S, S))."""
+        f4 = self.block(self.up(tokens) + self.film(feats.skip, cond))
         return f4, self.head(f4)
+
+
+class GlobalContext(nn.Module):
+    """Self-attention across all views at a pooled resolution, added back to every token.
+
+    Tokens (B, V, D, h, w) are average-pooled by ``pool``, run through ``layers`` transformer
+    layers as one sequence of V·(h/pool)·(w/pool) tokens, and the change is upsampled (nearest) and
+    added: global multi-view context at a 1/pool² share of the cost of full attention.
+    """
+
+    def __init__(self, dim: int, heads: int, layers: int, pool: int):
+        super().__init__()
+        self.pool = pool
+        self.attention = SelfAttention(dim, heads, layers)
+
+    def forward(self, tokens: torch.Tensor) -> torch.Tensor:
+        """(B, V, D, h, w) → (B, V, D, h, w)."""
+        if not len(self.attention.layers):
+            return tokens
+        b, v, d, h, w = tokens.shape
+        x = tokens.reshape(b * v, d, h, w)
+        pooled = F.avg_pool2d(x, self.pool, ceil_mode=True) if self.pool > 1 else x
+        ph, pw = pooled.shape[-2:]
+        seq = pooled.reshape(b, v, d, ph * pw).transpose(2, 3).reshape(b, v * ph * pw, d)
+        delta = (self.attention(seq) - seq).reshape(b * v, ph, pw, d).permute(0, 3, 1, 2)
+        if self.pool > 1:
+            delta = F.interpolate(delta, size=(h, w), mode="nearest")
+        return tokens + delta.reshape(b, v, d, h, w)
 
 
 def sample_at(maps: torch.Tensor, pixels: torch.Tensor, size: int) -> torch.Tensor:

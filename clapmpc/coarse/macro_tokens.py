@@ -40,7 +40,7 @@ class MacroTokenConfig(ModelConfig):
     Attributes:
         image_size: view side S [px], a multiple of 8.
         dim: token width D.
-        channels: stem widths at S/2 and S/4.
+        stem: channels of the stem features at S/4.
         heads: attention heads (divide ``dim``).
         pooled_side: each view's tokens are average-pooled to pooled_side² memory tokens.
         decoder_layers: transformer decoder layers.
@@ -53,7 +53,7 @@ class MacroTokenConfig(ModelConfig):
 
     image_size: int = 96
     dim: int = 64
-    channels: tuple[int, int] = (16, 32)
+    stem: int = 16
     heads: int = 4
     pooled_side: int = 4
     decoder_layers: int = 2
@@ -65,7 +65,7 @@ class MacroTokenConfig(ModelConfig):
 
     def __post_init__(self) -> None:
         owner = type(self).__name__
-        check_view_config(owner, self.image_size, self.dim, self.heads, self.channels)
+        check_view_config(owner, self.image_size, self.dim, self.heads, self.stem)
         check_positive_int(
             owner,
             pooled_side=self.pooled_side,
@@ -117,7 +117,7 @@ class MacroTokenModel(nn.Module):
         self.text = build_text_encoder(config.text)
         self.word_proj = nn.Linear(config.text.dim, d)
         self.sentence_proj = nn.Linear(config.text.dim, d)
-        self.encoder = ViewEncoder(d, config.channels)
+        self.encoder = ViewEncoder(d, config.stem)
         self.view_embed = nn.Parameter(torch.randn(VIEWS, d) * 0.02)
         # memory segments: 0 visual, 1 words, 2 proprio
         self.segment_embed = nn.Parameter(torch.randn(3, d) * 0.02)

@@ -3,7 +3,7 @@
     top view (B, 7, S, S) ─► ViewEncoder ─► tokens (B, (S/8)², D) ─► self-attention
         ─► FiLM(sentence) ─► BiCrossAttention(words ↔ pixels) × L ─► ViewDecoder (FiLM'd skip)
         ─► coarse maps (B, 5, S, S): mask logit, quality, cos 2θ, sin 2θ, width (pre-activation)
-    features at S/4 + coarse maps (unshuffled to S/4) ─► conv, FiLM ─► residual ─► refined maps
+    features at S/4 + coarse maps (4×4 cells → S/4) ─► conv block, FiLM ─► residual ─► refined maps
 
 Both stages are supervised (deep supervision): weighted BCE-with-logits for the mask and Smooth L1
 on the activated grasp maps (quality sigmoid, cos/sin tanh, width sigmoid) where ``grasp_weight``
@@ -24,9 +24,11 @@ from torch import nn
 from clapmpc.coarse import batch as K
 from clapmpc.coarse.layers import (
     BiCrossAttention,
+    ConvBlock,
     FiLM,
+    GlobalContext,
     ModelConfig,
-    SelfAttention,
+    SubPixel,
     ViewDecoder,
     ViewEncoder,
     argmax_pixels,
@@ -50,9 +52,10 @@ class MaskGraspConfig(ModelConfig):
     Attributes:
         image_size: view side S [px], a multiple of 8.
         dim: token width D.
-        channels: stem widths at S/2 and S/4.
+        stem: channels of the stem features at S/4.
         heads: attention heads (divide ``dim``).
-        self_layers: self-attention layers over the view's tokens.
+        context_layers: self-attention layers (at the pooled resolution) over the view's tokens.
+        context_pool: tokens are average-pooled by this factor for that attention (1: full resolution).
         cross_layers: bidirectional word ↔ pixel cross-attention blocks.
         max_width: gripper width [m] that a normalized width of 1 stands for.
         mask_pos_weight: BCE weight of the object's pixels; None: negatives / positives of the batch
@@ -65,9 +68,10 @@ class MaskGraspConfig(ModelConfig):
 
     image_size: int = 96
     dim: int = 64
-    channels: tuple[int, int] = (16, 32)
+    stem: int = 16
     heads: int = 4
-    self_layers: int = 1
+    context_layers: int = 1
+    context_pool: int = 2
     cross_layers: int = 1
     max_width: float = 0.08
     mask_pos_weight: float | None = None
@@ -78,10 +82,10 @@ class MaskGraspConfig(ModelConfig):
 
     def __post_init__(self) -> None:
         owner = type(self).__name__
-        check_view_config(owner, self.image_size, self.dim, self.heads, self.channels)
-        check_positive_int(owner, cross_layers=self.cross_layers)
-        if not isinstance(self.self_layers, int) or self.self_layers < 0:
-            raise ConfigError(f"{owner}.self_layers: expected an integer ≥ 0, got {self.self_layers!r}")
+        check_view_config(owner, self.image_size, self.dim, self.heads, self.stem)
+        check_positive_int(owner, context_pool=self.context_pool, cross_layers=self.cross_layers)
+        if not isinstance(self.context_layers, int) or self.context_layers < 0:
+            raise ConfigError(f"{owner}.context_layers: expected an integer ≥ 0, got {self.context_layers!r}")
         check_nonnegative(owner, coarse_weight=self.coarse_weight, grasp_weight=self.grasp_weight)
         if not isinstance(self.max_width, int | float) or not math.isfinite(self.max_width) or self.max_width <= 0:
             raise ConfigError(f"{owner}.max_width: expected a finite number > 0 [m], got {self.max_width!r}")
@@ -132,23 +136,21 @@ class MaskGraspModel(nn.Module):
     def __init__(self, config: MaskGraspConfig | None = None):
         super().__init__()
         self.config = config = config or MaskGraspConfig()
-        d, c2 = config.dim, config.channels[1]
+        d, c2 = config.dim, config.stem
         self.text = build_text_encoder(config.text)
         self.word_proj = nn.Linear(config.text.dim, d)
         self.sentence_proj = nn.Linear(config.text.dim, d)
-        self.encoder = ViewEncoder(d, config.channels)
-        self.context = SelfAttention(d, config.heads, config.self_layers)
+        self.encoder = ViewEncoder(d, config.stem)
+        self.context = GlobalContext(d, config.heads, config.context_layers, config.context_pool)
         self.film = FiLM(d, d)
         self.cross = nn.ModuleList(BiCrossAttention(d, config.heads) for _ in range(config.cross_layers))
-        self.decoder = ViewDecoder(d, config.channels, d, MAPS)
-        self.refine_conv = nn.Sequential(
-            nn.Conv2d(c2 + MAPS * UPSAMPLE * UPSAMPLE, c2, 3, 1, 1), nn.GroupNorm(4, c2), nn.GELU()
-        )
+        self.decoder = ViewDecoder(d, config.stem, d, MAPS)
+        self.refine_in = nn.Conv2d(MAPS, c2, UPSAMPLE, UPSAMPLE)  # the coarse maps' 4×4 cells → S/4
+        self.refine_block = ConvBlock(c2)
         self.refine_film = FiLM(d, c2)
-        residual = nn.Conv2d(c2, MAPS * UPSAMPLE * UPSAMPLE, 1)  # starts at zero: refined = coarse
-        nn.init.zeros_(residual.weight)
-        nn.init.zeros_(residual.bias)  # type: ignore[arg-type]
-        self.refine_out = nn.Sequential(residual, nn.PixelShuffle(UPSAMPLE))
+        self.refine_out = SubPixel(c2, MAPS, UPSAMPLE)
+        nn.init.zeros_(self.refine_out.proj.weight)  # starts at zero: refined = coarse
+        nn.init.zeros_(self.refine_out.proj.bias)
 
     def _run(self, views: torch.Tensor, valid: torch.Tensor, texts: list[str]) -> tuple[torch.Tensor, torch.Tensor]:
         """Coarse and refined pre-activation maps, each (B, 5, S, S)."""
@@ -163,15 +165,15 @@ class MaskGraspModel(nn.Module):
         sentence = self.sentence_proj(text.sentence)
         feats = self.encoder(top, top_valid)
         b, d, h, w = feats.tokens.shape
-        x = self.context(feats.tokens.flatten(2).transpose(1, 2))
+        x = self.context(feats.tokens.unsqueeze(1))[:, 0].flatten(2).transpose(1, 2)  # (B, h·w, D)
         x = self.film(x, sentence)
         for block in self.cross:
             x, words = block(x, words, text.mask)
         fused = x.transpose(1, 2).reshape(b, d, h, w)
         cond = sentence + pool_words(words, text.mask)  # the words as they read the view (DCVLF fusion)
         f4, coarse = self.decoder(fused, feats, cond)
-        hidden = torch.cat([f4, F.pixel_unshuffle(activate(coarse), UPSAMPLE)], dim=1)
-        hidden = self.refine_film(self.refine_conv(hidden), cond)
+        hidden = self.refine_block(f4 + self.refine_in(activate(coarse)))
+        hidden = self.refine_film(hidden, cond)
         return coarse, coarse + self.refine_out(hidden)
 
     def _stage_loss(

@@ -18,7 +18,7 @@ from tests.coarse.synthetic_views import one_thread, scenes, train
 SMALL = KeypointConfig(
     image_size=32,
     dim=32,
-    channels=(8, 16),
+    stem=16,
     heads=2,
     yaw_bins=12,
     embed_dim=32,

@@ -16,7 +16,7 @@ from tests.coarse.synthetic_views import one_thread, scenes, train
 SMALL = MacroTokenConfig(
     image_size=32,
     dim=32,
-    channels=(8, 16),
+    stem=16,
     heads=2,
     pooled_side=2,
     decoder_layers=1,

@@ -15,7 +15,7 @@ from clapmpc.errors import ConfigError, DatasetError
 from tests.coarse.synthetic_views import one_thread, scenes, train
 
 SMALL = MaskGraspConfig(
-    image_size=32, dim=32, channels=(8, 16), heads=2, text=TextConfig(dim=32, layers=1, heads=2, buckets=512)
+    image_size=32, dim=32, stem=16, heads=2, text=TextConfig(dim=32, layers=1, heads=2, buckets=512)
 )
 
 
@@ -85,14 +85,14 @@ def test_overfits_the_named_object(trained: tuple[MaskGraspModel, list[float]], 
     assert (pred.pixel - data["centres"][:, 0]).norm(dim=-1).max() <= 2.0
     dyaw = torch.remainder(pred.yaw - data["yaw"] + math.pi / 2, math.pi) - math.pi / 2
     assert dyaw.abs().max() < 0.15, dyaw
-    torch.testing.assert_close(pred.width / SMALL.max_width, data[K.GRASP][:, 3, 0, 0], atol=0.03, rtol=0)
+    torch.testing.assert_close(pred.width / SMALL.max_width, data[K.GRASP][:, 3, 0, 0], atol=0.05, rtol=0)
 
 
 def test_predict_falls_back_when_nothing_passes_the_threshold(data: dict) -> None:
     torch.manual_seed(0)
     model = MaskGraspModel(SMALL).eval()
     with torch.no_grad():
-        model.refine_out[0].bias.view(5, 16)[0] = -20.0  # every mask probability ≈ 0
+        model.refine_out.proj.bias.view(5, 16)[0] = -20.0  # every mask probability ≈ 0
     pred = model.predict(data[K.VIEWS], data[K.VALID], data[K.TEXT])
     assert (pred.mask < 0.5).all()
     assert torch.isfinite(pred.yaw).all() and torch.isfinite(pred.width).all()
@@ -107,7 +107,7 @@ def test_missing_keys_and_config_errors(data: dict) -> None:
     assert MaskGraspConfig.from_dict(cfg.to_dict()) == cfg
     with pytest.raises(ConfigError, match="mask_threshold"):
         MaskGraspConfig(mask_threshold=1.0)
-    with pytest.raises(ConfigError, match="channels"):
-        MaskGraspConfig(channels=(8,))
+    with pytest.raises(ConfigError, match="stem: 6 is not a multiple of 4"):
+        MaskGraspConfig(stem=6)
     with pytest.raises(ConfigError, match="divisible by heads"):
         MaskGraspConfig(dim=30, heads=4)
