@@ -158,6 +158,7 @@ def backproject(
     T_world_cam: Any,
     far: float = FAR_CLIP,
     stride: int = 1,
+    edge_threshold: float | None = None,
     device: torch.device | str | None = None,
 ) -> tuple[Tensor, Tensor]:
     """World points of every depth pixel.
@@ -168,6 +169,8 @@ def backproject(
         T_world_cam: (..., 4, 4) camera poses (OpenCV convention).
         far: depth at or beyond this [m] (and 0) marks a pixel invalid.
         stride: keep every ``stride``-th row and column.
+        edge_threshold: if given, pixels at depth discontinuities are invalid (see :func:`depth_edges`):
+            rendered and real RGB-D alike blend colours there, which paints halos on the background.
         device: where to compute (default: ``depth``'s device, CPU for numpy).
 
     Returns:
@@ -211,7 +214,32 @@ def backproject(
     rays = torch.einsum("...ij,hwj->...hwi", M, pix)
     xyz = rays * d[..., None] + t[..., None, None, :]
     valid = (d > 0) & (d < far)
+    if edge_threshold is not None:
+        valid = valid & ~depth_edges(d, edge_threshold, far)
     return xyz, valid
+
+
+def depth_edges(depth: Tensor, threshold: float = 0.03, far: float = FAR_CLIP) -> Tensor:
+    """(..., H, W) bool: pixels on either side of a depth discontinuity.
+
+    A pixel is an edge if its depth and a 4-neighbour's differ by more than ``threshold`` times the
+    nearer of the two (a relative jump: 0.03 keeps a table seen at a grazing 25° at 1.5 m, about
+    1.3 % per pixel, and catches an object's silhouette against the table behind it), or if that
+    neighbour has no return.
+    """
+    d = depth
+    ok = (d > 0) & (d < far)
+    edge = torch.zeros_like(ok)
+    for dim in (-1, -2):
+        n = d.shape[dim]
+        if n < 2:
+            continue
+        a, b = d.narrow(dim, 0, n - 1), d.narrow(dim, 1, n - 1)
+        both = ok.narrow(dim, 0, n - 1) & ok.narrow(dim, 1, n - 1)
+        jump = ~both | ((a - b).abs() > threshold * torch.minimum(a, b))
+        edge.narrow(dim, 0, n - 1).logical_or_(jump)
+        edge.narrow(dim, 1, n - 1).logical_or_(jump)
+    return edge & ok
 
 
 def fuse(
@@ -223,6 +251,7 @@ def fuse(
     workspace: Workspace | None = None,
     far: float = FAR_CLIP,
     stride: int = 1,
+    edge_threshold: float | None = None,
     device: torch.device | str | None = None,
 ) -> PointCloud:
     """Fuse V cameras of a batch into one cloud per batch element.
@@ -236,6 +265,7 @@ def fuse(
         workspace: if given, points outside this box are marked invalid (see :func:`crop`).
         far: depth at or beyond this [m] is no return.
         stride: keep every ``stride``-th pixel row and column (a cheap uniform subsampling).
+        edge_threshold: drop pixels at depth discontinuities (see :func:`depth_edges`); None keeps all.
         device: where the cloud lives (default: ``depth``'s device).
 
     Returns:
@@ -251,7 +281,7 @@ def fuse(
     c = _as_tensor(rgb, "rgb", d.device)
     if tuple(c.shape) != (B, V, 3, H, W):
         raise PerceptionError(f"rgb: expected shape {(B, V, 3, H, W)} (channels first), got {tuple(c.shape)}")
-    xyz, valid = backproject(d, K, T_world_cam, far=far, stride=stride)
+    xyz, valid = backproject(d, K, T_world_cam, far=far, stride=stride, edge_threshold=edge_threshold)
     c = c[..., ::stride, ::stride]
     colours = c.float() / 255.0 if c.dtype == torch.uint8 else c.float()
     n = V * xyz.shape[2] * xyz.shape[3]
@@ -325,12 +355,21 @@ def fuse_cameras(
     names: Sequence[str] | None = None,
     far: float = FAR_CLIP,
     stride: int = 1,
+    edge_threshold: float | None = None,
     device: torch.device | str | None = None,
 ) -> PointCloud:
     """:func:`fuse` of camera records (one observation's cameras, or a list of them)."""
     t = stack_cameras(cameras, names, device)
     return fuse(
-        t["rgb"], t["depth"], t["K"], t["T_world_cam"], t["segmentation"], workspace=workspace, far=far, stride=stride
+        t["rgb"],
+        t["depth"],
+        t["K"],
+        t["T_world_cam"],
+        t["segmentation"],
+        workspace=workspace,
+        far=far,
+        stride=stride,
+        edge_threshold=edge_threshold,
     )
 
 

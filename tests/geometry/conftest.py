@@ -5,6 +5,7 @@ from __future__ import annotations
 from typing import Any
 
 import pytest
+import torch
 
 
 @pytest.fixture(scope="package")
@@ -19,3 +20,12 @@ def scene_env() -> Any:
 @pytest.fixture(scope="package")
 def scene_cameras(scene_env: Any) -> dict[str, Any]:
     return scene_env.observe(cameras=True).cameras
+
+
+@pytest.fixture(autouse=True)
+def one_thread() -> Any:
+    """One intra-op thread: on a shared 2-core machine two threads can make small ops 50× slower."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)

@@ -189,3 +189,18 @@ def test_empty_cloud_and_bad_records_raise() -> None:
         stack_cameras({})
     with pytest.raises(PerceptionError, match="'depth'"):
         stack_cameras({"a": {"rgb": np.zeros((2, 2, 3), np.uint8)}})
+
+
+def test_depth_edges_drop_silhouettes_not_planes(cameras: dict[str, Any]) -> None:
+    from clapmpc.geometry.pointcloud import depth_edges
+
+    step = torch.ones(5, 6)
+    step[:, 3:] = 1.2  # a 20 % jump between columns 2 and 3
+    assert depth_edges(step).any(dim=0).tolist() == [False, False, True, True, False, False]
+    slope = 1.0 + 0.01 * torch.arange(6.0).expand(5, 6)  # 1 % per pixel: a grazing plane
+    assert not depth_edges(slope).any()
+    # on a real scene: fewer points, none of them lost on the table's interior
+    raw = fuse_cameras(cameras)
+    clean = fuse_cameras(cameras, edge_threshold=0.03)
+    assert 0.9 * raw.counts().item() < clean.counts().item() < raw.counts().item()
+    assert bool((clean.valid <= raw.valid).all())

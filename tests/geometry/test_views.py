@@ -214,3 +214,17 @@ def test_splat_covers_the_neighbours() -> None:
     assert (top[4:7, 4:7] == 1).all() and (top[0:2, 0:2] == 2).all()  # the corner point is clipped, not wrapped
     assert views.valid[0, 0].sum() == 9 + 4
     assert views.depth[0, 0, 4, 4].item() == pytest.approx(0.5, abs=1e-5)
+
+
+def test_preview_png_and_bench(tmp_path: Any) -> None:
+    from PIL import Image
+
+    from clapmpc.eval.bench_perception import run_bench
+    from clapmpc.eval.views_preview import write_views_png
+
+    png = write_views_png("put_on", "panda", 0, tmp_path / "views.png")
+    assert Image.open(png).size == (1200, 860)
+    result = run_bench(tmp_path / "bench.json", repeats=2)
+    for key in ("fuse_ms_median", "views_ms_median", "lift_ms_median", "fuse_views_ms_median"):
+        assert result[key] > 0
+    assert result["lift_error_m"] < 0.01 and (tmp_path / "bench.json").is_file()
