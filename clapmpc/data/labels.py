@@ -282,19 +282,24 @@ def grasp_maps(
     return maps, m
 
 
-def decode_grasp(maps: Tensor, views: Views, max_width: float = MAX_WIDTH, b: int = 0) -> dict[str, Any]:
-    """The best grasp of top-view grasp maps: its pixel, world point [m], yaw in [0, π) [rad], width [m]."""
+def decode_grasp(maps: Tensor, views: Views | None = None, max_width: float = MAX_WIDTH, b: int = 0) -> dict[str, Any]:
+    """The best grasp of top-view grasp maps (4, S, S), in :data:`GRASP_CHANNELS` order.
+
+    Returns:
+        ``pixel`` (row, col), ``quality``, ``yaw`` in [0, π) [rad], ``width`` [m] and, given the
+        views (element ``b``), ``point``: the world point the top view sees there [m].
+    """
     q = maps[0]
-    flat = int(q.reshape(-1).argmax())
-    row, col = divmod(flat, q.shape[-1])
-    yaw = (0.5 * math.atan2(float(maps[2, row, col]), float(maps[1, row, col]))) % math.pi
-    return {
+    row, col = divmod(int(q.reshape(-1).argmax()), q.shape[-1])
+    out: dict[str, Any] = {
         "pixel": (row, col),
-        "point": views.xyz[b, 0, :, row, col].cpu().numpy(),
-        "yaw": yaw,
-        "width": float(maps[3, row, col]) * max_width,
         "quality": float(q[row, col]),
+        "yaw": (0.5 * math.atan2(float(maps[2, row, col]), float(maps[1, row, col]))) % math.pi,
+        "width": float(maps[3, row, col]) * max_width,
     }
+    if views is not None:
+        out["point"] = views.xyz[b, 0, :, row, col].cpu().numpy()
+    return out
 
 
 # -- one key frame ----------------------------------------------------------------------------

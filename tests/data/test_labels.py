@@ -19,7 +19,7 @@ from clapmpc.data import schema as S
 from clapmpc.data.reader import KeyframeDataset, open_demos
 from clapmpc.data.writer import collect
 from clapmpc.errors import DatasetError, PerceptionError
-from clapmpc.geometry.views import DEFAULT_WORKSPACE, pixel_centers, pixel_to_world
+from clapmpc.geometry.views import DEFAULT_WORKSPACE, pixel_centers, pixel_to_world, render_views
 
 
 @pytest.fixture(autouse=True)
@@ -125,6 +125,11 @@ def test_grasp_labels(labelled: list[tuple[dict[str, Any], dict[str, Any]]]) -> 
         assert lab[K.WIDTH].item() == pytest.approx(0.04, abs=0.006)  # the 4 cm block across the fingers
         assert maps[3][on].max().item() == pytest.approx(0.04 / L.MAX_WIDTH, abs=0.08)
         assert lab[K.YAW_BIN].item() == L.yaw_bin(yaw, 12) and lab[K.GRIPPER_CLOSED].item() == 1.0
+        # decoding the maps gives the executed grasp back
+        maker = L.LabelMaker()
+        best = L.decode_grasp(maps, render_views(maker.cloud(item)))
+        assert best["yaw"] == pytest.approx(yaw % math.pi, abs=1e-4) and best["width"] == pytest.approx(0.04, abs=0.006)
+        assert np.linalg.norm(best["point"][:2] - T[:2, 3]) < 0.011  # the top face, a pixel from the centre
 
 
 def test_non_grasp_steps(labelled: list[tuple[dict[str, Any], dict[str, Any]]]) -> None:
