@@ -137,7 +137,8 @@ def task_list() -> None:
 def run(
     task: Annotated[str, typer.Option("--task", help="task family (see `clapmpc task list`)")],
     robot: Annotated[str, typer.Option("--robot", help="robot name or robot.toml")] = "panda",
-    planner: Annotated[str, typer.Option("--planner", help="oracle")] = "oracle",
+    planner: Annotated[str, typer.Option("--planner", help="oracle or learned")] = "oracle",
+    checkpoint: Annotated[str, typer.Option("--checkpoint", help="learned planner folder")] = "",
     episodes: Annotated[int, typer.Option("--episodes", min=1)] = 1,
     level: Annotated[str, typer.Option("--level", help="L1, L2, L3 or L4")] = "L1",
     seed: Annotated[int, typer.Option("--seed", help="first seed")] = 0,
@@ -145,22 +146,21 @@ def run(
     json_path: Annotated[Path | None, typer.Option("--json", help="write the episodes as JSON")] = None,
 ) -> None:
     """Run episodes of a task with a planner and the fine stage; print success and timings."""
-    from clapmpc.errors import UnknownNameError
+    from clapmpc.eval.planners import planner_factory
+    from clapmpc.eval.rollout import run_policy_episode
     from clapmpc.robot.model import RobotModel
-    from clapmpc.sim.episode import run_episode
     from clapmpc.sim.task_spec import find_family
 
-    if planner != "oracle":
-        raise UnknownNameError("planner", planner, ["oracle"])
     family = find_family(task)
     variations = family.variations_at(level)
     model = RobotModel.from_name(robot)
+    factory = planner_factory(planner, checkpoint, model)
     table = Table("episode", "variation", "seed", "success", "failure", "sim s", "wall s", "instruction")
     records = []
     for k in range(episodes):
         var, s = variations[k % len(variations)], seed + k
-        res = run_episode(family, model, var, s, video=video if k == 0 else None)
-        records.append(res.record())
+        res = run_policy_episode(family, model, var, s, factory, video=video if k == 0 else None)
+        records.append(res.to_json())
         table.add_row(
             str(k),
             str(var),
@@ -178,6 +178,58 @@ def run(
         console.print(f"video: {video}")
     if json_path is not None:
         _write_json(json_path, {"episodes": records, "success_rate": rate})
+
+
+@app.command("eval")
+def eval_cmd(
+    out: Annotated[Path, typer.Option("--out", help="run folder (episodes.jsonl, summary.json); resumes")],
+    tasks: Annotated[str, typer.Option("--tasks", help="comma-separated families (default: all)")] = "",
+    levels: Annotated[str, typer.Option("--levels", help="comma-separated levels")] = "L1,L2,L3,L4",
+    planner: Annotated[str, typer.Option("--planner", help="oracle or learned")] = "oracle",
+    checkpoint: Annotated[str, typer.Option("--checkpoint", help="learned planner folder")] = "",
+    refiner: Annotated[str, typer.Option("--refiner", help="qp")] = "qp",
+    robot: Annotated[str, typer.Option("--robot")] = "panda",
+    episodes: Annotated[int, typer.Option("--episodes", min=1, help="per task, level and seed")] = 5,
+    seeds: Annotated[int, typer.Option("--seeds", min=1)] = 1,
+    workers: Annotated[int, typer.Option("--workers", min=1)] = 2,
+    videos: Annotated[int, typer.Option("--videos", min=0, help="episodes filmed per level")] = 1,
+) -> None:
+    """Evaluate a planner with the fine stage over tasks, levels and seeds, in worker processes."""
+    from rich.progress import Progress
+
+    from clapmpc.eval.harness import EvalConfig, run_eval
+    from clapmpc.eval.report import success_table_markdown
+
+    config = EvalConfig(
+        tuple(t for t in tasks.split(",") if t),
+        tuple(lv for lv in levels.split(",") if lv),
+        planner,
+        checkpoint,
+        refiner,
+        robot,
+        episodes,
+        seeds,
+        workers,
+        videos,
+    )
+    with Progress(console=console) as bar:
+        job = bar.add_task(f"evaluating {planner}", total=None)
+        summary = run_eval(config, out, lambda k, n, rec: bar.update(job, completed=k, total=n))
+    console.print(success_table_markdown(summary))
+    lat = summary["latency"]
+    console.print(
+        f"coarse {lat['coarse_ms_per_call']:.2f} ms per call, fine {lat['fine_us_per_tick']:.1f} µs per tick, "
+        f"real-time factor {summary['realtime_factor']:.2f}; {out / 'summary.json'}"
+    )
+
+
+@app.command("report")
+def report_cmd(run_dir: Annotated[Path, typer.Argument(help="an evaluation folder (clapmpc eval --out)")]) -> None:
+    """Write report.md and report.html (tables, plots, sample videos) for an evaluation."""
+    from clapmpc.eval.report import write_report
+
+    md, page = write_report(run_dir)
+    console.print(f"wrote {md} and {page}")
 
 
 @app.command("collect")

@@ -20,6 +20,7 @@ class CoarsePlanner(Protocol):
     """
 
     name: str
+    uses_cameras: bool  # False for planners that read no images (the oracle): nothing is rendered
 
     def reset(self, instruction: str) -> None: ...
 

@@ -176,7 +176,7 @@ class CoarseToFinePolicy:
     @property
     def needs_cameras(self) -> bool:
         """Will the next :meth:`act` call the planner (so the observation must carry images)?"""
-        return self.phase is Phase.RUNNING and self._plan_due()
+        return self.phase is Phase.RUNNING and self._plan_due() and getattr(self.planner, "uses_cameras", True)
 
     @property
     def done(self) -> bool:

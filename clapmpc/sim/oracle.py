@@ -7,13 +7,17 @@ the fine stage.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import mujoco
 import numpy as np
 
+from clapmpc.fine.alignment import ABOVE, PRE_GRASP
 from clapmpc.intent import Intent, Primitive
 from clapmpc.robot.model import RobotModel
 from clapmpc.robot.mujoco_model import TCP_SITE
-from clapmpc.sim.env import Observation, TaskEnv
+from clapmpc.sim.env import ENTITY_PREFIXES, Observation, TaskEnv
+from clapmpc.sim.ik import PostureFinder
 
 DOWN = np.array([[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]])  # TCP z down, fingers along world y
 FORWARD = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])  # TCP z along +x, fingers vertical
@@ -21,6 +25,12 @@ LIFT_HEIGHT = 0.15  # [m]
 MIN_TCP_HEIGHT = 0.022  # [m] keeps the fingertips off the table
 PLACE_CLEARANCE = 0.012  # [m] released this far above the support
 ROI_HALF = 0.08  # [m]
+CARRY_BELOW = 0.10  # [m] a place whose "above" pose is this much higher than the TCP is preceded by a carry
+CLEAR_ENOUGH = 0.04  # [m] grasp yaws with this much free room around the hand count as equally good
+DOOR_CHORD = 0.35  # [rad] a door is swung open in chords of at most this angle, re-grasping in between
+DOOR_OVERSHOOT = 0.03  # [rad] each chord aims this far past the goal angle (the door lags the hand)
+MAX_DOOR_CHORDS = 8
+FollowUp = Callable[[], Intent | None]  # the next intent of the step in progress; None: the step is done
 
 
 def _rz(yaw: float) -> np.ndarray:
@@ -32,25 +42,37 @@ class OraclePlanner:
     """Emits the task's plan as intents computed from the simulator's true state."""
 
     name = "oracle"
+    uses_cameras = False  # it reads the simulator's state
 
     def __init__(self, env: TaskEnv):
         self.env = env
         self.memory: list[str] = []  # completed step instructions
         self._next = 0
         self._tip = tip_below_tcp(env.robot)
+        self._hand = hand_half_extents(env.robot)
         self._retracted = False
+        self._followups: list[FollowUp] = []  # further intents of the step in progress, built when due
+        self._finder: PostureFinder | None = None
 
     def reset(self, instruction: str) -> None:
-        self.memory, self._next, self._retracted = [], 0, False
+        self.memory, self._next, self._retracted, self._followups = [], 0, False, []
 
     def plan(self, obs: Observation) -> Intent | None:
-        """The next step's intent, or None once every step was issued."""
+        """The next intent: more of the step in progress, else the next step's first; None once all are done.
+
+        A step may take several intents (a carry before a place, the chords of a door), each
+        planned from the state its predecessor left.
+        """
+        while self._followups:
+            intent = self._followups.pop(0)()
+            if intent is not None:
+                return self._tagged(intent, self.env.task.plan[self._next - 1].object)
         task = self.env.task
         if self._next >= len(task.plan):
             return None
         previous = task.plan[self._next - 1] if self._next else None
-        if previous is not None and "drawer" in previous.primitive and not self._retracted:
-            # after working a drawer sideways, come back to the home pose before a top-down step
+        if previous is not None and previous.primitive.endswith(("_drawer", "_door")) and not self._retracted:
+            # after working a drawer or a door sideways, come back to the home pose before a top-down step
             self._retracted = True
             robot = self.env.robot
             return Intent(
@@ -65,12 +87,18 @@ class OraclePlanner:
             self.memory.append(task.step_texts[self._next - 1])
         step, text = task.plan[self._next], task.step_texts[self._next]
         self._next += 1
-        intent: Intent = getattr(self, f"_{step.primitive}")(step.object, text)
-        intent.metadata["referred"] = self.env.entity_key(step.object)  # what the step instruction names
+        intent: Intent | None = getattr(self, f"_{step.primitive}")(step.object, text)
+        if intent is None:  # nothing to do (a door already open): on to the next step
+            return self.plan(obs)
+        return self._tagged(intent, step.object)
+
+    def _tagged(self, intent: Intent, entity: str) -> Intent:
+        intent.metadata["referred"] = self.env.entity_key(entity)  # what the step instruction names
         return intent
 
     def replan(self, obs: Observation) -> Intent | None:
         """The step that just failed, planned again from the current state."""
+        self._followups = []
         if self._retracted:  # the retract itself failed: issue it again
             self._retracted = False
             return self.plan(obs)
@@ -97,9 +125,11 @@ class OraclePlanner:
             candidates = [yaw + np.pi / 2]  # close across the narrower side
         elif obj.shape == "box" and obj.size[1] < obj.size[0] - 0.005:
             candidates = [yaw]
-        else:  # square footprint or round: either way round, pick the one that keeps the hand clear
+        elif obj.shape == "box":  # square footprint: either way round
             candidates = [yaw, yaw + np.pi / 2]
-        yaw = min(candidates, key=lambda a: self._crowding(T_obj[:3, 3], a, name))
+        else:  # round: any way round
+            candidates = [yaw + k * np.pi / 6 for k in range(6)]
+        yaw = self._clearest_yaw(T_obj[:3, 3], candidates, f"obj/{name}")
         T = np.eye(4)
         T[:3, :3] = _rz(yaw) @ DOWN
         T[:3, 3] = T_obj[:3, 3]
@@ -114,20 +144,46 @@ class OraclePlanner:
             metadata={"object": name},
         )
 
-    def _crowding(self, at: np.ndarray, yaw: float, name: str) -> float:
-        """How much other entities lie along the hand's long (finger) axis at this yaw: lower is clearer."""
-        axis = (_rz(yaw) @ DOWN)[:2, 1]
-        scene = self.env.task.scene
-        others = [np.asarray(o.position) for n, o in scene.objects.items() if n != name]
-        others += [np.asarray(c.position) for c in scene.containers.values()]
-        others += [np.asarray(b.position) for b in scene.buttons.values()]
-        score = 0.0
-        for p in others:
-            d = p - at[:2]
-            dist = float(np.linalg.norm(d))
-            if 1e-6 < dist < 0.3:
-                score = max(score, abs(float(axis @ d)) / dist / dist)
-        return score
+    def _clearest_yaw(self, at: np.ndarray, candidates: list[float], exclude: str) -> float:
+        """The grasp yaw whose hand footprint keeps clearest of the other entities' geoms.
+
+        Yaws with at least ``CLEAR_ENOUGH`` of room count as equally good; of those, the one
+        nearest the wrist's current yaw wins (the least turning).
+        """
+        hand = self._hand
+        footprints = self._footprints(at[:2], exclude)
+        R = self._tcp()[:3, :3]
+        wrist = float(np.arctan2(R[1, 0], R[0, 0]))
+
+        def score(yaw: float) -> tuple[float, float]:
+            mine = (at[:2], yaw, hand)
+            room = min((_rect_gap(mine, other) for other in footprints), default=np.inf)
+            turn = abs((yaw - wrist + np.pi / 2) % np.pi - np.pi / 2)
+            return -min(room, CLEAR_ENOUGH), turn
+
+        return min(candidates, key=score)
+
+    def _footprints(
+        self, near: np.ndarray, exclude: str, radius: float = 0.35
+    ) -> list[tuple[np.ndarray, float, tuple[float, float]]]:
+        """Table footprints (centre, yaw, half extents) of the entities' geoms near ``near``, but ``exclude``'s."""
+        m, d = self.env.model, self.env.sim.data
+        out = []
+        for g in range(m.ngeom):
+            name = m.geom(g).name
+            if not name.startswith(ENTITY_PREFIXES) or name.startswith(exclude) or m.geom_contype[g] == 0:
+                continue
+            c = d.geom_xpos[g][:2]
+            if np.linalg.norm(c - near) > radius:
+                continue
+            R = d.geom_xmat[g].reshape(3, 3)
+            half = np.abs(R) @ m.geom_aabb[g][3:]  # world-aligned half extents of the geom's box
+            if m.geom_type[g] == mujoco.mjtGeom.mjGEOM_BOX:  # boxes keep their yaw
+                size = m.geom_size[g]
+                out.append((c, float(np.arctan2(R[1, 0], R[0, 0])), (float(size[0]), float(size[1]))))
+            else:
+                out.append((c, 0.0, (float(half[0]), float(half[1]))))
+        return out
 
     def _held_offset_now(self, name: str) -> np.ndarray:
         return self.env.object_pose(name)[:3, 3] - self._tcp()[:3, 3]
@@ -143,11 +199,39 @@ class OraclePlanner:
                 return step.object
         return ""
 
-    def _place_at(self, target_center: np.ndarray, text: str, support: str) -> Intent:
+    def _place_at(
+        self,
+        target_center: np.ndarray,
+        text: str,
+        support: str,
+        again: FollowUp,
+        finger_axis: np.ndarray | None = None,
+    ) -> Intent:
+        """Put the held object's centre at ``target_center``, optionally turning the hand first.
+
+        With ``finger_axis`` (a horizontal world direction) the hand turns about the vertical so its
+        fingers lie along it. When the place's "above" pose is well over the TCP, a carry straight
+        up comes first (the object is not an obstacle the fine stage avoids, so it must not sweep
+        through what lies between); ``again`` plans the place once the carry is done.
+        """
         held = self._held()
+        T_now = self._tcp()
         offset = self._held_offset_now(held) if held else np.zeros(3)
-        T = self._tcp()
+        T = T_now.copy()
+        if finger_axis is not None:
+            fingers = T_now[:3, 1]
+            turn = np.arctan2(finger_axis[1], finger_axis[0]) - np.arctan2(fingers[1], fingers[0])
+            turn = (turn + np.pi / 2) % np.pi - np.pi / 2  # fingers either way along the axis
+            T[:3, :3] = _rz(turn) @ T_now[:3, :3]
+            offset = _rz(turn) @ offset
         T[:3, 3] = target_center - offset
+        if T[2, 3] + ABOVE - T_now[2, 3] > CARRY_BELOW:
+            carry = T_now.copy()
+            carry[2, 3] = T[2, 3] + ABOVE
+            self._followups.insert(0, again)
+            contacts = (f"obj/{held}",) if held else ()
+            meta: dict[str, object] = {"object": held, "carry": True}
+            return Intent(Primitive.REACH, carry, step_text=text, allowed_contacts=contacts, metadata=meta)
         contacts = (f"obj/{held}", support) if held else (support,)
         return Intent(
             Primitive.PLACE,
@@ -165,7 +249,8 @@ class OraclePlanner:
         half = env.task.scene.objects[held].height / 2 if held else 0.0
         b = env.object_pose(base)[:3, 3]
         top = b[2] + env.task.scene.objects[base].height / 2
-        return self._place_at(np.array([b[0], b[1], top + half + PLACE_CLEARANCE]), text, f"obj/{base}")
+        center = np.array([b[0], b[1], top + half + PLACE_CLEARANCE])
+        return self._place_at(center, text, f"obj/{base}", lambda: self._place_on(base, text))
 
     def _place_in(self, container: str, text: str) -> Intent:
         env = self.env
@@ -179,7 +264,9 @@ class OraclePlanner:
             drawer_front = bottom[0] - cab.drawers[k].depth / 2
             x = min(bottom[0], (front + drawer_front) / 2)  # the middle of the part that is out
             center = np.array([x, bottom[1], bottom[2] + half + 0.03])
-            return self._place_at(center, text, f"cabinet/{container}/drawer{k}/panel0")
+            across = np.array([0.0, 1.0, 0.0])  # fingers along the drawer's front: it is wider than it is out
+            again = lambda: self._place_in(container, text)  # noqa: E731
+            return self._place_at(center, text, f"cabinet/{container}/drawer{k}/panel0", again, across)
         c = env.task.scene.containers[container]
         center = np.array([c.position[0], c.position[1], 0.008 + half + 0.03])
         inside = [
@@ -193,7 +280,7 @@ class OraclePlanner:
             q = min(c.size[0], c.size[1]) / 4
             spots = [center + np.array([sx * q, sy * q, 0.0]) for sx in (-1, 1) for sy in (-1, 1)]
             center = max(spots, key=lambda s: min(np.linalg.norm(s[:2] - p[:2]) for p in inside))
-        return self._place_at(center, text, f"container/{container}")
+        return self._place_at(center, text, f"container/{container}", lambda: self._place_in(container, text))
 
     def _handle(self, cabinet: str, drawer: int) -> np.ndarray:
         return self.env.obstacle_pose(f"cabinet/{cabinet}/drawer{drawer}/handle")[:3, 3]
@@ -231,6 +318,76 @@ class OraclePlanner:
     def _push_drawer(self, cabinet: str, text: str) -> Intent:
         return self._drawer_intent(cabinet, text, pull=False)
 
+    def _pull_door(self, cabinet: str, text: str) -> Intent | None:
+        """Swing the door open to the step's fraction of its range, one chord at a time.
+
+        The handle moves on an arc about the hinge; the fine stage's pull is a straight line.
+        So each intent grasps the handle, pulls it along the chord to where it will be
+        ``DOOR_CHORD`` further on, and lets go; the next chord is planned from where the door
+        stopped, with the hand turned to the door's new angle.
+        """
+        step = self.env.task.plan[self._next - 1]
+        return self._door_chord(cabinet, text, step.fraction, MAX_DOOR_CHORDS, ready=True)
+
+    def _door_chord(self, cabinet: str, text: str, fraction: float, left: int, ready: bool = False) -> Intent | None:
+        env = self.env
+        m, d = env.model, env.sim.data
+        name = f"cabinet/{cabinet}/door"
+        j = m.joint(name).id
+        lo, hi = m.jnt_range[j]
+        angle = float(d.qpos[m.jnt_qposadr[j]])
+        goal = lo + fraction * (hi - lo)
+        if angle >= goal or left <= 0:
+            return None
+        swing = min(DOOR_CHORD, goal + DOOR_OVERSHOOT - angle)
+        hinge, axis = d.xanchor[j].copy(), d.xaxis[j].copy()
+        handle = env.obstacle_pose(f"{name}/handle")[:3, 3]
+        end = hinge + _rotation(axis, swing) @ (handle - hinge)
+        inward = d.xmat[m.body(name).id].reshape(3, 3)[:, 0]  # the door's frame: +x points into the cabinet
+        approach = _rotation(axis, swing / 2) @ inward  # square to the door halfway through the chord
+        fingers = np.cross([0.0, 0.0, 1.0], approach)  # horizontal: they close across the vertical bar
+        fingers /= np.linalg.norm(fingers)
+        T = np.eye(4)
+        T[:3, :3] = np.column_stack([np.cross(fingers, approach), fingers, approach])
+        T[:3, 3] = handle
+        chord = end - handle
+        if ready:  # first move to a posture facing the handle, in joint space (see clapmpc.sim.ik)
+            q = self._posture(_shifted(T, -PRE_GRASP * approach))
+            if q is not None:
+                self._followups.insert(0, lambda: self._door_chord(cabinet, text, fraction, left))
+                return Intent(
+                    Primitive.REACH,
+                    self.env.robot.tcp_pose(q),
+                    step_text=text,
+                    q_target=tuple(q.tolist()),
+                    metadata={"object": cabinet, "door": True, "ready": True},
+                )
+        self._followups.insert(0, lambda: self._door_chord(cabinet, text, fraction, left - 1))
+        return Intent(
+            Primitive.PULL,
+            T,
+            gripper_width=0.0,
+            approach=(float(approach[0]), float(approach[1]), float(approach[2])),
+            direction=tuple(float(v) for v in chord / np.linalg.norm(chord)),  # type: ignore[arg-type]
+            distance=float(np.linalg.norm(chord)),
+            step_text=text,
+            allowed_contacts=self._door_geoms(cabinet),
+            roi=self._roi(handle),
+            metadata={"object": cabinet, "door": True, "chord": MAX_DOOR_CHORDS - left},
+        )
+
+    def _posture(self, T: np.ndarray) -> np.ndarray | None:
+        env = self.env
+        if self._finder is None:
+            self._finder = PostureFinder(env.robot, env.obstacles(), env.model, env.dt)
+        for name in env.moving_obstacles():
+            self._finder.move_obstacle(name, env.obstacle_pose(name))
+        return self._finder.solve(T, env.sim.q_arm, env.sim.data.qpos, seed=env.task.seed)
+
+    def _door_geoms(self, cabinet: str) -> tuple[str, ...]:
+        prefix = f"cabinet/{cabinet}/door/"
+        return tuple(o for o in self.env.moving_obstacles() if o.startswith(prefix))
+
     def _press(self, button: str, text: str) -> Intent:
         env = self.env
         b = env.task.scene.buttons[button]
@@ -247,6 +404,74 @@ class OraclePlanner:
             roi=self._roi(T[:3, 3]),
             metadata={"object": button},
         )
+
+
+def _shifted(T: np.ndarray, offset: np.ndarray) -> np.ndarray:
+    out = T.copy()
+    out[:3, 3] = T[:3, 3] + offset
+    return out
+
+
+def _rotation(axis: np.ndarray, angle: float) -> np.ndarray:
+    """Rotation by ``angle`` [rad] about the unit ``axis`` (Rodrigues)."""
+    k = np.asarray(axis, dtype=float) / np.linalg.norm(axis)
+    K = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
+    return np.eye(3) + np.sin(angle) * K + (1.0 - np.cos(angle)) * K @ K
+
+
+Rect = tuple[np.ndarray, float, tuple[float, float]]  # centre (x, y), yaw [rad], half extents along and across
+
+
+def _corners(rect: Rect) -> np.ndarray:
+    c, yaw, (hx, hy) = rect
+    R = _rz(yaw)[:2, :2]
+    return np.asarray(c) + np.array([[sx * hx, sy * hy] for sx in (-1, 1) for sy in (-1, 1)]) @ R.T
+
+
+def _point_rect_distance(points: np.ndarray, rect: Rect) -> np.ndarray:
+    c, yaw, (hx, hy) = rect
+    local = (points - np.asarray(c)) @ _rz(yaw)[:2, :2]
+    out = np.maximum(np.abs(local) - np.array([hx, hy]), 0.0)
+    return np.linalg.norm(out, axis=1)
+
+
+def _rect_gap(a: Rect, b: Rect) -> float:
+    """Distance between two oriented rectangles on the table [m]; negative (SAT depth) where they overlap."""
+    ca, cb = _corners(a), _corners(b)
+    depth = -np.inf
+    for yaw in (a[1], b[1]):
+        for axis in (_rz(yaw)[:2, 0], _rz(yaw)[:2, 1]):
+            pa, pb = ca @ axis, cb @ axis
+            depth = max(depth, float(max(pb.min() - pa.max(), pa.min() - pb.max())))
+    if depth < 0.0:
+        return depth
+    return float(min(_point_rect_distance(ca, b).min(), _point_rect_distance(cb, a).min()))
+
+
+def hand_half_extents(robot: RobotModel) -> tuple[float, float]:
+    """Half extents of the open hand seen along the TCP's z: across (TCP x) and along the fingers (TCP y) [m]."""
+    if robot.gripper is None:
+        return 0.02, 0.02
+    hand = {robot.urdf.joints[j].child for j in robot.gripper.names}
+    hand |= {robot.urdf.joints[j].parent for j in robot.gripper.names}
+    m = robot.mjmodel
+    data = mujoco.MjData(m)
+    data.qpos[robot.arm.mj_qpos] = robot.home
+    width = robot.spec.gripper.open_width if robot.spec.gripper is not None else 0.0
+    data.qpos[robot.gripper.mj_qpos] = robot.gripper_joint_values(width)
+    mujoco.mj_kinematics(m, data)
+    tcp = data.site(TCP_SITE)
+    R_tcp, origin = tcp.xmat.reshape(3, 3), tcp.xpos
+    corners = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=float)
+    extent = np.zeros(2)
+    for g in range(m.ngeom):
+        if m.body(m.geom_bodyid[g]).name not in hand or m.geom_contype[g] == 0:
+            continue
+        R = data.geom_xmat[g].reshape(3, 3)
+        center = data.geom_xpos[g] + R @ m.geom_aabb[g][:3]
+        points = (center + (corners * m.geom_aabb[g][3:]) @ R.T - origin) @ R_tcp
+        extent = np.maximum(extent, np.abs(points[:, :2]).max(axis=0))
+    return float(extent[0]), float(extent[1])
 
 
 def tip_below_tcp(robot: RobotModel) -> float:

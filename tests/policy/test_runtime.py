@@ -21,6 +21,7 @@ class ScriptedPlanner:
     """Hands out a fixed list of intents; ``replan`` hands out the ``retries`` list instead."""
 
     name = "scripted"
+    uses_cameras = True
 
     def __init__(self, intents: list[Intent | list[Intent]], retries: list[Intent] | None = None):
         self.script, self.retries = list(intents), list(retries or [])

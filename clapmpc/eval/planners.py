@@ -1,0 +1,25 @@
+"""Planner factories for evaluation: build a fresh planner for each episode's environment."""
+
+from __future__ import annotations
+
+from clapmpc.errors import UnknownNameError
+from clapmpc.eval.rollout import PlannerFactory
+from clapmpc.robot.model import RobotModel
+
+
+def planner_factory(kind: str, checkpoint: str, robot: RobotModel) -> PlannerFactory:
+    """``oracle`` reads the simulator's state; ``learned`` loads a checkpoint folder once."""
+    if kind == "oracle":
+        from clapmpc.sim.oracle import OraclePlanner
+
+        return OraclePlanner
+    if kind == "learned":
+        from clapmpc.policy.learned import LearnedPlanner
+
+        planner = LearnedPlanner.load(checkpoint, robot)
+
+        def fresh(env: object) -> LearnedPlanner:  # one set of weights, its memory reset per episode
+            return planner
+
+        return fresh
+    raise UnknownNameError("planner", kind, ["oracle", "learned"])
