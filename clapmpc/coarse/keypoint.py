@@ -1,9 +1,9 @@
 """CLAP-style language-aligned keypoint head: three canonical views + step text → per-view heatmaps.
 
     views (B, 3, 7, S, S) ─► shared ViewEncoder ─► tokens (B, 3·(S/8)², D) + view embedding
-        ─► multi-view self-attention (pooled ×2) ─► visual tokens ──────────────┐ (InfoNCE with the sentence)
-        ─► FiLM(sentence) ─► BiCrossAttention(words ↔ tokens) × L   │
-        ─► ViewDecoder (skip and upsampling FiLM'd by sentence + pooled words) ─► heatmap logits (B, 3, S, S)
+        ─► multi-view self-attention (pooled ×2) ─► visual tokens ─► (InfoNCE with the sentence)
+        ─► FiLM(sentence) ─► BiCrossAttention(words ↔ tokens) × L
+        ─► ViewDecoder (skip FiLM'd by sentence + pooled words) ─► heatmap logits (B, 3, S, S)
     features at the keypoint (3 views) + sentence ─► MLP ─► yaw bin, width, gripper closed
 
 The loss is KL(target heatmap ‖ softmax over each view's pixels) + an InfoNCE alignment between the
@@ -24,6 +24,7 @@ from torch import nn
 
 from clapmpc.coarse import batch as K
 from clapmpc.coarse.layers import (
+    VIEWS,
     BiCrossAttention,
     FiLM,
     GlobalContext,
@@ -34,6 +35,7 @@ from clapmpc.coarse.layers import (
     check_nonnegative,
     check_positive_int,
     check_view_config,
+    check_views,
     heatmap_kl,
     info_nce,
     masked_cross_entropy,
@@ -45,8 +47,6 @@ from clapmpc.coarse.layers import (
 )
 from clapmpc.coarse.text import TextConfig, build_text_encoder
 from clapmpc.errors import ConfigError
-
-VIEWS = 3
 
 
 @dataclass(frozen=True)
@@ -143,7 +143,7 @@ class _Outputs:
     logits: torch.Tensor  # (B, 3, S, S)
     visual: torch.Tensor  # (B, 3, D, s, s) before language
     fused: torch.Tensor  # (B·3, D, s, s) after language
-    f4: torch.Tensor  # (B·3, c2, S/4, S/4)
+    f4: torch.Tensor  # (B·3, stem, S/4, S/4)
     sentence: torch.Tensor  # (B, D)
 
 
@@ -175,12 +175,8 @@ class KeypointModel(nn.Module):
         )
 
     def _run(self, views: torch.Tensor, valid: torch.Tensor, texts: list[str]) -> _Outputs:
+        check_views(self.name, views, valid, self.config.image_size)
         b, v, c, s, _ = views.shape
-        if v != VIEWS or c != 7 or s != self.config.image_size:
-            raise ConfigError(
-                f"{self.name}: expected views (B, 3, 7, {self.config.image_size}, {self.config.image_size}), "
-                f"got {tuple(views.shape)}"
-            )
         text = self.text(texts)
         words = self.word_proj(text.words)
         sentence = self.sentence_proj(text.sentence)

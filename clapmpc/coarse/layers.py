@@ -24,6 +24,10 @@ from clapmpc.coarse.batch import IGNORE_INDEX
 from clapmpc.coarse.text import TextConfig
 from clapmpc.errors import ConfigError, DatasetError
 
+VIEWS = 3
+"""Canonical views per sample (top, front, left), as ``clapmpc.geometry.views.VIEWS``."""
+CHANNELS = 7
+"""Channels of a canonical view pixel: rgb, depth, xyz, as ``clapmpc.geometry.views.CHANNELS``."""
 PATCH = 8
 """Side [px] of one visual token of :class:`ViewEncoder` (a 4×4 stem, then a 2×2 merge)."""
 
@@ -95,6 +99,16 @@ def require_keys(batch: dict[str, Any], keys: tuple[str, ...], model: str) -> No
     missing = [k for k in keys if k not in batch]
     if missing:
         raise DatasetError(f"batch for model {model!r} lacks keys {missing}; it has {sorted(batch)}")
+
+
+def check_views(model: str, views: torch.Tensor, valid: torch.Tensor, size: int) -> None:
+    """Raise :class:`ConfigError` unless views is (B, 3, 7, S, S) and valid (B, 3, S, S) with S = ``size``."""
+    b = views.shape[0] if views.dim() else 0
+    if views.shape != (b, VIEWS, CHANNELS, size, size) or valid.shape != (b, VIEWS, size, size):
+        raise ConfigError(
+            f"{model}: expected views (B, 3, 7, {size}, {size}) and valid (B, 3, {size}, {size}) "
+            f"(the config's image_size is {size}), got {tuple(views.shape)} and {tuple(valid.shape)}"
+        )
 
 
 class FiLM(nn.Module):

@@ -20,17 +20,17 @@ from torch import nn
 
 from clapmpc.coarse import batch as K
 from clapmpc.coarse.layers import (
+    VIEWS,
     ModelConfig,
     ViewEncoder,
     check_positive_int,
     check_view_config,
+    check_views,
     masked_cross_entropy,
     require_keys,
 )
 from clapmpc.coarse.text import TextConfig, build_text_encoder
 from clapmpc.errors import ConfigError
-
-VIEWS = 3
 
 
 @dataclass(frozen=True)
@@ -133,11 +133,8 @@ class MacroTokenModel(nn.Module):
         self, views: torch.Tensor, valid: torch.Tensor, texts: list[str], proprio: torch.Tensor
     ) -> torch.Tensor:
         cfg = self.config
+        check_views(self.name, views, valid, cfg.image_size)
         b, v, c, s, _ = views.shape
-        if v != VIEWS or c != 7 or s != cfg.image_size:
-            raise ConfigError(
-                f"{self.name}: expected views (B, 3, 7, {cfg.image_size}, {cfg.image_size}), got {tuple(views.shape)}"
-            )
         if proprio.shape != (b, cfg.proprio_dim):
             raise ConfigError(f"{self.name}: expected proprio ({b}, {cfg.proprio_dim}), got {tuple(proprio.shape)}")
         text = self.text(texts)

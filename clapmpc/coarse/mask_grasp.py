@@ -35,6 +35,7 @@ from clapmpc.coarse.layers import (
     check_nonnegative,
     check_positive_int,
     check_view_config,
+    check_views,
     pool_words,
     require_keys,
 )
@@ -154,11 +155,7 @@ class MaskGraspModel(nn.Module):
 
     def _run(self, views: torch.Tensor, valid: torch.Tensor, texts: list[str]) -> tuple[torch.Tensor, torch.Tensor]:
         """Coarse and refined pre-activation maps, each (B, 5, S, S)."""
-        if views.dim() != 5 or views.shape[2] != 7 or views.shape[-1] != self.config.image_size:
-            raise ConfigError(
-                f"{self.name}: expected views (B, 3, 7, {self.config.image_size}, {self.config.image_size}), "
-                f"got {tuple(views.shape)}"
-            )
+        check_views(self.name, views, valid, self.config.image_size)
         top, top_valid = views[:, 0], valid[:, 0]
         text = self.text(texts)
         words = self.word_proj(text.words)
@@ -177,16 +174,15 @@ class MaskGraspModel(nn.Module):
         return coarse, coarse + self.refine_out(hidden)
 
     def _stage_loss(
-        self, maps: torch.Tensor, mask: torch.Tensor, grasp: torch.Tensor, weight: torch.Tensor
+        self,
+        maps: torch.Tensor,
+        mask: torch.Tensor,
+        pos_weight: torch.Tensor,
+        grasp: torch.Tensor,
+        weight: torch.Tensor,
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """(total, mask BCE, grasp Smooth L1) of one stage's pre-activation maps."""
-        pos_weight = self.config.mask_pos_weight
-        if pos_weight is None:
-            pos = mask.sum()
-            pos_weight = float(((mask.numel() - pos) / pos.clamp(min=1.0)).clamp(1.0, 100.0))
-        bce = F.binary_cross_entropy_with_logits(
-            maps[:, 0], mask, pos_weight=torch.tensor(pos_weight, dtype=maps.dtype, device=maps.device)
-        )
+        bce = F.binary_cross_entropy_with_logits(maps[:, 0], mask, pos_weight=pos_weight)
         act = activate(maps)[:, 1:]
         err = F.smooth_l1_loss(act, grasp, reduction="none", beta=0.1).mean(1)  # (B, S, S)
         grasp_loss = (err * weight).sum() / weight.sum().clamp(min=1e-6)
@@ -199,8 +195,12 @@ class MaskGraspModel(nn.Module):
         mask = batch[K.MASK].to(coarse.dtype)
         grasp = batch[K.GRASP].to(coarse.dtype)
         weight = batch[K.GRASP_WEIGHT].to(coarse.dtype)
-        c_total, c_bce, c_grasp = self._stage_loss(coarse, mask, grasp, weight)
-        r_total, r_bce, r_grasp = self._stage_loss(refined, mask, grasp, weight)
+        if self.config.mask_pos_weight is None:  # balance the object's few pixels against the rest
+            pos_weight = ((mask.numel() - mask.sum()) / mask.sum().clamp(min=1.0)).clamp(1.0, 100.0)
+        else:
+            pos_weight = torch.tensor(self.config.mask_pos_weight, dtype=mask.dtype, device=mask.device)
+        c_total, c_bce, c_grasp = self._stage_loss(coarse, mask, pos_weight, grasp, weight)
+        r_total, r_bce, r_grasp = self._stage_loss(refined, mask, pos_weight, grasp, weight)
         loss = self.config.coarse_weight * c_total + r_total
         with torch.no_grad():
             pred = refined[:, 0] > 0
