@@ -36,7 +36,7 @@ from clapmpc.geometry.views import (
     XYZ,
     Views,
     Workspace,
-    background_xyz,
+    empty_images,
     pixel_centers,
     pixel_to_world,
     world_to_pixel,
@@ -255,11 +255,7 @@ def gate_cloud(cloud: PointCloud, box: Workspace) -> PointCloud:
 
 def _empty_like(views: Views, keep: Tensor, workspace: Workspace) -> Views:
     """``views`` with the pixels not in ``keep`` (B, 3, S, S) made empty (background of ``workspace``)."""
-    B, S = views.batch_size, views.size
-    bg = background_xyz(workspace, B, S, views.images.device).permute(0, 1, 4, 2, 3)
-    empty = torch.zeros_like(views.images)
-    empty[:, :, DEPTH] = 1.0
-    empty[:, :, XYZ] = bg
+    empty = empty_images(workspace, views.batch_size, views.size, views.images.device)
     images = torch.where(keep[:, :, None], views.images, empty)
     return Views(images, views.valid & keep, torch.where(keep, views.segmentation, -1), workspace)
 

@@ -372,6 +372,27 @@ def background_xyz(workspace: Workspace, batch: int, size: int, device: torch.de
     return _background(workspace, batch, size, device)
 
 
+_EMPTY: dict[tuple[Any, ...], Tensor] = {}
+
+
+def empty_images(workspace: Workspace, batch: int, size: int, device: torch.device | str | None = None) -> Tensor:
+    """(B, 3, 7, S, S) views that see nothing: RGB 0, depth 1, XYZ at each ray's far end (read-only for one box)."""
+    dev = torch.device(device) if device is not None else workspace.device
+    key = (tuple(workspace.lo.tolist()), tuple(workspace.hi.tolist()), size, str(dev))
+    if workspace.batch_size is None and key in _EMPTY:
+        return _EMPTY[key].expand(batch, -1, -1, -1, -1)
+    b = 1 if workspace.batch_size is None else batch
+    out = torch.zeros(b, len(VIEWS), NUM_CHANNELS, size, size, device=dev)
+    out[:, :, DEPTH] = 1.0
+    out[:, :, XYZ] = background_xyz(workspace, b, size, dev).permute(0, 1, 4, 2, 3)
+    if workspace.batch_size is None:
+        if len(_EMPTY) > 16:
+            _EMPTY.clear()
+        _EMPTY[key] = out
+        return out.expand(batch, -1, -1, -1, -1)
+    return out
+
+
 def _background(workspace: Workspace, batch: int, size: int, device: torch.device | str | None) -> Tensor:
     lo, hi = workspace.bounds(batch, device)
     uv = pixel_centers(size, lo.device)
@@ -459,19 +480,25 @@ def render_views(
                     zbuf.scatter_reduce_(0, pixel, key, "amin")
     zbuf = zbuf[:total]
     hit = zbuf != never
-    level_won = torch.div(zbuf, max(M, 1), rounding_mode="floor")
-    winner = idx[zbuf - level_won * max(M, 1)] if M else torch.zeros_like(zbuf)  # flat point index (any if no hit)
-    images = torch.empty(B, V, S, S, NUM_CHANNELS, device=dev)
-    flat = images.view(total, NUM_CHANNELS)
-    flat[:, RGB] = cloud.rgb.reshape(B * N, 3).index_select(0, winner) * hit[:, None]
-    flat[:, DEPTH] = torch.where(hit, level_won.float() / _DEPTH_LEVELS, 1.0)  # quantized to 2^-20 of the box
-    flat[:, XYZ] = torch.where(
-        hit[:, None],
-        cloud.xyz.reshape(B * N, 3).index_select(0, winner),
-        background_xyz(ws, B, S, dev).reshape(total, 3),
-    )
-    seg = torch.where(hit, cloud.segmentation.reshape(B * N).index_select(0, winner), -1).view(B, V, S, S)
-    images = images.permute(0, 1, 4, 2, 3).contiguous()
+    images = empty_images(ws, B, S, dev).clone()  # (B, V, 7, S, S): black, depth 1, XYZ at the far face
+    seg = torch.full((B * V, S * S), -1, dtype=torch.int64, device=dev)
+    hits = hit.nonzero().squeeze(1)
+    if M and hits.numel():
+        key = zbuf.index_select(0, hits)
+        level = torch.div(key, M, rounding_mode="floor")
+        winner = idx.index_select(0, key - level * M)  # flat point index
+        values = torch.cat(
+            [
+                cloud.rgb.reshape(B * N, 3).index_select(0, winner),
+                (level.float() / _DEPTH_LEVELS)[:, None],  # depth, quantized to 2^-20 of the box
+                cloud.xyz.reshape(B * N, 3).index_select(0, winner),
+            ],
+            dim=1,
+        )
+        image, pixel = torch.div(hits, S * S, rounding_mode="floor"), hits % (S * S)
+        images.view(B * V, NUM_CHANNELS, S * S)[image, :, pixel] = values
+        seg[image, pixel] = cloud.segmentation.reshape(B * N).index_select(0, winner)
+    seg = seg.view(B, V, S, S)
     valid = hit.view(B, V, S, S)
     if fill_holes:
         images, valid, seg = _fill_holes(images, valid, seg, min_neighbors)
