@@ -23,13 +23,17 @@ from torch import nn
 from clapmpc.coarse.batch import IGNORE_INDEX
 from clapmpc.coarse.text import TextConfig
 from clapmpc.errors import ConfigError, DatasetError
+from clapmpc.geometry.views import NUM_CHANNELS, Workspace, position_embedding
+from clapmpc.geometry.views import VIEWS as VIEW_NAMES
 
-VIEWS = 3
-"""Canonical views per sample (top, front, left), as ``clapmpc.geometry.views.VIEWS``."""
-CHANNELS = 7
-"""Channels of a canonical view pixel: rgb, depth, xyz, as ``clapmpc.geometry.views.CHANNELS``."""
+VIEWS = len(VIEW_NAMES)
+"""Canonical views per sample (top, front, left)."""
+CHANNELS = NUM_CHANNELS
+"""Channels of a canonical view pixel: rgb, depth, xyz."""
 PATCH = 8
 """Side [px] of one visual token of :class:`ViewEncoder` (a 4×4 stem, then a 2×2 merge)."""
+UNIT_BOX = Workspace((-1.0, -1.0, -1.0), (1.0, 1.0, 1.0))
+"""The box of the views' normalized xyz channels."""
 
 
 class ModelConfig:
@@ -201,19 +205,19 @@ class SelfAttention(nn.Module):
 
 
 class XYZEmbedding(nn.Module):
-    """Sinusoidal features of normalized world xyz (frequencies 2^k·π), then a 1×1 conv to ``dim``."""
+    """3D position embedding (CLAP): sinusoidal features of normalized xyz, then a 1×1 conv to ``dim``.
+
+    The features are :func:`~clapmpc.geometry.views.position_embedding` over the unit box.
+    """
 
     def __init__(self, dim: int, frequencies: int = 4):
         super().__init__()
-        self.freqs: torch.Tensor
-        self.register_buffer("freqs", math.pi * 2.0 ** torch.arange(frequencies, dtype=torch.float32), persistent=False)
-        self.proj = nn.Conv2d(3 * 2 * frequencies + 1, dim, 1)
+        self.frequencies = frequencies
+        self.proj = nn.Conv2d(3 * (1 + 2 * frequencies) + 1, dim, 1)
 
     def forward(self, xyz: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
         """xyz (N, 3, h, w) in [-1, 1] and valid fraction (N, 1, h, w) → embedding (N, dim, h, w)."""
-        angles = xyz.unsqueeze(2) * self.freqs[None, None, :, None, None]  # (N, 3, F, h, w)
-        n, _, _, h, w = angles.shape
-        feats = torch.cat([angles.sin(), angles.cos()], dim=2).reshape(n, -1, h, w) * valid
+        feats = position_embedding(xyz, UNIT_BOX, self.frequencies, dim=1) * valid
         return self.proj(torch.cat([feats, valid], dim=1))
 
 

@@ -45,9 +45,10 @@ class MacroTokenConfig(ModelConfig):
         pooled_side: each view's tokens are average-pooled to pooled_side² memory tokens.
         decoder_layers: transformer decoder layers.
         horizon: H, token steps predicted per call.
-        action_dims: A, action dimensions per step.
+        action_dims: A, action dimensions per step (the TCP displacement dx, dy, dz and the gripper, as
+            :mod:`clapmpc.data.labels` derives them by default).
         bins: N, uniform bins per action dimension.
-        proprio_dim: P, size of the proprio vector.
+        proprio_dim: P, size of the (normalized) proprio vector.
         text: the text encoder.
     """
 
@@ -58,7 +59,7 @@ class MacroTokenConfig(ModelConfig):
     pooled_side: int = 4
     decoder_layers: int = 2
     horizon: int = 8
-    action_dims: int = 7
+    action_dims: int = 4
     bins: int = 16
     proprio_dim: int = 8
     text: TextConfig = field(default_factory=TextConfig)
