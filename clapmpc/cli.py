@@ -32,6 +32,8 @@ task_app = typer.Typer(help="Task families: list them.", no_args_is_help=True)
 app.add_typer(task_app, name="task")
 bench_app = typer.Typer(help="Benchmarks: print a table, optionally write JSON.", no_args_is_help=True)
 app.add_typer(bench_app, name="bench")
+train_app = typer.Typer(help="Training: the learned coarse planner's models.", no_args_is_help=True)
+app.add_typer(train_app, name="train")
 console = Console(width=None if sys.stdout.isatty() else 140)
 
 
@@ -347,6 +349,63 @@ def bench_oracle(
     console.print(table)
     if json_path is not None:
         _write_json(json_path, result)
+
+
+@bench_app.command("perception")
+def bench_perception(
+    repeats: Annotated[int, typer.Option("--repeats", min=1)] = 50,
+    json_path: Annotated[Path | None, typer.Option("--json", help="also write the figures as JSON")] = None,
+) -> None:
+    """3 cameras of 128×128 RGB-D → fused cloud → three 96×96 canonical views → a lifted point."""
+    from clapmpc.eval.bench_perception import run_bench
+
+    run_bench(json_path, repeats)
+
+
+@app.command("views")
+def views_cmd(
+    task: Annotated[str, typer.Option("--task", help="task family")] = "put_on",
+    robot: Annotated[str, typer.Option("--robot")] = "panda",
+    seed: Annotated[int, typer.Option("--seed")] = 0,
+    level: Annotated[str, typer.Option("--level")] = "L1",
+    out: Annotated[Path, typer.Option("--out", help="PNG to write")] = Path("runs/views.png"),
+) -> None:
+    """Write a PNG of a task scene's three canonical views with the first target's heatmaps."""
+    from clapmpc.eval.views_preview import write_views_png
+
+    console.print(f"wrote {write_views_png(task, robot, seed, out, level)}")
+
+
+@train_app.command("coarse")
+def train_coarse_cmd(
+    data: Annotated[str, typer.Option("--data", help="demonstration file(s) or folder(s), comma-separated")],
+    model: Annotated[str, typer.Option("--model", help="planner, keypoint, mask or tokens")],
+    out: Annotated[Path, typer.Option("--out", help="checkpoint folder (shared by the models); resumes")],
+    steps: Annotated[int | None, typer.Option("--steps", min=1, help="default: the model's")] = None,
+    batch_size: Annotated[int | None, typer.Option("--batch-size", min=1)] = None,
+    lr: Annotated[float | None, typer.Option("--lr")] = None,
+    seed: Annotated[int, typer.Option("--seed")] = 0,
+) -> None:
+    """Train one coarse model on L1 demonstrations (progress, TensorBoard, validation, resume)."""
+    from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+
+    from clapmpc.coarse.train import TrainSettings, train_coarse
+
+    settings = TrainSettings(steps=steps, batch_size=batch_size, lr=lr, seed=seed)
+    columns = (TextColumn("{task.description}"), BarColumn(), TextColumn("{task.completed}/{task.total}"),
+               TimeRemainingColumn(), TextColumn("{task.fields[info]}"))  # fmt: skip
+    with Progress(*columns, console=console) as bar:
+        jobs: dict[str, Any] = {}
+
+        def show(phase: str, done: int, total: int, metrics: dict[str, float]) -> None:
+            if phase not in jobs:
+                jobs[phase] = bar.add_task(f"{model}: {phase}", total=total, info="")
+            keys = [k for k in ("loss", "val/loss") if k in metrics]
+            bar.update(jobs[phase], completed=done, info=" ".join(f"{k} {metrics[k]:.3f}" for k in keys))
+
+        result = train_coarse(data, model, out, settings, show)
+    shown = {k: round(v, 4) for k, v in result["metrics"].items() if k.startswith("val/")}
+    console.print(f"{model}: {result['step']} steps; {shown}; checkpoint in {out}")
 
 
 @app.command("demo")

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from enum import StrEnum
 
 import numpy as np
@@ -24,10 +24,38 @@ import numpy as np
 from clapmpc.errors import TargetError
 from clapmpc.fine.obstacles import Obstacle
 from clapmpc.fine.stage import FineConfig, FineStage, RobotState, Status
-from clapmpc.intent import Intent, IntentBuffer
+from clapmpc.intent import Intent, IntentBuffer, Primitive
 from clapmpc.observation import Observation
 from clapmpc.policy.planner import CoarsePlanner
 from clapmpc.robot.model import RobotModel
+
+CONTACT_PRIMITIVES = (Primitive.GRASP, Primitive.PLACE, Primitive.RELEASE, Primitive.PUSH, Primitive.PULL,
+                      Primitive.PRESS)  # fmt: skip
+SUPPORT_SIZE = 0.4  # [m] obstacles with a side longer than this are supports, never auto-allowed
+
+
+def _extent(o: Obstacle) -> tuple[float, ...]:
+    if o.kind == "box":
+        return o.size
+    if o.kind == "cylinder":
+        return (2 * o.size[0], 2 * o.size[0], o.size[1])
+    if o.kind == "sphere":
+        return (2 * o.size[0],) * 3
+    v = np.asarray(o.vertices)
+    return tuple(float(x) for x in v.max(0) - v.min(0))
+
+
+def _distance(o: Obstacle, p: np.ndarray) -> float:
+    """Distance from a point to an obstacle's bounding box [m] (0 inside)."""
+    T = np.asarray(o.T_world_obstacle)
+    local = T[:3, :3].T @ (p - T[:3, 3])
+    if o.kind == "convex":
+        v = np.asarray(o.vertices)
+        lo, hi = v.min(0), v.max(0)
+    else:
+        half = np.asarray(_extent(o)) / 2
+        lo, hi = -half, half
+    return float(np.linalg.norm(local - np.clip(local, lo, hi)))
 
 
 class Phase(StrEnum):
@@ -50,10 +78,18 @@ class PolicyConfig:
         min_confidence: re-plan when a buffered intent's confidence is below this; 0 disables.
         max_replans: consecutive failed attempts at one step before the policy gives up.
         buffer_capacity: intents the FIFO holds.
+        auto_contacts: an intent that names no allowed contacts (a learned planner knows no object
+            names) may touch the obstacles within ``contact_radius`` [m] of its target, the parts
+            of the same articulated body (a drawer's panels with its handle), and, when placing,
+            the obstacle within ``held_radius`` [m] of the TCP (the object it holds). Large
+            supports (the table: any side over 0.4 m) are never allowed.
     """
 
     fine: FineConfig = field(default_factory=FineConfig)
     plan_every: int = 0
+    auto_contacts: bool = True
+    contact_radius: float = 0.03
+    held_radius: float = 0.06
     min_confidence: float = 0.0
     max_replans: int = 2
     buffer_capacity: int = 16
@@ -120,6 +156,7 @@ class CoarseToFinePolicy:
         self.config = config = config or PolicyConfig()
         self.dt = dt
         self.fine = FineStage(robot, obstacles, config.fine, dt=dt)
+        self._obstacles: dict[str, Obstacle] = {o.name: o for o in obstacles}
         self.buffer = IntentBuffer(config.buffer_capacity)
         self.latency = Latency()
         self.reset("")
@@ -149,9 +186,12 @@ class CoarseToFinePolicy:
 
     def set_obstacles(self, obstacles: Sequence[Obstacle]) -> None:
         self.fine.set_obstacles(obstacles)
+        self._obstacles = {o.name: o for o in obstacles}
 
     def move_obstacle(self, name: str, T_world_obstacle: np.ndarray) -> None:
         self.fine.move_obstacle(name, T_world_obstacle)
+        if name in self._obstacles:
+            self._obstacles[name] = replace(self._obstacles[name], T_world_obstacle=np.asarray(T_world_obstacle))
 
     # -- per tick -------------------------------------------------------------------------
     def act(self, obs: Observation) -> Action:
@@ -222,6 +262,7 @@ class CoarseToFinePolicy:
                 self._record(intent, "low_confidence")
                 self._fail_step("low_confidence")
                 return
+            intent = self._with_contacts(intent)
             try:
                 self.fine.set_intent(intent)
             except TargetError:  # outside the workspace or the joint limits
@@ -231,6 +272,23 @@ class CoarseToFinePolicy:
             self.current = intent
             self._intent_time = 0.0
             return
+
+    def _with_contacts(self, intent: Intent) -> Intent:
+        cfg = self.config
+        if intent.allowed_contacts or not cfg.auto_contacts or intent.primitive not in CONTACT_PRIMITIVES:
+            return intent
+        movable = [o for o in self._obstacles.values() if max(_extent(o)) <= SUPPORT_SIZE]
+        target = np.asarray(intent.T_world_tcp)[:3, 3]
+        radius = 2 * cfg.contact_radius if intent.primitive in (Primitive.PUSH, Primitive.PULL) else cfg.contact_radius
+        names = {o.name for o in movable if _distance(o, target) < radius}
+        if intent.primitive in (Primitive.PLACE, Primitive.RELEASE):
+            tcp = self.robot.tcp_pose(self.fine.q, self.fine.gripper)[:3, 3]
+            near = [(float(_distance(o, tcp)), o.name) for o in movable]
+            if near and min(near)[0] < cfg.held_radius:
+                names.add(min(near)[1])
+        bodies = {n.rsplit("/", 1)[0] for n in names if n.count("/") >= 2}  # cabinet/c/drawer0/handle → its drawer
+        names |= {o.name for o in movable if o.name.count("/") >= 2 and o.name.rsplit("/", 1)[0] in bodies}
+        return replace(intent, allowed_contacts=tuple(sorted(names)))
 
     def _after_step(self, status: Status) -> None:
         assert self.current is not None

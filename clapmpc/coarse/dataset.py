@@ -1,0 +1,217 @@
+"""Key frames of demonstration files, turned once into the tensors the vision models train on.
+
+Preparing a key frame fuses its cameras, renders the canonical views and derives every label
+(:class:`~clapmpc.data.labels.LabelMaker`); that costs tens of milliseconds, so it is done once
+and cached (safetensors + JSON, keyed by the source files' sizes and times and the settings).
+Retract key frames ("move back") are not coarse decisions and are skipped.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from safetensors.torch import load_file, save_file
+
+from clapmpc.coarse import batch as K
+from clapmpc.coarse.step_planner import is_retract
+from clapmpc.data.labels import TARGET, LabelMaker, keyframe_tokens
+from clapmpc.data.reader import KeyframeDataset
+from clapmpc.errors import DatasetError
+from clapmpc.geometry.views import DEFAULT_SIZE, DEFAULT_WORKSPACE
+from clapmpc.tokens import MacroTokenCodec
+
+CACHE_VERSION = 2
+TENSOR_KEYS = (K.VIEWS, K.VALID, K.HEATMAPS, K.TARGET_PIXELS, K.YAW_BIN, K.WIDTH, K.GRIPPER_CLOSED, K.MASK,
+               K.GRASP, K.GRASP_WEIGHT, TARGET)  # fmt: skip
+HALF = (K.VIEWS, K.HEATMAPS, K.GRASP, K.GRASP_WEIGHT)  # stored as float16 (they are the bulk)
+INTENT_KEYS = ("T_world_tcp", "gripper_width", "approach", "direction", "distance")  # the label intent
+TEXT_KEYS = ("step_text", "instruction", "primitive", "task", "level", "demo", "referred")
+PROPRIO_DIM = 4  # TCP x, y, z normalized to the workspace and the gripper width / 0.08 m
+
+
+@dataclass(frozen=True)
+class TokenSettings:
+    """Macro-token labels: ``horizon`` tokens of ``chunk`` proprio samples each, ``bins`` per dimension."""
+
+    bins: int = 32
+    chunk: int = 10
+    horizon: int = 8
+
+
+def tcp_proprio(T_world_tcp: np.ndarray, gripper: float) -> np.ndarray:
+    """Robot-agnostic proprioception: the TCP position normalized to the workspace box, the opening."""
+    lo, hi = DEFAULT_WORKSPACE.lo.numpy(), DEFAULT_WORKSPACE.hi.numpy()
+    p = 2.0 * (np.asarray(T_world_tcp)[:3, 3] - lo) / (hi - lo) - 1.0
+    return np.array([*p, gripper / 0.08], dtype=np.float32)
+
+
+class PreparedKeyframes:
+    """All coarse decisions of some demonstration files, as stacked tensors and texts.
+
+    Attributes:
+        tensors: batch-key name → (N, …) tensor (see :mod:`clapmpc.coarse.batch`), plus ``T_world_tcp``
+            (N, 4, 4) the label pose, ``T_now`` (N, 4, 4) the TCP pose at the key frame,
+            ``gripper_width`` (N,) the commanded width (NaN: keep), ``approach``, ``direction`` (N, 3),
+            ``distance`` (N,) of the label intent, and ``proprio`` (N, 4).
+        texts: per key frame the step text, instruction, primitive, task, level, demo and referred entity.
+        codec: the macro-token codec fitted on these files (``tokens`` in ``tensors`` when present).
+    """
+
+    def __init__(self, tensors: dict[str, torch.Tensor], texts: dict[str, list[str]], meta: dict[str, Any]):
+        self.tensors, self.texts, self.meta = tensors, texts, meta
+        codec = meta.get("codec")
+        self.codec = MacroTokenCodec.from_dict(codec) if codec else None
+
+    def __len__(self) -> int:
+        return len(self.texts["step_text"])
+
+    @classmethod
+    def build(
+        cls,
+        paths: Sequence[str | Path],
+        cache_dir: Path | None = None,
+        size: int = DEFAULT_SIZE,
+        tokens: TokenSettings | None = TokenSettings(),
+        progress: Callable[[int, int], None] | None = None,
+    ) -> PreparedKeyframes:
+        """Prepare (or load from ``cache_dir``) every non-retract key frame of successful demos."""
+        files = [Path(p) for p in paths]
+        for f in files:
+            if not f.is_file():
+                raise DatasetError(f"{f}: demonstration file not found")
+        key = _cache_key(files, size, tokens)
+        if cache_dir is not None and (cache_dir / f"{key}.json").is_file():
+            try:
+                return cls._load(cache_dir, key)
+            except (OSError, ValueError, KeyError):
+                pass  # a torn cache: prepare again
+        made = cls._prepare(files, size, tokens, progress)
+        if cache_dir is not None:
+            made._save(cache_dir, key)
+        return made
+
+    @classmethod
+    def _prepare(
+        cls,
+        files: list[Path],
+        size: int,
+        tokens: TokenSettings | None,
+        progress: Callable[[int, int], None] | None,
+    ) -> PreparedKeyframes:
+        from clapmpc.robot.model import RobotModel
+
+        labels = LabelMaker(size=size)
+        rows: dict[str, list[Any]] = {k: [] for k in (*TENSOR_KEYS, *INTENT_KEYS, "T_now", "proprio", K.TOKENS)}
+        texts: dict[str, list[str]] = {k: [] for k in TEXT_KEYS}
+        codec = None
+        if tokens is not None:
+            from clapmpc.data.labels import fit_token_codec
+
+            codec = fit_token_codec(files, tokens.bins, tokens.chunk, tokens.horizon)
+        datasets = [KeyframeDataset(f) for f in files]
+        total, done = sum(len(d) for d in datasets), 0
+        robots: dict[str, RobotModel] = {}
+        for path, ds in zip(files, datasets, strict=True):
+            robot_name, levels = _file_info(path)
+            robot = robots.setdefault(robot_name, RobotModel.from_name(robot_name))
+            token_labels = keyframe_tokens(path, codec, tokens.chunk, tokens.horizon) if codec and tokens else {}
+            for i in range(len(ds)):
+                demo, k = ds.index[i]
+                done += 1
+                if progress:
+                    progress(done, total)
+                item = ds[i]
+                if is_retract(item["step_text"], item["referred"]):
+                    continue
+                lab = labels(item)
+                for name in TENSOR_KEYS:
+                    rows[name].append(lab[name])
+                T_now = robot.tcp_pose(item["q"].numpy(), float(item["gripper"]))
+                rows["T_world_tcp"].append(item["T_world_tcp"].float())
+                rows["T_now"].append(torch.as_tensor(T_now, dtype=torch.float32))
+                rows["gripper_width"].append(torch.tensor(float(item["gripper_width"])))
+                rows["approach"].append(item["approach"].float())
+                rows["direction"].append(item["direction"].float())
+                rows["distance"].append(torch.tensor(float(item["distance"])))
+                rows["proprio"].append(torch.as_tensor(tcp_proprio(T_now, float(item["gripper"]))))
+                if token_labels:
+                    rows[K.TOKENS].append(torch.as_tensor(token_labels[(demo, k)]))
+                for name, value in (("step_text", item["step_text"]), ("instruction", item["instruction"]),
+                                    ("primitive", item["primitive"]), ("task", item["task"]),
+                                    ("level", levels[demo]), ("demo", f"{path.name}:{demo}"),
+                                    ("referred", item["referred"])):  # fmt: skip
+                    texts[name].append(str(value))
+        if not texts["step_text"]:
+            raise DatasetError(f"{', '.join(map(str, files))}: no successful demonstration key frames to train on")
+        tensors = {k: torch.stack(v) for k, v in rows.items() if v}
+        for k in HALF:
+            tensors[k] = tensors[k].half()
+        meta = {
+            "codec": codec.to_dict() if codec else None,
+            "size": size,
+            "tokens": tokens.__dict__ if tokens else None,
+        }
+        return cls(tensors, texts, meta)
+
+    def _save(self, cache_dir: Path, key: str) -> None:
+        cache_dir.mkdir(parents=True, exist_ok=True)
+        tmp = cache_dir / f"{key}.safetensors.tmp"
+        save_file({k: v.contiguous() for k, v in self.tensors.items()}, str(tmp))
+        tmp.replace(cache_dir / f"{key}.safetensors")
+        meta = {"version": CACHE_VERSION, "texts": self.texts, "meta": self.meta}
+        (cache_dir / f"{key}.json.tmp").write_text(json.dumps(meta))
+        (cache_dir / f"{key}.json.tmp").replace(cache_dir / f"{key}.json")
+
+    @classmethod
+    def _load(cls, cache_dir: Path, key: str) -> PreparedKeyframes:
+        meta = json.loads((cache_dir / f"{key}.json").read_text())
+        if meta.get("version") != CACHE_VERSION:
+            raise ValueError("old cache")
+        return cls(load_file(str(cache_dir / f"{key}.safetensors")), meta["texts"], meta["meta"])
+
+    # -- use --------------------------------------------------------------------------------
+    def split(self, val_fraction: float, seed: int) -> tuple[list[int], list[int]]:
+        """Train and validation indices, split by demonstration (never one demo on both sides)."""
+        demos = sorted(set(self.texts["demo"]))
+        rng = np.random.default_rng(seed)
+        held = (
+            set(rng.permutation(demos)[: math.floor(val_fraction * len(demos))].tolist()) if len(demos) > 1 else set()
+        )
+        train = [i for i, d in enumerate(self.texts["demo"]) if d not in held]
+        val = [i for i, d in enumerate(self.texts["demo"]) if d in held]
+        return train, val
+
+    def batch(self, indices: Sequence[int], text: str = "step_text") -> dict[str, Any]:
+        """A training batch of the given key frames; ``text`` picks the texts fed as :data:`~K.TEXT`."""
+        idx = torch.as_tensor(list(indices), dtype=torch.long)
+        out: dict[str, Any] = {k: (v[idx].float() if v.dtype == torch.float16 else v[idx]) for k, v in
+                               self.tensors.items()}  # fmt: skip
+        out[K.TEXT] = [self.texts[text][i] for i in indices]
+        if K.PROPRIO in out:
+            out[K.PROPRIO] = out[K.PROPRIO].float()
+        return out
+
+
+def _file_info(path: Path) -> tuple[str, dict[str, str]]:
+    """The robot of a demonstration file and the level of each of its demos."""
+    from clapmpc.data.reader import demo_names, open_demos
+
+    with open_demos(path) as f:
+        return str(f["data"].attrs["robot"]), {d: str(f["data"][d].attrs.get("level", "")) for d in demo_names(f)}
+
+
+def _cache_key(files: list[Path], size: int, tokens: TokenSettings | None) -> str:
+    h = hashlib.sha256()
+    for f in sorted(files):
+        st = f.stat()
+        h.update(f"{f.resolve()}:{st.st_size}:{st.st_mtime_ns};".encode())
+    h.update(f"{CACHE_VERSION}:{size}:{tokens}".encode())
+    return h.hexdigest()[:16]

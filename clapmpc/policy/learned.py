@@ -1,0 +1,174 @@
+"""The learned coarse planner: step planner → keypoint (and mask + grasp) → :class:`Intent`.
+
+From the instruction and the memory of completed steps, the step planner writes the next step
+instruction ("grasp the red block") or says done. The keypoint model turns that step and the
+canonical views of the fused cameras into per-view heatmaps, lifted to a 3D point; when a mask
+model is in the checkpoint, the best planar grasp inside the referred object's mask gives the
+yaw and width of top-down grasps. How a step becomes an intent (which primitive, whether the
+target is the keypoint or an offset from the TCP, the rotation, the gripper command, the
+push/pull direction and travel) is read from the step-template table that training measured on
+the demonstrations. Intents are in the world frame and name no objects, so the planner drives
+any robot; the policy allows contacts near the target (``PolicyConfig.auto_contacts``).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from clapmpc.coarse.checkpoint import load_model
+from clapmpc.coarse.train import template_key
+from clapmpc.errors import CheckpointError
+from clapmpc.geometry.lifting import lift_heatmaps, roi_box
+from clapmpc.geometry.pointcloud import fuse_cameras
+from clapmpc.geometry.views import DEFAULT_WORKSPACE, render_views
+from clapmpc.intent import Intent, Primitive
+from clapmpc.observation import Observation
+from clapmpc.robot.model import RobotModel
+
+DOWN = np.array([[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]])  # TCP z down
+RETRACT_AFTER = (Primitive.PUSH, Primitive.PULL)  # sideways handle work: back home before the next step
+STEP_TIMEOUT = 10.0  # [s]
+
+
+def _rz(yaw: float) -> np.ndarray:
+    c, s = np.cos(yaw), np.sin(yaw)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+class LearnedPlanner:
+    """A :class:`~clapmpc.policy.planner.CoarsePlanner` made of trained coarse models."""
+
+    name = "learned"
+    uses_cameras = True
+
+    def __init__(
+        self,
+        planner: Any,
+        keypoint: Any,
+        templates: dict[str, dict[str, Any]],
+        robot: RobotModel,
+        mask: Any | None = None,
+    ):
+        self.planner, self.keypoint, self.mask = planner, keypoint, mask
+        self.templates = templates
+        self.robot = robot
+        self.size = int(keypoint.config.image_size)
+        self.workspace = DEFAULT_WORKSPACE
+        self.reset("")
+
+    @classmethod
+    def load(cls, directory: str | Path, robot: RobotModel) -> LearnedPlanner:
+        """The models of a checkpoint folder (``planner`` and ``keypoint`` required, ``mask`` optional).
+
+        Raises:
+            CheckpointError: a missing, corrupt or mismatched model file.
+        """
+        directory = Path(directory)
+        if not directory.is_dir():
+            raise CheckpointError(f"{directory}: no such checkpoint folder (train with `clapmpc train coarse`)")
+        planner, _ = load_model(directory, "planner")
+        keypoint, extra = load_model(directory, "keypoint")
+        templates = extra.get("templates")
+        if not isinstance(templates, dict) or not templates:
+            raise CheckpointError(f"{directory / 'keypoint.json'}: no step-template table in its extra data")
+        mask = load_model(directory, "mask")[0] if (directory / "mask.json").is_file() else None
+        return cls(planner, keypoint, templates, robot, mask)
+
+    # -- CoarsePlanner --------------------------------------------------------------------------
+    def reset(self, instruction: str) -> None:
+        self.instruction = instruction
+        self.memory: list[str] = []
+        self._last: str | None = None  # the step of the last intent issued
+        self._last_primitive: Primitive | None = None
+        self._retract_pending = False
+        self.last_prediction: dict[str, Any] = {}
+
+    def plan(self, obs: Observation) -> Intent | None:
+        """The next step's intent (the previous one was carried out), or None when done."""
+        if self._last is not None:
+            self.memory.append(self._last)
+            self._retract_pending = self._last_primitive in RETRACT_AFTER
+            self._last = None
+        if self._retract_pending:
+            self._retract_pending = False
+            return self._retract()
+        return self._step(obs)
+
+    def replan(self, obs: Observation) -> Intent | None:
+        """The step that failed, predicted again from the current views (the memory stays)."""
+        self._last = None
+        return self._step(obs)
+
+    # -- internals ------------------------------------------------------------------------------
+    def _retract(self) -> Intent:
+        home = self.robot.home
+        return Intent(Primitive.REACH, self.robot.tcp_pose(home), step_text="move back", q_target=tuple(home.tolist()))
+
+    @torch.no_grad()
+    def _step(self, obs: Observation) -> Intent | None:
+        step = self.planner.predict(obs.instruction or self.instruction, self.memory)
+        if step is None:
+            return None
+        table = self.templates.get(template_key(step))
+        if table is None:  # a verb never seen in training: the closest known one by its first word
+            first = step.split()[0]
+            table = next((t for k, t in self.templates.items() if k.split()[0] == first), None)
+        if table is None:
+            return None
+        primitive = Primitive(table["primitive"])
+        T_now = self.robot.tcp_pose(obs.q, obs.gripper)
+        T = np.eye(4)
+        yaw_pred, confidence, point = 0.0, 1.0, T_now[:3, 3].copy()
+        if table["offset_spread"] < 0.01:  # a move relative to the TCP (a lift)
+            point = T_now[:3, 3] + np.asarray(table["offset"])
+        else:
+            point, yaw_pred, confidence = self._keypoint(obs, step)
+        if table["keep_rotation"]:
+            T[:3, :3] = T_now[:3, :3]
+        elif table["rotation"] is not None:
+            T[:3, :3] = np.asarray(table["rotation"])
+        else:
+            T[:3, :3] = _rz(yaw_pred) @ DOWN
+        T[:3, 3] = point
+        width = table["gripper_width"]
+        intent = Intent(
+            primitive,
+            T,
+            gripper_width=None if width is None else float(width),
+            approach=tuple(table["approach"]) if np.linalg.norm(table["approach"]) > 0.5 else (0.0, 0.0, -1.0),
+            direction=tuple(table["direction"]),
+            distance=float(table["distance"]),
+            step_text=step,
+            timeout=STEP_TIMEOUT,
+            confidence=float(confidence),
+            roi=_roi(point),
+        )
+        self._last, self._last_primitive = step, primitive
+        return intent
+
+    def _keypoint(self, obs: Observation, step: str) -> tuple[np.ndarray, float, float]:
+        if not obs.cameras:
+            raise CheckpointError("the learned planner needs camera views in the observation on planning ticks")
+        cloud = fuse_cameras(obs.cameras, self.workspace)
+        views = render_views(cloud, self.workspace, self.size, allow_empty=True)
+        x, valid = views.normalized(), views.valid
+        pred = self.keypoint.predict(x, valid, [step])
+        lifted = lift_heatmaps(pred.heatmaps, self.workspace)
+        point = lifted.point[0].double().numpy()
+        yaw = float(pred.yaw[0])
+        if self.mask is not None:
+            grasp = self.mask.predict(x, valid, [step])
+            if float(grasp.quality[0]) > 0.3:
+                yaw = float(grasp.yaw[0])
+        self.last_prediction = {"heatmaps": pred.heatmaps[0], "point": point, "views": views, "yaw": yaw}
+        return point, yaw, float(pred.confidence[0])
+
+
+def _roi(point: np.ndarray) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+    box = roi_box(torch.as_tensor(point, dtype=torch.float32))
+    lo, hi = box.lo.reshape(-1).tolist(), box.hi.reshape(-1).tolist()
+    return (lo[0], lo[1], lo[2]), (hi[0], hi[1], hi[2])
