@@ -1,9 +1,8 @@
 """CLAP-style language-aligned keypoint head: three canonical views + step text → per-view heatmaps.
 
-    views (B, 3, 7, S, S) ─► shared ViewEncoder ─► tokens (B, 3·(S/8)², D) + view embedding
-        ─► multi-view self-attention (pooled ×2) ─► visual tokens ─► (InfoNCE with the sentence)
-        ─► FiLM(sentence) ─► BiCrossAttention(words ↔ tokens) × L
-        ─► ViewDecoder (skip FiLM'd by sentence + pooled words) ─► heatmap logits (B, 3, S, S)
+    views (B, 3, 7, S, S) + step text ─► GroundedViews (clapmpc.coarse.layers): shared ViewEncoder,
+        multi-view self-attention (pooled ×2) ─► visual tokens ─► (InfoNCE with the sentence)
+        ─► FiLM(sentence) ─► BiCrossAttention(words ↔ tokens) ─► ViewDecoder ─► heatmap logits (B, 3, S, S)
     features at the keypoint (3 views) + sentence ─► MLP ─► yaw bin, width, gripper closed
 
 The loss is KL(target heatmap ‖ softmax over each view's pixels) + an InfoNCE alignment between the
@@ -15,7 +14,7 @@ no geometry); :class:`KeypointPrediction` carries the heatmaps and their argmax 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any, ClassVar
 
 import torch
@@ -25,57 +24,33 @@ from torch import nn
 from clapmpc.coarse import batch as K
 from clapmpc.coarse.layers import (
     VIEWS,
-    BiCrossAttention,
-    FiLM,
-    GlobalContext,
-    ModelConfig,
-    ViewDecoder,
-    ViewEncoder,
+    Grounded,
+    GroundedViews,
+    GroundingConfig,
     argmax_pixels,
     check_nonnegative,
     check_positive_int,
-    check_view_config,
+    check_positive_real,
     check_views,
-    heatmap_kl,
-    info_nce,
-    masked_cross_entropy,
-    masked_mean,
-    normalized_entropy,
-    pool_words,
     require_keys,
     sample_at,
 )
-from clapmpc.coarse.text import TextConfig, build_text_encoder
-from clapmpc.errors import ConfigError
+from clapmpc.coarse.losses import heatmap_kl, info_nce, masked_cross_entropy, masked_mean, normalized_entropy
+from clapmpc.errors import DatasetError
 
 
 @dataclass(frozen=True)
-class KeypointConfig(ModelConfig):
-    """Configuration of :class:`KeypointModel`.
+class KeypointConfig(GroundingConfig):
+    """Configuration of :class:`KeypointModel` (the view and trunk fields: :class:`GroundingConfig`).
 
     Attributes:
-        image_size: view side S [px], a multiple of 8.
-        dim: token width D.
-        stem: channels of the stem features at S/4.
-        heads: attention heads (divide ``dim``).
-        context_layers: multi-view self-attention layers (at the pooled resolution) over all views' tokens.
-        context_pool: tokens are average-pooled by this factor for that attention (1: full resolution).
-        cross_layers: bidirectional word ↔ token cross-attention blocks.
         yaw_bins: grasp-yaw classes over [0, π).
         max_width: gripper width [m] that the width head's sigmoid spans.
         embed_dim: size of the InfoNCE embedding space.
         temperature: InfoNCE temperature.
         heatmap_weight, align_weight, yaw_weight, width_weight, gripper_weight: loss weights.
-        text: the text encoder.
     """
 
-    image_size: int = 96
-    dim: int = 64
-    stem: int = 16
-    heads: int = 4
-    context_layers: int = 1
-    context_pool: int = 2
-    cross_layers: int = 1
     yaw_bins: int = 12
     max_width: float = 0.08
     embed_dim: int = 64
@@ -85,20 +60,12 @@ class KeypointConfig(ModelConfig):
     yaw_weight: float = 0.2
     width_weight: float = 1.0
     gripper_weight: float = 0.2
-    text: TextConfig = field(default_factory=TextConfig)
 
     def __post_init__(self) -> None:
+        super().__post_init__()
         owner = type(self).__name__
-        check_view_config(owner, self.image_size, self.dim, self.heads, self.stem)
-        check_positive_int(
-            owner,
-            context_pool=self.context_pool,
-            cross_layers=self.cross_layers,
-            yaw_bins=self.yaw_bins,
-            embed_dim=self.embed_dim,
-        )
-        if not isinstance(self.context_layers, int) or self.context_layers < 0:
-            raise ConfigError(f"{owner}.context_layers: expected an integer ≥ 0, got {self.context_layers!r}")
+        check_positive_int(owner, yaw_bins=self.yaw_bins, embed_dim=self.embed_dim)
+        check_positive_real(owner, max_width=self.max_width, temperature=self.temperature)
         check_nonnegative(
             owner,
             heatmap_weight=self.heatmap_weight,
@@ -107,12 +74,6 @@ class KeypointConfig(ModelConfig):
             width_weight=self.width_weight,
             gripper_weight=self.gripper_weight,
         )
-        for name in ("max_width", "temperature"):
-            value = getattr(self, name)
-            if not isinstance(value, int | float) or not math.isfinite(value) or value <= 0:
-                raise ConfigError(f"{owner}.{name}: expected a finite number > 0, got {value!r}")
-        if not isinstance(self.text, TextConfig):
-            raise ConfigError(f"{owner}.text: expected a TextConfig, got {type(self.text).__name__}")
 
 
 @dataclass
@@ -138,15 +99,6 @@ class KeypointPrediction:
     confidence: torch.Tensor
 
 
-@dataclass
-class _Outputs:
-    logits: torch.Tensor  # (B, 3, S, S)
-    visual: torch.Tensor  # (B, 3, D, s, s) before language
-    fused: torch.Tensor  # (B·3, D, s, s) after language
-    f4: torch.Tensor  # (B·3, stem, S/4, S/4)
-    sentence: torch.Tensor  # (B, D)
-
-
 class KeypointModel(nn.Module):
     """Language-aligned per-view keypoint heatmaps with grasp yaw, width and gripper heads (CLAP)."""
 
@@ -158,49 +110,27 @@ class KeypointModel(nn.Module):
     def __init__(self, config: KeypointConfig | None = None):
         super().__init__()
         self.config = config = config or KeypointConfig()
-        d, c2 = config.dim, config.stem
-        self.text = build_text_encoder(config.text)
-        self.word_proj = nn.Linear(config.text.dim, d)
-        self.sentence_proj = nn.Linear(config.text.dim, d)
-        self.encoder = ViewEncoder(d, config.stem)
-        self.view_embed = nn.Parameter(torch.randn(VIEWS, d) * 0.02)
-        self.context = GlobalContext(d, config.heads, config.context_layers, config.context_pool)
-        self.film = FiLM(d, d)
-        self.cross = nn.ModuleList(BiCrossAttention(d, config.heads) for _ in range(config.cross_layers))
-        self.decoder = ViewDecoder(d, config.stem, d, 1)
+        d = config.dim
+        self.trunk = GroundedViews(config, VIEWS, 1)
         self.align_visual = nn.Linear(d, config.embed_dim)
         self.align_text = nn.Linear(d, config.embed_dim)
         self.aux = nn.Sequential(
-            nn.Linear(VIEWS * (c2 + d) + d, 2 * d), nn.GELU(), nn.Linear(2 * d, config.yaw_bins + 2)
+            nn.Linear(VIEWS * (config.stem + d) + d, 2 * d), nn.GELU(), nn.Linear(2 * d, config.yaw_bins + 2)
         )
 
-    def _run(self, views: torch.Tensor, valid: torch.Tensor, texts: list[str]) -> _Outputs:
+    def _run(self, views: torch.Tensor, valid: torch.Tensor, texts: list[str]) -> Grounded:
         check_views(self.name, views, valid, self.config.image_size)
-        b, v, c, s, _ = views.shape
-        text = self.text(texts)
-        words = self.word_proj(text.words)
-        sentence = self.sentence_proj(text.sentence)
-        feats = self.encoder(views.reshape(b * v, c, s, s), valid.reshape(b * v, s, s))
-        d, h, w = feats.tokens.shape[1:]
-        visual = self.context(feats.tokens.reshape(b, v, d, h, w) + self.view_embed[None, :, :, None, None])
-        x = self.film(visual.reshape(b, v, d, h * w).transpose(2, 3).reshape(b, v * h * w, d), sentence)
-        for block in self.cross:
-            x, words = block(x, words, text.mask)
-        fused = x.reshape(b, v, h, w, d).permute(0, 1, 4, 2, 3).reshape(b * v, d, h, w)
-        # the decoder is modulated by the sentence plus the words as they read the views (DCVLF fusion)
-        cond = (sentence + pool_words(words, text.mask)).repeat_interleave(v, dim=0)
-        f4, logits = self.decoder(fused, feats, cond)
-        return _Outputs(logits.reshape(b, v, s, s), visual, fused, f4, sentence)
+        return self.trunk(views, valid, texts)
 
-    def _aux(self, out: _Outputs, pixels: torch.Tensor) -> torch.Tensor:
+    def _aux(self, out: Grounded, pixels: torch.Tensor) -> torch.Tensor:
         """Aux head logits (B, yaw_bins + 2) from the features at pixels (B, 3, 2)."""
         b = pixels.shape[0]
         flat = pixels.reshape(b * VIEWS, 2)
         s = self.config.image_size
-        pooled = torch.cat([sample_at(out.f4, flat, s), sample_at(out.fused, flat, s)], dim=-1)
+        pooled = torch.cat([sample_at(out.features, flat, s), sample_at(out.fused, flat, s)], dim=-1)
         return self.aux(torch.cat([pooled.reshape(b, -1), out.sentence], dim=-1))
 
-    def _align(self, out: _Outputs, pixels: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def _align(self, out: Grounded, pixels: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """InfoNCE embeddings (B, E) of the pre-language visual features at pixels (B, 3, 2) and of the sentence."""
         b = pixels.shape[0]
         point = sample_at(out.visual.flatten(0, 1), pixels.reshape(b * VIEWS, 2), self.config.image_size)
@@ -226,11 +156,16 @@ class KeypointModel(nn.Module):
         cfg = self.config
         texts = list(batch[K.TEXT])
         out = self._run(batch[K.VIEWS], batch[K.VALID], texts)
-        target = batch[K.HEATMAPS].to(out.logits.dtype)
+        logits = out.maps.reshape(batch[K.VALID].shape)
+        target = batch[K.HEATMAPS].to(logits.dtype)
+        if target.shape != logits.shape:
+            raise DatasetError(
+                f"{self.name}: heatmaps {tuple(target.shape)} do not match the views {tuple(logits.shape)}"
+            )
         pixels = batch.get(K.TARGET_PIXELS)
         pixels = argmax_pixels(target) if pixels is None else pixels.to(torch.float32)
 
-        heat = heatmap_kl(out.logits, target)
+        heat = heatmap_kl(logits, target)
         align = info_nce(*self._align(out, pixels), texts, cfg.temperature)
 
         aux = self._aux(out, pixels)
@@ -254,7 +189,7 @@ class KeypointModel(nn.Module):
             + cfg.gripper_weight * grip_loss
         )
         with torch.no_grad():
-            pixel_error = (argmax_pixels(out.logits) - argmax_pixels(target)).norm(dim=-1).mean()
+            pixel_error = (argmax_pixels(logits) - argmax_pixels(target)).norm(dim=-1).mean()
             grip_acc = ((aux[:, -1] > 0).to(closed.dtype) == closed)[keep_g].float().mean()
         metrics = {
             "loss": float(loss.detach()),
@@ -280,7 +215,8 @@ class KeypointModel(nn.Module):
         """
         cfg = self.config
         out = self._run(views, valid, list(texts))
-        probs = torch.softmax(out.logits.flatten(2), dim=-1).reshape(out.logits.shape)
+        logits = out.maps.reshape(valid.shape)
+        probs = torch.softmax(logits.flatten(2), dim=-1).reshape(logits.shape)
         pixels = argmax_pixels(probs)
         aux = self._aux(out, pixels)
         bin_width = math.pi / cfg.yaw_bins

@@ -1,6 +1,7 @@
 """Building blocks shared by the coarse heads.
 
-- :class:`ModelConfig`: ``to_dict``/``from_dict`` for the heads' frozen config dataclasses.
+- :class:`ModelConfig`: ``to_dict``/``from_dict`` for the heads' frozen config dataclasses;
+  :class:`ViewHeadConfig` and :class:`GroundingConfig` hold the fields the heads share.
 - :class:`FiLM`: feature-wise affine modulation from the sentence vector (LGGD).
 - :class:`BiCrossAttention`: visual tokens attend to word tokens and words to visual tokens (LGGD's
   DCVLF bottleneck, CLAP's word → pixel selection).
@@ -8,20 +9,21 @@
 - :class:`ViewEncoder` / :class:`ViewDecoder`: a small patch-merging conv encoder to tokens (side S/8)
   with a skip at S/4, and a language-modulated upsampling decoder back to S.
 - :class:`GlobalContext`: multi-view self-attention at a pooled resolution (RVT-style view fusion).
+- :class:`TextInputs` and :class:`GroundedViews`: the text features and the language-grounding trunk
+  the keypoint and mask heads share.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass, field, fields
 from typing import Any, Self
 
 import torch
 import torch.nn.functional as F
 from torch import nn
 
-from clapmpc.coarse.batch import IGNORE_INDEX
-from clapmpc.coarse.text import TextConfig
+from clapmpc.coarse.text import TextConfig, build_text_encoder
 from clapmpc.errors import ConfigError, DatasetError
 from clapmpc.geometry.views import NUM_CHANNELS, Workspace, position_embedding
 from clapmpc.geometry.views import VIEWS as VIEW_NAMES
@@ -74,28 +76,16 @@ class ModelConfig:
 
 def check_positive_int(owner: str, **values: Any) -> None:
     """Raise :class:`ConfigError` unless every value is an int ≥ 1."""
-    for field, value in values.items():
+    for name, value in values.items():
         if not isinstance(value, int) or isinstance(value, bool) or value < 1:
-            raise ConfigError(f"{owner}.{field}: expected a positive integer, got {value!r}")
+            raise ConfigError(f"{owner}.{name}: expected a positive integer, got {value!r}")
 
 
 def check_nonnegative(owner: str, **values: Any) -> None:
     """Raise :class:`ConfigError` unless every value is a finite real ≥ 0."""
-    for field, value in values.items():
+    for name, value in values.items():
         if not isinstance(value, int | float) or isinstance(value, bool) or not math.isfinite(value) or value < 0:
-            raise ConfigError(f"{owner}.{field}: expected a finite number ≥ 0, got {value!r}")
-
-
-def check_view_config(owner: str, image_size: int, dim: int, heads: int, stem: int) -> None:
-    """The checks every head with a :class:`ViewEncoder` shares."""
-    check_positive_int(owner, image_size=image_size, dim=dim, heads=heads, stem=stem)
-    if image_size % PATCH:
-        raise ConfigError(f"{owner}.image_size: {image_size} is not a multiple of the patch size {PATCH}")
-    if dim % heads:
-        raise ConfigError(f"{owner}.dim: {dim} is not divisible by heads={heads}")
-    for name, value in (("dim", dim), ("stem", stem)):
-        if value % 4:
-            raise ConfigError(f"{owner}.{name}: {value} is not a multiple of 4 (group norm groups)")
+            raise ConfigError(f"{owner}.{name}: expected a finite number ≥ 0, got {value!r}")
 
 
 def require_keys(batch: dict[str, Any], keys: tuple[str, ...], model: str) -> None:
@@ -113,6 +103,67 @@ def check_views(model: str, views: torch.Tensor, valid: torch.Tensor, size: int)
             f"{model}: expected views (B, 3, 7, {size}, {size}) and valid (B, 3, {size}, {size}) "
             f"(the config's image_size is {size}), got {tuple(views.shape)} and {tuple(valid.shape)}"
         )
+
+
+@dataclass(frozen=True)
+class ViewHeadConfig(ModelConfig):
+    """Fields every view head shares (subclassed by each head's config).
+
+    Attributes:
+        image_size: view side S [px], a multiple of 8.
+        dim: token width D.
+        stem: channels of the stem features at S/4.
+        heads: attention heads (divide ``dim``).
+        text: the text encoder.
+    """
+
+    image_size: int = 96
+    dim: int = 64
+    stem: int = 16
+    heads: int = 4
+    text: TextConfig = field(default_factory=TextConfig)
+
+    def __post_init__(self) -> None:
+        owner = type(self).__name__
+        check_positive_int(owner, image_size=self.image_size, dim=self.dim, heads=self.heads, stem=self.stem)
+        if self.image_size % PATCH:
+            raise ConfigError(f"{owner}.image_size: {self.image_size} is not a multiple of the patch size {PATCH}")
+        if self.dim % self.heads:
+            raise ConfigError(f"{owner}.dim: {self.dim} is not divisible by heads={self.heads}")
+        for name in ("dim", "stem"):
+            if getattr(self, name) % 4:
+                raise ConfigError(f"{owner}.{name}: {getattr(self, name)} is not a multiple of 4 (group norm groups)")
+        if not isinstance(self.text, TextConfig):
+            raise ConfigError(f"{owner}.text: expected a TextConfig, got {type(self.text).__name__}")
+
+
+@dataclass(frozen=True)
+class GroundingConfig(ViewHeadConfig):
+    """A view head with the language-grounding trunk (:class:`GroundedViews`).
+
+    Attributes:
+        context_layers: self-attention layers over all views' tokens at the pooled resolution.
+        context_pool: tokens are average-pooled by this factor for that attention (1: full resolution).
+        cross_layers: bidirectional word ↔ token cross-attention blocks.
+    """
+
+    context_layers: int = 1
+    context_pool: int = 2
+    cross_layers: int = 1
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        owner = type(self).__name__
+        check_positive_int(owner, context_pool=self.context_pool, cross_layers=self.cross_layers)
+        if not isinstance(self.context_layers, int) or isinstance(self.context_layers, bool) or self.context_layers < 0:
+            raise ConfigError(f"{owner}.context_layers: expected an integer ≥ 0, got {self.context_layers!r}")
+
+
+def check_positive_real(owner: str, **values: Any) -> None:
+    """Raise :class:`ConfigError` unless every value is a finite real > 0."""
+    for name, value in values.items():
+        if not isinstance(value, int | float) or isinstance(value, bool) or not math.isfinite(value) or value <= 0:
+            raise ConfigError(f"{owner}.{name}: expected a finite number > 0, got {value!r}")
 
 
 class FiLM(nn.Module):
@@ -368,57 +419,73 @@ def argmax_pixels(maps: torch.Tensor) -> torch.Tensor:
     return torch.stack([flat // side, flat % side], dim=-1).to(torch.float32)
 
 
-def heatmap_kl(logits: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
-    """Mean over maps of KL(target ‖ softmax(logits)) over pixels; logits and target (…, S, S).
+class TextInputs(nn.Module):
+    """The text encoder and linear maps of its word and sentence features to the head's width D."""
 
-    Same gradient as the cross-entropy against the target distribution, but 0 at the optimum.
+    def __init__(self, config: TextConfig, dim: int):
+        super().__init__()
+        self.encoder = build_text_encoder(config)
+        self.words = nn.Linear(config.dim, dim)
+        self.sentence = nn.Linear(config.dim, dim)
+
+    def forward(self, texts: list[str]) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """B texts → words (B, T, D), word mask (B, T) bool, sentence (B, D)."""
+        f = self.encoder(texts)
+        return self.words(f.words), f.mask, self.sentence(f.sentence)
+
+
+@dataclass
+class Grounded:
+    """What :class:`GroundedViews` returns, for B samples of V views (N = B·V images).
+
+    Attributes:
+        maps: (N, out, S, S) decoder output maps.
+        features: (N, stem, S/4, S/4) decoder features.
+        fused: (N, D, S/8, S/8) tokens after reading the text.
+        visual: (B, V, D, S/8, S/8) tokens before any language (multi-view context only).
+        sentence: (B, D) the projected sentence embedding.
+        cond: (B, D) the sentence plus the pooled words after they read the views.
     """
-    logp = F.log_softmax(logits.flatten(-2), dim=-1)
-    t = target.flatten(-2)
-    return (torch.xlogy(t, t) - t * logp).sum(-1).mean()
+
+    maps: torch.Tensor
+    features: torch.Tensor
+    fused: torch.Tensor
+    visual: torch.Tensor
+    sentence: torch.Tensor
+    cond: torch.Tensor
 
 
-def normalized_entropy(probs: torch.Tensor) -> torch.Tensor:
-    """Entropy of (…, S, S) distributions divided by log(S·S): 0 for a one-hot map, 1 for uniform."""
-    p = probs.flatten(-2)
-    return -(torch.xlogy(p, p)).sum(-1) / math.log(p.shape[-1])
+class GroundedViews(nn.Module):
+    """The trunk of the keypoint and mask heads: views + text → language-grounded maps at S.
 
-
-def info_nce(a: torch.Tensor, b: torch.Tensor, texts: list[str], temperature: float) -> torch.Tensor:
-    """Symmetric InfoNCE between rows of a and b (N, E), unit-normalized inside.
-
-    Pairs whose texts are identical are all positives (soft targets), so repeated instructions in a
-    batch are not pushed apart. Returned as a KL divergence (0 at the optimum).
+    views ─► ViewEncoder ─► tokens + view embedding ─► GlobalContext ─► visual
+          ─► FiLM(sentence) ─► BiCrossAttention(words ↔ tokens) × L ─► fused
+          ─► ViewDecoder (skip FiLM'd by cond = sentence + pooled words) ─► maps
     """
-    a = F.normalize(a, dim=-1)
-    b = F.normalize(b, dim=-1)
-    logits = a @ b.t() / temperature
-    ids = {t: i for i, t in enumerate(dict.fromkeys(texts))}
-    label = torch.tensor([ids[t] for t in texts], device=a.device)
-    same = (label[:, None] == label[None, :]).to(a.dtype)
-    target = same / same.sum(-1, keepdim=True)
-    floor = torch.xlogy(target, target).sum(-1)
-    rows = (floor - (target * F.log_softmax(logits, dim=-1)).sum(-1)).mean()
-    cols = (floor - (target * F.log_softmax(logits.t(), dim=-1)).sum(-1)).mean()
-    return 0.5 * (rows + cols)
 
+    def __init__(self, config: GroundingConfig, views: int, out: int):
+        super().__init__()
+        d = config.dim
+        self.size = config.image_size
+        self.text = TextInputs(config.text, d)
+        self.encoder = ViewEncoder(d, config.stem)
+        self.view_embed = nn.Parameter(torch.randn(views, d) * 0.02)
+        self.context = GlobalContext(d, config.heads, config.context_layers, config.context_pool)
+        self.film = FiLM(d, d)
+        self.cross = nn.ModuleList(BiCrossAttention(d, config.heads) for _ in range(config.cross_layers))
+        self.decoder = ViewDecoder(d, config.stem, d, out)
 
-def masked_cross_entropy(logits: torch.Tensor, target: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """Cross-entropy over entries whose target is not :data:`IGNORE_INDEX`; logits (M, K), target (M,).
-
-    Returns:
-        (loss, accuracy), both 0-d; 0 and NaN when every target is ignored.
-    """
-    keep = target != IGNORE_INDEX
-    if not bool(keep.any()):
-        return logits.sum() * 0.0, torch.tensor(float("nan"))
-    loss = F.cross_entropy(logits[keep], target[keep])
-    acc = (logits[keep].argmax(-1) == target[keep]).float().mean()
-    return loss, acc
-
-
-def masked_mean(values: torch.Tensor, keep: torch.Tensor) -> torch.Tensor:
-    """Mean of values where keep is True; 0 (with a gradient path) when nothing is kept."""
-    if not bool(keep.any()):
-        return values.sum() * 0.0
-    return values[keep].mean()
+    def forward(self, views: torch.Tensor, valid: torch.Tensor, texts: list[str]) -> Grounded:
+        """views (B, V, 7, S, S), valid (B, V, S, S), B texts."""
+        b, v, c, s, _ = views.shape
+        words, mask, sentence = self.text(texts)
+        feats = self.encoder(views.reshape(b * v, c, s, s), valid.reshape(b * v, s, s))
+        d, h, w = feats.tokens.shape[1:]
+        visual = self.context(feats.tokens.reshape(b, v, d, h, w) + self.view_embed[None, :, :, None, None])
+        x = self.film(visual.reshape(b, v, d, h * w).transpose(2, 3).reshape(b, v * h * w, d), sentence)
+        for block in self.cross:
+            x, words = block(x, words, mask)
+        fused = x.reshape(b, v, h, w, d).permute(0, 1, 4, 2, 3).reshape(b * v, d, h, w)
+        cond = sentence + pool_words(words, mask)  # the words as they read the views (DCVLF fusion)
+        features, maps = self.decoder(fused, feats, cond.repeat_interleave(v, dim=0))
+        return Grounded(maps, features, fused, visual, sentence, cond)

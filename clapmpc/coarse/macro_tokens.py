@@ -11,7 +11,7 @@ N-bin token ids (``-1`` entries are ignored, e.g. steps past the end of an episo
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any, ClassVar
 
 import torch
@@ -21,27 +21,22 @@ from torch import nn
 from clapmpc.coarse import batch as K
 from clapmpc.coarse.layers import (
     VIEWS,
-    ModelConfig,
+    TextInputs,
     ViewEncoder,
+    ViewHeadConfig,
     check_positive_int,
-    check_view_config,
     check_views,
-    masked_cross_entropy,
     require_keys,
 )
-from clapmpc.coarse.text import TextConfig, build_text_encoder
+from clapmpc.coarse.losses import masked_cross_entropy
 from clapmpc.errors import ConfigError
 
 
 @dataclass(frozen=True)
-class MacroTokenConfig(ModelConfig):
-    """Configuration of :class:`MacroTokenModel`.
+class MacroTokenConfig(ViewHeadConfig):
+    """Configuration of :class:`MacroTokenModel` (the view fields: :class:`ViewHeadConfig`).
 
     Attributes:
-        image_size: view side S [px], a multiple of 8.
-        dim: token width D.
-        stem: channels of the stem features at S/4.
-        heads: attention heads (divide ``dim``).
         pooled_side: each view's tokens are average-pooled to pooled_side² memory tokens.
         decoder_layers: transformer decoder layers.
         horizon: H, token steps predicted per call.
@@ -49,24 +44,18 @@ class MacroTokenConfig(ModelConfig):
             :mod:`clapmpc.data.labels` derives them by default).
         bins: N, uniform bins per action dimension.
         proprio_dim: P, size of the (normalized) proprio vector.
-        text: the text encoder.
     """
 
-    image_size: int = 96
-    dim: int = 64
-    stem: int = 16
-    heads: int = 4
     pooled_side: int = 4
     decoder_layers: int = 2
     horizon: int = 8
     action_dims: int = 4
     bins: int = 16
     proprio_dim: int = 8
-    text: TextConfig = field(default_factory=TextConfig)
 
     def __post_init__(self) -> None:
+        super().__post_init__()
         owner = type(self).__name__
-        check_view_config(owner, self.image_size, self.dim, self.heads, self.stem)
         check_positive_int(
             owner,
             pooled_side=self.pooled_side,
@@ -82,8 +71,6 @@ class MacroTokenConfig(ModelConfig):
             raise ConfigError(
                 f"{owner}.pooled_side: {self.pooled_side} exceeds the token grid side {self.image_size // 8}"
             )
-        if not isinstance(self.text, TextConfig):
-            raise ConfigError(f"{owner}.text: expected a TextConfig, got {type(self.text).__name__}")
 
 
 @dataclass
@@ -115,9 +102,7 @@ class MacroTokenModel(nn.Module):
         super().__init__()
         self.config = config = config or MacroTokenConfig()
         d = config.dim
-        self.text = build_text_encoder(config.text)
-        self.word_proj = nn.Linear(config.text.dim, d)
-        self.sentence_proj = nn.Linear(config.text.dim, d)
+        self.text = TextInputs(config.text, d)
         self.encoder = ViewEncoder(d, config.stem)
         self.view_embed = nn.Parameter(torch.randn(VIEWS, d) * 0.02)
         # memory segments: 0 visual, 1 words, 2 proprio
@@ -138,9 +123,8 @@ class MacroTokenModel(nn.Module):
         b, v, c, s, _ = views.shape
         if proprio.shape != (b, cfg.proprio_dim):
             raise ConfigError(f"{self.name}: expected proprio ({b}, {cfg.proprio_dim}), got {tuple(proprio.shape)}")
-        text = self.text(texts)
-        words = self.word_proj(text.words) + self.segment_embed[1]
-        sentence = self.sentence_proj(text.sentence)
+        words, word_mask, sentence = self.text(texts)
+        words = words + self.segment_embed[1]
         feats = self.encoder(views.reshape(b * v, c, s, s), valid.reshape(b * v, s, s))
         pooled = F.adaptive_avg_pool2d(feats.tokens, cfg.pooled_side)  # (B·3, D, p, p)
         d = pooled.shape[1]
@@ -149,7 +133,7 @@ class MacroTokenModel(nn.Module):
         state = self.proprio(proprio.to(visual.dtype)).unsqueeze(1) + self.segment_embed[2]
         memory = torch.cat([visual, words, state], dim=1)
         pad = torch.zeros(b, memory.shape[1], dtype=torch.bool, device=memory.device)
-        pad[:, visual.shape[1] : visual.shape[1] + words.shape[1]] = ~text.mask
+        pad[:, visual.shape[1] : visual.shape[1] + words.shape[1]] = ~word_mask
         queries = (self.step_query[:, None, :] + self.dim_query[None, :, :]).reshape(1, -1, d)
         queries = queries + sentence[:, None, :]
         out = self.decoder(queries, memory, memory_key_padding_mask=pad)

@@ -1,7 +1,7 @@
 """LGGD-style mask-then-grasp head: the top canonical view + instruction → object mask and grasp maps.
 
-    top view (B, 7, S, S) ─► ViewEncoder ─► tokens (B, (S/8)², D) ─► self-attention
-        ─► FiLM(sentence) ─► BiCrossAttention(words ↔ pixels) × L ─► ViewDecoder (FiLM'd skip)
+    top view (B, 7, S, S) + instruction ─► GroundedViews (clapmpc.coarse.layers): ViewEncoder,
+        self-attention, FiLM(sentence), BiCrossAttention(words ↔ pixels), ViewDecoder (FiLM'd skip)
         ─► coarse maps (B, 5, S, S): mask logit, quality, cos 2θ, sin 2θ, width (pre-activation)
     features at S/4 + coarse maps (4×4 cells → S/4) ─► conv block, FiLM ─► residual ─► refined maps
 
@@ -14,7 +14,7 @@ its yaw + π are the same target.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any, ClassVar
 
 import torch
@@ -23,23 +23,17 @@ from torch import nn
 
 from clapmpc.coarse import batch as K
 from clapmpc.coarse.layers import (
-    BiCrossAttention,
     ConvBlock,
     FiLM,
-    GlobalContext,
-    ModelConfig,
+    GroundedViews,
+    GroundingConfig,
     SubPixel,
-    ViewDecoder,
-    ViewEncoder,
     argmax_pixels,
     check_nonnegative,
-    check_positive_int,
-    check_view_config,
+    check_positive_real,
     check_views,
-    pool_words,
     require_keys,
 )
-from clapmpc.coarse.text import TextConfig, build_text_encoder
 from clapmpc.errors import ConfigError
 
 MAPS = 5  # mask, quality, cos 2θ, sin 2θ, width
@@ -47,55 +41,33 @@ UPSAMPLE = 4  # S/4 features → S maps
 
 
 @dataclass(frozen=True)
-class MaskGraspConfig(ModelConfig):
-    """Configuration of :class:`MaskGraspModel`.
+class MaskGraspConfig(GroundingConfig):
+    """Configuration of :class:`MaskGraspModel` (the view and trunk fields: :class:`GroundingConfig`).
 
     Attributes:
-        image_size: view side S [px], a multiple of 8.
-        dim: token width D.
-        stem: channels of the stem features at S/4.
-        heads: attention heads (divide ``dim``).
-        context_layers: self-attention layers (at the pooled resolution) over the view's tokens.
-        context_pool: tokens are average-pooled by this factor for that attention (1: full resolution).
-        cross_layers: bidirectional word ↔ pixel cross-attention blocks.
         max_width: gripper width [m] that a normalized width of 1 stands for.
         mask_pos_weight: BCE weight of the object's pixels; None: negatives / positives of the batch
             (clipped to [1, 100]).
         mask_threshold: mask probability above which :meth:`MaskGraspModel.predict` looks for grasps.
         coarse_weight: weight of the coarse stage's loss (the refined stage has weight 1).
         grasp_weight: weight of the grasp-map loss relative to the mask loss.
-        text: the text encoder.
     """
 
-    image_size: int = 96
-    dim: int = 64
-    stem: int = 16
-    heads: int = 4
-    context_layers: int = 1
-    context_pool: int = 2
-    cross_layers: int = 1
     max_width: float = 0.08
     mask_pos_weight: float | None = None
     mask_threshold: float = 0.5
     coarse_weight: float = 0.5
     grasp_weight: float = 1.0
-    text: TextConfig = field(default_factory=TextConfig)
 
     def __post_init__(self) -> None:
+        super().__post_init__()
         owner = type(self).__name__
-        check_view_config(owner, self.image_size, self.dim, self.heads, self.stem)
-        check_positive_int(owner, context_pool=self.context_pool, cross_layers=self.cross_layers)
-        if not isinstance(self.context_layers, int) or self.context_layers < 0:
-            raise ConfigError(f"{owner}.context_layers: expected an integer ≥ 0, got {self.context_layers!r}")
+        check_positive_real(owner, max_width=self.max_width)
         check_nonnegative(owner, coarse_weight=self.coarse_weight, grasp_weight=self.grasp_weight)
-        if not isinstance(self.max_width, int | float) or not math.isfinite(self.max_width) or self.max_width <= 0:
-            raise ConfigError(f"{owner}.max_width: expected a finite number > 0 [m], got {self.max_width!r}")
         if self.mask_pos_weight is not None:
             check_nonnegative(owner, mask_pos_weight=self.mask_pos_weight)
         if not isinstance(self.mask_threshold, int | float) or not 0 < self.mask_threshold < 1:
             raise ConfigError(f"{owner}.mask_threshold: expected a probability in (0, 1), got {self.mask_threshold!r}")
-        if not isinstance(self.text, TextConfig):
-            raise ConfigError(f"{owner}.text: expected a TextConfig, got {type(self.text).__name__}")
 
 
 @dataclass
@@ -137,40 +109,21 @@ class MaskGraspModel(nn.Module):
     def __init__(self, config: MaskGraspConfig | None = None):
         super().__init__()
         self.config = config = config or MaskGraspConfig()
-        d, c2 = config.dim, config.stem
-        self.text = build_text_encoder(config.text)
-        self.word_proj = nn.Linear(config.text.dim, d)
-        self.sentence_proj = nn.Linear(config.text.dim, d)
-        self.encoder = ViewEncoder(d, config.stem)
-        self.context = GlobalContext(d, config.heads, config.context_layers, config.context_pool)
-        self.film = FiLM(d, d)
-        self.cross = nn.ModuleList(BiCrossAttention(d, config.heads) for _ in range(config.cross_layers))
-        self.decoder = ViewDecoder(d, config.stem, d, MAPS)
-        self.refine_in = nn.Conv2d(MAPS, c2, UPSAMPLE, UPSAMPLE)  # the coarse maps' 4×4 cells → S/4
-        self.refine_block = ConvBlock(c2)
-        self.refine_film = FiLM(d, c2)
-        self.refine_out = SubPixel(c2, MAPS, UPSAMPLE)
+        c = config.stem
+        self.trunk = GroundedViews(config, 1, MAPS)
+        self.refine_in = nn.Conv2d(MAPS, c, UPSAMPLE, UPSAMPLE)  # the coarse maps' 4×4 cells → S/4
+        self.refine_block = ConvBlock(c)
+        self.refine_film = FiLM(config.dim, c)
+        self.refine_out = SubPixel(c, MAPS, UPSAMPLE)
         nn.init.zeros_(self.refine_out.proj.weight)  # starts at zero: refined = coarse
         nn.init.zeros_(self.refine_out.proj.bias)
 
     def _run(self, views: torch.Tensor, valid: torch.Tensor, texts: list[str]) -> tuple[torch.Tensor, torch.Tensor]:
         """Coarse and refined pre-activation maps, each (B, 5, S, S)."""
         check_views(self.name, views, valid, self.config.image_size)
-        top, top_valid = views[:, 0], valid[:, 0]
-        text = self.text(texts)
-        words = self.word_proj(text.words)
-        sentence = self.sentence_proj(text.sentence)
-        feats = self.encoder(top, top_valid)
-        b, d, h, w = feats.tokens.shape
-        x = self.context(feats.tokens.unsqueeze(1))[:, 0].flatten(2).transpose(1, 2)  # (B, h·w, D)
-        x = self.film(x, sentence)
-        for block in self.cross:
-            x, words = block(x, words, text.mask)
-        fused = x.transpose(1, 2).reshape(b, d, h, w)
-        cond = sentence + pool_words(words, text.mask)  # the words as they read the view (DCVLF fusion)
-        f4, coarse = self.decoder(fused, feats, cond)
-        hidden = self.refine_block(f4 + self.refine_in(activate(coarse)))
-        hidden = self.refine_film(hidden, cond)
+        out = self.trunk(views[:, :1], valid[:, :1], texts)  # the top view
+        coarse = out.maps
+        hidden = self.refine_film(self.refine_block(out.features + self.refine_in(activate(coarse))), out.cond)
         return coarse, coarse + self.refine_out(hidden)
 
     def _stage_loss(

@@ -9,16 +9,26 @@ reading the text.
 
 from __future__ import annotations
 
-import contextlib
 import math
 from collections.abc import Iterator
 
+import pytest
 import torch
 
 from clapmpc.coarse import batch as K
+from clapmpc.coarse.text import TextConfig
 
 COLOURS = {"red": (0.9, 0.1, 0.1), "green": (0.1, 0.8, 0.1), "blue": (0.1, 0.2, 0.9), "yellow": (0.9, 0.9, 0.1)}
 HALF = 3  # block half side [px]
+SIZE = 32  # view side of the tests [px]
+TINY = {
+    "image_size": SIZE,
+    "dim": 32,
+    "stem": 16,
+    "heads": 2,
+    "text": TextConfig(dim=32, layers=1, heads=2, buckets=512),
+}
+"""Config fields of a tiny view head (each test module adds its head's own)."""
 
 
 def _pixel(p: torch.Tensor, size: int) -> torch.Tensor:
@@ -127,9 +137,12 @@ def train(model: torch.nn.Module, batch: dict[str, object], steps: int, lr: floa
     return losses
 
 
-@contextlib.contextmanager
-def one_thread() -> Iterator[None]:
-    """Run torch on one thread: these tiny models are faster so on a shared 2-core machine."""
+@pytest.fixture(scope="module", autouse=True)
+def single_thread() -> Iterator[None]:
+    """Torch on one thread for a test module: these tiny models run faster so on a shared 2-core machine.
+
+    Import it into a test module to apply it there.
+    """
     before = torch.get_num_threads()
     torch.set_num_threads(1)
     try:

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -18,19 +17,16 @@ from clapmpc.coarse.macro_tokens import MacroTokenModel
 from clapmpc.coarse.mask_grasp import MaskGraspModel
 from clapmpc.errors import CheckpointError
 from tests.coarse import test_keypoint, test_macro_tokens, test_mask_grasp
-from tests.coarse.synthetic_views import one_thread, scenes
+from tests.coarse.synthetic_views import (
+    scenes,
+    single_thread,  # noqa: F401 (autouse fixture)
+)
 
 MODELS = {
     "keypoint": lambda: KeypointModel(test_keypoint.SMALL),
     "mask": lambda: MaskGraspModel(test_mask_grasp.SMALL),
     "tokens": lambda: MacroTokenModel(test_macro_tokens.SMALL),
 }
-
-
-@pytest.fixture(scope="module", autouse=True)
-def _single_thread() -> Iterator[None]:
-    with one_thread():
-        yield
 
 
 @pytest.fixture(scope="module")

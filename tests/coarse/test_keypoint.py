@@ -3,33 +3,22 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Iterator
 
 import pytest
 import torch
 
 from clapmpc.coarse import batch as K
 from clapmpc.coarse.keypoint import KeypointConfig, KeypointModel
-from clapmpc.coarse.layers import info_nce
-from clapmpc.coarse.text import TextConfig
+from clapmpc.coarse.losses import info_nce
 from clapmpc.errors import ConfigError, DatasetError, UnknownNameError
-from tests.coarse.synthetic_views import one_thread, scenes, train
-
-SMALL = KeypointConfig(
-    image_size=32,
-    dim=32,
-    stem=16,
-    heads=2,
-    yaw_bins=12,
-    embed_dim=32,
-    text=TextConfig(dim=32, layers=1, heads=2, buckets=512),
+from tests.coarse.synthetic_views import (
+    TINY,
+    scenes,
+    single_thread,  # noqa: F401 (autouse fixture)
+    train,
 )
 
-
-@pytest.fixture(scope="module", autouse=True)
-def _single_thread() -> Iterator[None]:
-    with one_thread():
-        yield
+SMALL = KeypointConfig(**TINY, yaw_bins=12, embed_dim=32)
 
 
 @pytest.fixture(scope="module")

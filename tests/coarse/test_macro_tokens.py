@@ -2,36 +2,28 @@
 
 from __future__ import annotations
 
-from collections.abc import Iterator
-
 import pytest
 import torch
 
 from clapmpc.coarse import batch as K
 from clapmpc.coarse.macro_tokens import MacroTokenConfig, MacroTokenModel
-from clapmpc.coarse.text import TextConfig
 from clapmpc.errors import ConfigError, DatasetError
-from tests.coarse.synthetic_views import one_thread, scenes, train
+from tests.coarse.synthetic_views import (
+    TINY,
+    scenes,
+    single_thread,  # noqa: F401 (autouse fixture)
+    train,
+)
 
 SMALL = MacroTokenConfig(
-    image_size=32,
-    dim=32,
-    stem=16,
-    heads=2,
+    **TINY,
     pooled_side=2,
     decoder_layers=1,
     horizon=2,
     action_dims=3,
     bins=8,
     proprio_dim=4,
-    text=TextConfig(dim=32, layers=1, heads=2, buckets=512),
 )
-
-
-@pytest.fixture(scope="module", autouse=True)
-def _single_thread() -> Iterator[None]:
-    with one_thread():
-        yield
 
 
 @pytest.fixture(scope="module")

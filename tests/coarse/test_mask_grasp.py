@@ -3,26 +3,21 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Iterator
 
 import pytest
 import torch
 
 from clapmpc.coarse import batch as K
 from clapmpc.coarse.mask_grasp import MaskGraspConfig, MaskGraspModel
-from clapmpc.coarse.text import TextConfig
 from clapmpc.errors import ConfigError, DatasetError
-from tests.coarse.synthetic_views import one_thread, scenes, train
-
-SMALL = MaskGraspConfig(
-    image_size=32, dim=32, stem=16, heads=2, text=TextConfig(dim=32, layers=1, heads=2, buckets=512)
+from tests.coarse.synthetic_views import (
+    TINY,
+    scenes,
+    single_thread,  # noqa: F401 (autouse fixture)
+    train,
 )
 
-
-@pytest.fixture(scope="module", autouse=True)
-def _single_thread() -> Iterator[None]:
-    with one_thread():
-        yield
+SMALL = MaskGraspConfig(**TINY)
 
 
 @pytest.fixture(scope="module")

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from typing import Any
 
 import pytest
@@ -13,14 +13,17 @@ from torch import nn
 from clapmpc.coarse.registry import MODELS, config_class, model_class
 from clapmpc.errors import ClapmpcError, UnknownNameError
 from tests.coarse import test_keypoint, test_macro_tokens, test_mask_grasp
-from tests.coarse.synthetic_views import one_thread, scenes
+from tests.coarse.synthetic_views import (
+    TINY,
+    scenes,
+    single_thread,  # noqa: F401 (autouse fixture)
+)
 
 
 def _planner() -> tuple[nn.Module, dict[str, Any]]:
     from clapmpc.coarse.step_planner import DONE, StepExample, StepPlanner, StepPlannerConfig
-    from clapmpc.coarse.text import TextConfig
 
-    cfg = StepPlannerConfig(templates=(DONE, "grasp the {}"), text=TextConfig(dim=32, layers=1, heads=2, buckets=512))
+    cfg = StepPlannerConfig(templates=(DONE, "grasp the {}"), text=TINY["text"])
     model = StepPlanner(cfg)
     examples = [StepExample("pick up the red block", (), "grasp the red block"), StepExample("stop", (), None)]
     return model, model.make_batch(examples)
@@ -40,12 +43,6 @@ EXAMPLES: dict[str, Callable[[], tuple[nn.Module, dict[str, Any]]]] = {
     "mask": _view_model("mask", test_mask_grasp),
     "tokens": _view_model("tokens", test_macro_tokens),
 }
-
-
-@pytest.fixture(scope="module", autouse=True)
-def _single_thread() -> Iterator[None]:
-    with one_thread():
-        yield
 
 
 def test_every_registered_model_has_an_example() -> None:
