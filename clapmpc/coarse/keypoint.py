@@ -28,6 +28,7 @@ from clapmpc.coarse.layers import (
     GroundedViews,
     GroundingConfig,
     argmax_pixels,
+    check_classes,
     check_nonnegative,
     check_positive_int,
     check_positive_real,
@@ -169,7 +170,9 @@ class KeypointModel(nn.Module):
         align = info_nce(*self._align(out, pixels), texts, cfg.temperature)
 
         aux = self._aux(out, pixels)
-        yaw_loss, yaw_acc = masked_cross_entropy(aux[:, : cfg.yaw_bins], batch[K.YAW_BIN].long())
+        yaw_bin = batch[K.YAW_BIN].long()
+        check_classes(self.name, K.YAW_BIN, yaw_bin, cfg.yaw_bins)
+        yaw_loss, yaw_acc = masked_cross_entropy(aux[:, : cfg.yaw_bins], yaw_bin)
         width = batch[K.WIDTH].to(aux.dtype)
         keep_w = torch.isfinite(width)
         width_err = F.smooth_l1_loss(

@@ -53,7 +53,7 @@ def masked_cross_entropy(logits: torch.Tensor, target: torch.Tensor) -> tuple[to
     """
     keep = target != IGNORE_INDEX
     if not bool(keep.any()):
-        return logits.sum() * 0.0, torch.tensor(float("nan"))
+        return logits.sum() * 0.0 + 0.0, torch.tensor(float("nan"))  # + 0.0: no -0.0
     loss = F.cross_entropy(logits[keep], target[keep])
     acc = (logits[keep].argmax(-1) == target[keep]).float().mean()
     return loss, acc
@@ -62,5 +62,5 @@ def masked_cross_entropy(logits: torch.Tensor, target: torch.Tensor) -> tuple[to
 def masked_mean(values: torch.Tensor, keep: torch.Tensor) -> torch.Tensor:
     """Mean of values where keep is True; 0 (with a gradient path) when nothing is kept."""
     if not bool(keep.any()):
-        return values.sum() * 0.0
+        return values.sum() * 0.0 + 0.0
     return values[keep].mean()

@@ -24,6 +24,7 @@ from clapmpc.coarse.layers import (
     TextInputs,
     ViewEncoder,
     ViewHeadConfig,
+    check_classes,
     check_positive_int,
     check_views,
     require_keys,
@@ -149,6 +150,7 @@ class MacroTokenModel(nn.Module):
             raise ConfigError(
                 f"{self.name}: expected tokens (B, {cfg.horizon}, {cfg.action_dims}), got {tuple(target.shape)}"
             )
+        check_classes(self.name, K.TOKENS, target, cfg.bins)
         loss, acc = masked_cross_entropy(logits.reshape(-1, cfg.bins), target.reshape(-1))
         with torch.no_grad():
             keep = target >= 0

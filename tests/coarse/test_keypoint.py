@@ -104,6 +104,10 @@ def test_missing_keys_and_bad_shapes_are_named(data: dict) -> None:
     batch = {k: v for k, v in data.items() if k != K.HEATMAPS}
     with pytest.raises(DatasetError, match="heatmaps"):
         model(batch)
+    batch = dict(data)
+    batch[K.YAW_BIN] = data[K.YAW_BIN] + SMALL.yaw_bins
+    with pytest.raises(DatasetError, match="yaw_bin holds"):
+        model(batch)
     with pytest.raises(ConfigError, match="expected views"):
         model.predict(data[K.VIEWS][:, :2], data[K.VALID][:, :2], data[K.TEXT])
 

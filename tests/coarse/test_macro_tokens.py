@@ -89,6 +89,10 @@ def test_bad_inputs_are_named(data: dict) -> None:
     batch[K.TOKENS] = data[K.TOKENS][:, :1]
     with pytest.raises(ConfigError, match="tokens"):
         model(batch)
+    batch[K.TOKENS] = data[K.TOKENS].clone()
+    batch[K.TOKENS][0, 0, 0] = SMALL.bins  # labels quantized with more bins than the model has
+    with pytest.raises(DatasetError, match=r"tokens holds 8; expected ids in \[0, 8\)"):
+        model(batch)
 
 
 def test_config_validation_and_round_trip() -> None:
