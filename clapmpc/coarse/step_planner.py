@@ -83,8 +83,9 @@ def is_retract(step_text: str, referred: str) -> bool:
 def step_examples(paths: Iterable[str | Path], successes_only: bool = True) -> list[StepExample]:
     """Planner examples of demonstration files, read from attributes only (no images).
 
-    Every plan key frame gives (instruction, memory) → step text; each successful demonstration
-    also gives (instruction, full plan) → done.
+    Every plan step gives (instruction, memory) → step text (consecutive key frames of one step, as
+    the arcs of a door pull, count once); each successful demonstration also gives
+    (instruction, full plan) → done.
 
     Raises:
         DatasetError: a file is missing, not of the schema, or a key frame lacks intent attributes.
@@ -106,8 +107,9 @@ def step_examples(paths: Iterable[str | Path], successes_only: bool = True) -> l
                         text, referred = str(attrs["step_text"]), str(attrs["referred"])
                         if is_retract(text, referred):
                             continue
-                        memory = [m for m in json.loads(attrs["memory"]) if normalize(m) != RETRACT_TEXT]
-                        steps.append((tuple(memory), text))
+                        memory = tuple(m for m in json.loads(attrs["memory"]) if normalize(m) != RETRACT_TEXT)
+                        if not steps or steps[-1] != (memory, text):  # one step may span several key frames
+                            steps.append((memory, text))
                 except (KeyError, ValueError) as exc:
                     raise DatasetError(f"{path}: {name} lacks planner attributes ({exc})") from None
                 plan = (*steps[-1][0], steps[-1][1]) if steps else ()
@@ -321,7 +323,7 @@ class StepPlanner(nn.Module):
         self.text = build_text_encoder(config.text)
         self.cls = nn.Parameter(torch.randn(d) * 0.02)
         self.segment = nn.Embedding(3, d)  # instruction, earlier steps, last step
-        self.match = nn.Embedding(2, d)  # exact-match feature
+        self.match = nn.Embedding(2, d)  # exact-match feature: the word occurs on the other side
         layer = nn.TransformerEncoderLayer(
             d, config.heads, dim_feedforward=2 * d, dropout=config.dropout, batch_first=True, norm_first=True
         )
@@ -469,10 +471,13 @@ class StepPlanner(nn.Module):
 
     @torch.no_grad()
     def predict_batch(self, instructions: Sequence[str], memories: Sequence[Sequence[str]]) -> list[str | None]:
-        """Next step text (None = done) for each (instruction, memory) pair."""
+        """Next step text (None = done) for each (instruction, memory) pair; retracts in memory are ignored."""
         was_training = self.training
         self.eval()
-        exs = [StepExample(i, tuple(m), None) for i, m in zip(instructions, memories, strict=True)]
+        exs = [
+            StepExample(i, tuple(s for s in m if normalize(s) != RETRACT_TEXT), None)
+            for i, m in zip(instructions, memories, strict=True)
+        ]
         batch = self.make_batch(exs)
         cls, words, mask = self._encode(batch)
         template = self.template_head(cls).argmax(-1)

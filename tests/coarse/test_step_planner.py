@@ -77,13 +77,25 @@ def small_config(examples: list[StepExample], **kw: object) -> StepPlannerConfig
 # ---------------------------------------------------------------- reading demonstration files
 
 
-def _write_demo(data: h5py.Group, i: int, instruction: str, success: bool, steps: list[tuple[str, str]]) -> None:
+def _write_demo(
+    data: h5py.Group,
+    i: int,
+    instruction: str,
+    success: bool,
+    steps: list[tuple[str, str]],
+    repeat: set[int] | None = None,
+) -> None:
+    """Key frames as the runtime writes them (memory before each step); steps in ``repeat`` span two key frames."""
     demo = data.create_group(f"{S.DEMO_PREFIX}{i}")
     demo.attrs.update({"instruction": instruction, "success": success, "task": "put_in_bin", "level": "L1"})
     memory: list[str] = []
-    for k, (text, referred) in enumerate(steps):
-        intent = demo.create_group(f"{S.KEYFRAMES}/{k}/{S.INTENT}")
-        intent.attrs.update({"step_text": text, "referred": referred, "primitive": "x", "memory": json.dumps(memory)})
+    k = 0
+    for j, (text, referred) in enumerate(steps):
+        for _ in range(2 if j in (repeat or set()) else 1):
+            intent = demo.create_group(f"{S.KEYFRAMES}/{k}/{S.INTENT}")
+            attrs = {"step_text": text, "referred": referred, "primitive": "x", "memory": json.dumps(memory)}
+            intent.attrs.update(attrs)
+            k += 1
         memory = [*memory, text]
 
 
@@ -93,7 +105,7 @@ def test_step_examples_skip_retracts_and_failures_and_add_done(tmp_path: Path) -
         data = f.create_group(S.DATA)
         data.attrs.update({"format_version": S.FORMAT_VERSION, "robot": "panda"})
         steps = [("grasp the red block", "obj/item"), ("move back", ""), ("put it in the bin", "container/bin")]
-        _write_demo(data, 0, "put the red block in the bin", True, steps)
+        _write_demo(data, 0, "put the red block in the bin", True, steps, repeat={2})
         _write_demo(data, 1, "put the blue block in the bin", False, [("grasp the blue block", "obj/item")])
     ex = step_examples([path])
     plan = ("grasp the red block", "put it in the bin")
@@ -220,13 +232,13 @@ def test_overfits_a_tiny_batch(l1: list[StepExample]) -> None:
     model = StepPlanner(small_config(tiny, dropout=0.0, compose_prob=0.0, substitute_prob=0.0))
     opt = torch.optim.Adam(model.parameters(), lr=5e-3)
     batch = model.make_batch(tiny)
-    first = float(model(batch)[0])
+    first = float(model(batch)[0].detach())
     for _ in range(60):
         loss, metrics = model(batch)
         opt.zero_grad()
         loss.backward()
         opt.step()
-    assert float(loss) < first / 10
+    assert float(loss.detach()) < first / 10
     assert metrics["step_acc"] == 1.0
 
 
