@@ -6,6 +6,7 @@ import mujoco
 import numpy as np
 
 from clapmpc.observation import Camera
+from clapmpc.sim.render import load_llvm_users_first
 
 RESOLUTION = (128, 128)  # (height, width)
 _MJ_TO_CV = np.diag([1.0, -1.0, -1.0])  # MuJoCo cameras look along −z with +y up
@@ -22,6 +23,7 @@ _renderers: dict[tuple[int, int, int], mujoco.Renderer] = {}
 def _renderer(model: mujoco.MjModel, height: int, width: int) -> mujoco.Renderer:
     key = (id(model), height, width)
     if key not in _renderers:
+        load_llvm_users_first()
         _renderers[key] = mujoco.Renderer(model, height, width)
     return _renderers[key]
 

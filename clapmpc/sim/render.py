@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 from pathlib import Path
 
 import mujoco
@@ -9,11 +10,27 @@ import numpy as np
 
 from clapmpc.errors import ClapmpcError
 
+_llvm_ordered = False
+
+
+def load_llvm_users_first() -> None:
+    """Load triton (which torch imports lazily, e.g. when an optimizer is built) before Mesa's GL.
+
+    Both carry LLVM; when Mesa's llvmpipe (``MUJOCO_GL=egl`` on a CPU) is loaded first, the
+    later import of triton crashes the process. Loading triton first (about a second) is safe.
+    """
+    global _llvm_ordered
+    if not _llvm_ordered:
+        _llvm_ordered = True
+        with contextlib.suppress(Exception):  # not installed, or unusable here: nothing to order
+            import triton  # noqa: F401
+
 
 class FrameRenderer:
     """RGB frames of a camera, with shadows and reflections off (30× faster on a CPU)."""
 
     def __init__(self, model: mujoco.MjModel, height: int = 240, width: int = 320):
+        load_llvm_users_first()
         try:
             self._renderer = mujoco.Renderer(model, height, width)
         except Exception as exc:  # the GL backend is a system library: say which one failed
