@@ -17,15 +17,21 @@ def intrinsics(fovy_deg: float, height: int, width: int) -> np.ndarray:
     return np.array([[f, 0.0, (width - 1) / 2], [0.0, f, (height - 1) / 2], [0.0, 0.0, 1.0]])
 
 
-_renderers: dict[tuple[int, int, int], mujoco.Renderer] = {}
+_renderers: dict[tuple[int, int], tuple[mujoco.MjModel, mujoco.Renderer]] = {}
 
 
 def _renderer(model: mujoco.MjModel, height: int, width: int) -> mujoco.Renderer:
-    key = (id(model), height, width)
-    if key not in _renderers:
-        load_llvm_users_first()
-        _renderers[key] = mujoco.Renderer(model, height, width)
-    return _renderers[key]
+    """One renderer per image size, for the latest model (each episode compiles a new model)."""
+    key = (height, width)
+    held = _renderers.get(key)
+    if held is not None and held[0] is model:
+        return held[1]
+    if held is not None:
+        held[1].close()  # a renderer holds a GL context and buffers: free them, do not pile them up
+    load_llvm_users_first()
+    renderer = mujoco.Renderer(model, height, width)
+    _renderers[key] = (model, renderer)
+    return renderer
 
 
 def render_cameras(
