@@ -45,7 +45,7 @@ class TrainSettings:
     eval_every: int = 250
     save_every: int = 250
     image_size: int = 96
-    threads: int = 2
+    threads: int = 1  # two threads are many times slower than one on this 2-core machine when it is busy
 
     def resolved(self, model: str) -> TrainSettings:
         return TrainSettings(

@@ -1,0 +1,82 @@
+"""Training the coarse models: resumable and deterministic, and end to end into a learned episode."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+import torch
+from safetensors.torch import load_file
+
+from clapmpc.coarse.checkpoint import load_model
+from clapmpc.coarse.train import TrainSettings, demo_files, template_key, train_coarse
+from clapmpc.data.writer import collect
+from clapmpc.errors import CheckpointError, ClapmpcError, UnknownNameError
+
+TINY = TrainSettings(steps=4, batch_size=4, eval_every=2, save_every=2, image_size=32, threads=1, val_fraction=0.4)
+
+
+@pytest.fixture(scope="module")
+def demos(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    folder = tmp_path_factory.mktemp("demos")
+    collect("press_button", "panda", "L1", 3, folder / "press_button.h5")
+    collect("put_on", "panda", "L1", 2, folder / "put_on.h5")
+    return folder
+
+
+def _weights(folder: Path) -> dict[str, torch.Tensor]:
+    return {k: v for k, v in load_file(str(folder / "state.safetensors")).items() if k.startswith("model/")}
+
+
+def test_resumed_training_takes_the_same_steps(demos: Path, tmp_path: Path) -> None:
+    whole = train_coarse(demos, "keypoint", tmp_path / "whole", TINY)
+    assert whole["finished"] and whole["step"] == 4
+    part = train_coarse(demos, "keypoint", tmp_path / "split", TINY, stop_after=2)  # interrupted after 2 steps
+    assert not part["finished"] and part["step"] == 2
+    assert not (tmp_path / "split" / "keypoint.json").exists()
+    rest = train_coarse(demos, "keypoint", tmp_path / "split", TINY)
+    assert rest["finished"]
+    a, b = _weights(tmp_path / "whole" / "train" / "keypoint"), _weights(tmp_path / "split" / "train" / "keypoint")
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+    lines = (tmp_path / "split" / "train" / "keypoint" / "metrics.jsonl").read_text().splitlines()
+    assert len(lines) == 4 and '"val/loss"' in lines[1]
+    model, extra = load_model(tmp_path / "whole", "keypoint")
+    assert "press" in extra["templates"] and extra["templates"]["press"]["primitive"] == "press"
+    assert extra["templates"]["grasp"]["top_down"] and extra["templates"]["place it"]["keep_rotation"]
+
+
+def test_resume_with_other_settings_is_refused(demos: Path, tmp_path: Path) -> None:
+    train_coarse(demos, "keypoint", tmp_path, TINY, stop_after=2)
+    with pytest.raises(CheckpointError, match="other settings"):
+        train_coarse(demos, "keypoint", tmp_path, TrainSettings(steps=4, batch_size=8, image_size=32))
+
+
+def test_bad_inputs(tmp_path: Path) -> None:
+    with pytest.raises(UnknownNameError, match="planner"):
+        train_coarse(tmp_path, "magic", tmp_path / "out", TINY)
+    with pytest.raises(ClapmpcError, match=r"no demonstration files"):
+        demo_files(tmp_path)
+    (tmp_path / "broken.h5").write_bytes(b"not hdf5 at all")
+    with pytest.raises(ClapmpcError, match="broken.h5"):
+        train_coarse(tmp_path / "broken.h5", "planner", tmp_path / "out", TINY)
+
+
+def test_template_keys() -> None:
+    assert template_key("grasp the red block") == "grasp"
+    assert template_key("place it on the blue block") == "place it"
+    assert template_key("pull the drawer handle") == "pull"
+    assert template_key("lift it") == "lift it"
+
+
+def test_collect_train_and_run_a_learned_episode(demos: Path, tmp_path: Path) -> None:
+    from clapmpc.eval.planners import planner_factory
+    from clapmpc.eval.rollout import run_policy_episode
+    from clapmpc.robot.model import RobotModel
+    from clapmpc.sim.task_spec import find_family
+
+    for model in ("planner", "keypoint", "mask"):
+        assert train_coarse(demos, model, tmp_path, TINY)["finished"]
+    robot = RobotModel.from_name("panda")
+    rec = run_policy_episode(find_family("press_button"), robot, 0, 0, planner_factory("learned", str(tmp_path), robot))
+    assert rec.planner == "learned" and rec.coarse_calls >= 1 and rec.ticks > 0
+    assert rec.success or rec.failure  # four training steps: it may well fail, but it must say how
