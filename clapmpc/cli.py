@@ -408,16 +408,50 @@ def train_coarse_cmd(
     console.print(f"{model}: {result['step']} steps; {shown}; checkpoint in {out}")
 
 
+@train_app.command("score")
+def train_score_cmd(
+    checkpoint: Annotated[Path, typer.Option("--checkpoint", help="learned planner folder")],
+    data: Annotated[str, typer.Option("--data", help="demonstration file(s) or folder(s), any levels")],
+    json_path: Annotated[Path | None, typer.Option("--json", help="also write the metrics as JSON")] = None,
+) -> None:
+    """Offline metrics per level: step/plan accuracy, keypoint error [cm], mask IoU, token accuracy."""
+    from clapmpc.coarse.metrics import score_checkpoint
+    from clapmpc.coarse.train import demo_files
+
+    metrics = score_checkpoint(checkpoint, demo_files(data), checkpoint / "cache")
+    columns = ["step_acc", "plan_acc", "keypoint_cm_mean", "keypoint_cm_median", "mask_iou", "token_acc"]
+    shown = [c for c in columns if any(c in m for m in metrics.values())]
+    table = Table("level", *shown, title=f"coarse metrics of {checkpoint}")
+    for level, m in sorted(metrics.items()):
+        table.add_row(level, *(f"{m[c]:.3f}" if c in m else "-" for c in shown))
+    console.print(table)
+    if json_path is not None:
+        _write_json(json_path, metrics)
+
+
 @app.command("demo")
 def demo(
     out: Annotated[Path, typer.Option("--out", help="output folder")] = Path("runs/demo"),
+    quick: Annotated[bool, typer.Option("--quick", help="a few-minute version of the whole pipeline")] = False,
+    robot: Annotated[str, typer.Option("--robot")] = "panda",
+    workers: Annotated[int, typer.Option("--workers", min=1)] = 2,
+) -> None:
+    """The main job: collect L1 demonstrations, train the coarse planner, evaluate L1–L4, report."""
+    from clapmpc.eval.demo import run_demo
+
+    run_demo(out, quick=quick, robot=robot, workers=workers, console=console)
+
+
+@robot_app.command("demo")
+def robot_demo(
+    out: Annotated[Path, typer.Option("--out", help="output folder")] = Path("runs/robots"),
     robots: Annotated[str, typer.Option("--robots", help="comma-separated robots")] = "panda,ur5",
     video: Annotated[bool, typer.Option("--video/--no-video", help="render a video of each motion")] = True,
 ) -> None:
-    """The main job: check every robot, then drive each through a motion in MuJoCo."""
-    from clapmpc.eval.demo import run_demo
+    """Check every robot, drive each through a joint tour and a pick-and-place, one oracle episode per task."""
+    from clapmpc.eval.robot_demo import run_robot_demo
 
-    summary = run_demo(out, [r for r in robots.split(",") if r], video=video, console=console)
+    summary = run_robot_demo(out, [r for r in robots.split(",") if r], video=video, console=console)
     raise typer.Exit(0 if summary["passed"] else 1)
 
 

@@ -1,89 +1,123 @@
-"""The main job (``clapmpc demo``, ``make demo``): everything the project can do, end to end."""
+"""The main job (``clapmpc demo``, ``make demo``): collect → train → evaluate → report.
+
+1. record L1 oracle demonstrations of a few task families (resumable, one process per family);
+2. train the learned coarse planner on them (step planner, keypoint model, mask + grasp model);
+3. evaluate it with the QP fine stage on L1–L4 (the trained families' unseen colours, shapes,
+   articulated objects, and a long-horizon composition of their steps), and the oracle on the
+   very same episodes as the reference;
+4. write ``summary.json``, the report (Markdown + HTML, plots, videos) and print where they are.
+
+``quick`` is a small version (one family, a few demonstrations and training steps) that checks
+the whole pipeline in a few minutes; its numbers mean little.
+"""
 
 from __future__ import annotations
 
 import json
+import multiprocessing
 import time
-from dataclasses import asdict
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from rich.console import Console
 from rich.table import Table
 
-from clapmpc.eval.robot_demo import run_motion, run_pick_and_place, waypoints_around_home
-from clapmpc.robot.check import results_json, run_checks
-from clapmpc.robot.model import RobotModel
+from clapmpc.coarse.train import TrainSettings, train_coarse
+from clapmpc.eval.harness import LEVELS, EvalConfig, run_eval
+from clapmpc.eval.report import success_table_markdown, write_report
 
 
-def _oracle_tasks(out: Path, robots: list[str], video: bool, console: Console) -> dict[str, Any]:
-    """One oracle episode of every task family, per robot (a video of the first family)."""
-    from clapmpc.sim.episode import run_episode
-    from clapmpc.sim.task_spec import available_families, find_family
+@dataclass(frozen=True)
+class DemoPlan:
+    """What the main job runs."""
 
-    table = Table("task", "level", *robots, title="oracle + fine stage, one episode per family and robot")
-    results: dict[str, Any] = {}
-    models = {name: RobotModel.from_name(name) for name in robots}
-    for k, task in enumerate(sorted(available_families())):
-        family = find_family(task)
-        level = family.levels()[0]
-        cells = []
-        for name, model in models.items():
-            clip = out / f"{name}_{task}.mp4" if video and k == 0 else None
-            res = run_episode(family, model, family.variations_of(level)[0], 0, video=clip)
-            results.setdefault(task, {})[name] = res.record()
-            cells.append("success" if res.success else f"[red]{res.failure}[/red]")
-        table.add_row(task, level, *cells)
-    console.print(table)
-    return results
+    train_tasks: tuple[str, ...]
+    eval_tasks: tuple[str, ...]
+    demos_per_variation: int
+    steps: dict[str, int]
+    episodes: int
+    image_size: int = 96
 
 
-def run_demo(out: Path, robots: list[str], video: bool = True, console: Console | None = None) -> dict[str, Any]:
-    """For each robot: the checks, a joint-space tour, and a fine-stage pick-and-place over a wall.
+FULL = DemoPlan(
+    train_tasks=("press_button", "put_in_bin", "put_on", "open_drawer"),
+    eval_tasks=("press_button", "put_in_bin", "put_on", "open_drawer", "two_in_bin"),
+    demos_per_variation=10,
+    steps={"planner": 400, "keypoint": 1200, "mask": 500},
+    episodes=6,
+)
+QUICK = DemoPlan(
+    train_tasks=("press_button",),
+    eval_tasks=("press_button",),
+    demos_per_variation=2,
+    steps={"planner": 60, "keypoint": 40, "mask": 20},
+    episodes=1,
+    image_size=48,
+)
 
-    Writes ``summary.json`` (and one video per robot and motion) in ``out``.
-    """
+
+def _collect(task: str, robot: str, episodes: int, path: str) -> dict[str, int]:
+    from clapmpc.data.writer import collect
+
+    return collect(task, robot, "L1", episodes, path)
+
+
+def run_demo(
+    out: Path, quick: bool = False, robot: str = "panda", workers: int = 2, console: Console | None = None
+) -> dict[str, Any]:
+    """Run the main job into ``out`` (every stage resumes what an interrupted run left)."""
+    from clapmpc.sim.task_spec import find_family
+
     console = console or Console()
+    plan = QUICK if quick else FULL
     out.mkdir(parents=True, exist_ok=True)
-    summary: dict[str, Any] = {"robots": {}, "passed": True}
-    table = Table(
-        "robot",
-        "checks",
-        "tour: max tracking [rad]",
-        "pick-place",
-        "cube error [mm]",
-        "closest to wall [mm]",
-        "videos",
-        title="clapmpc demo",
-    )
-    for name in robots:
-        t0 = time.perf_counter()
-        robot = RobotModel.from_name(name)
-        results = run_checks(robot)
-        motion = run_motion(robot, waypoints_around_home(robot, 3), out / f"{name}_tour.mp4" if video else None)
-        pick = run_pick_and_place(robot, out / f"{name}_pick_place.mp4" if video else None)
-        passed = all(r.passed for r in results) and motion.within_limits and pick.success
-        summary["robots"][name] = {
-            "checks": results_json(robot, results),
-            "tour": asdict(motion),
-            "pick_and_place": asdict(pick),
-            "wall_seconds": time.perf_counter() - t0,
-        }
-        summary["passed"] &= passed
-        n_ok = sum(r.passed for r in results)
-        videos = ", ".join(v for v in (motion.video, pick.video) if v) or "-"
-        table.add_row(
-            name,
-            f"{n_ok}/{len(results)}",
-            f"{motion.max_tracking_error:.4f}",
-            "success" if pick.success else f"failed ({', '.join(pick.statuses)})",
-            f"{pick.cube_error * 1e3:.1f}",
-            f"{pick.min_wall_distance * 1e3:.1f}",
-            videos,
-        )
+    timings: dict[str, float] = {}
+
+    t0 = time.perf_counter()
+    data = out / "data"
+    data.mkdir(exist_ok=True)
+    jobs = {t: plan.demos_per_variation * len(find_family(t).variations_of("L1")) for t in plan.train_tasks}
+    console.print(f"[bold]1/4 collecting[/bold] L1 demonstrations: {jobs}")
+    spawn = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(min(workers, len(jobs)), spawn) as pool:
+        stats = dict(zip(jobs, pool.map(_collect, jobs, [robot] * len(jobs), jobs.values(),
+                                        [str(data / f"{t}.h5") for t in jobs]), strict=True))  # fmt: skip
+    timings["collect_s"] = time.perf_counter() - t0
+    console.print(f"   {stats} ({timings['collect_s']:.0f} s)")
+
+    t0 = time.perf_counter()
+    checkpoint = out / "checkpoint"
+    for model, steps in plan.steps.items():
+        console.print(f"[bold]2/4 training[/bold] {model}: {steps} steps")
+        settings = TrainSettings(steps=steps, image_size=plan.image_size, eval_every=max(steps // 4, 1))
+        result = train_coarse(data, model, checkpoint, settings)
+        shown = {k: round(v, 3) for k, v in result["metrics"].items() if k.startswith("val/")}
+        console.print(f"   {shown}")
+    timings["train_s"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    console.print(f"[bold]3/4 evaluating[/bold] learned and oracle planners on {', '.join(plan.eval_tasks)}, L1–L4")
+    common = dict(tasks=plan.eval_tasks, levels=LEVELS, robot=robot, episodes=plan.episodes, workers=workers)
+    learned = run_eval(EvalConfig(planner="learned", checkpoint=str(checkpoint), **common), out)  # type: ignore[arg-type]
+    oracle = run_eval(EvalConfig(planner="oracle", videos=0, **common), out / "oracle")  # type: ignore[arg-type]
+    timings["eval_s"] = time.perf_counter() - t0
+
+    console.print("[bold]4/4 report[/bold]")
+    md, page = write_report(out)
+    summary = json.loads((out / "summary.json").read_text())
+    summary["oracle_levels"] = oracle["levels"]
+    summary["timings"] = {k: round(v, 1) for k, v in timings.items()}
+    summary["demonstrations"] = stats
+    (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    table = Table("level", "learned success", "oracle success", "episodes", title="clapmpc demo: learned vs oracle")
+    for level, cell in learned["levels"].items():
+        ref = oracle["levels"].get(level, {})
+        table.add_row(level, f"{100 * cell['success_mean']:.0f} %", f"{100 * ref.get('success_mean', 0):.0f} %",
+                      str(cell["episodes"]))  # fmt: skip
     console.print(table)
-    summary["tasks"] = _oracle_tasks(out, robots, video, console)
-    path = out / "summary.json"
-    path.write_text(json.dumps(summary, indent=2))
-    console.print(f"summary: {path}")
+    console.print(success_table_markdown(learned))
+    videos = summary.get("videos", [])
+    console.print(f"report: {md}\n        {page}\nvideos: {', '.join(videos) or '-'}\nsummary: {out / 'summary.json'}")
     return summary

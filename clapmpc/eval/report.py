@@ -134,6 +134,9 @@ def write_report(run_dir: Path) -> tuple[Path, Path]:
     videos = [Path(v) for v in summary.get("videos", []) if Path(v).is_file()]
     rel = [os.path.relpath(v, run_dir) for v in videos]
     md = [f"# {title}", "", setup, "", "## Success per level", "", _md_table(t["levels"]), ""]
+    reference = _reference_rows(run_dir, summary)
+    if reference:
+        md += ["## Against the oracle planner (same episodes)", "", _md_table(reference), ""]
     md += ["## Success per task (%, mean ± std over seeds)", "", _md_table(t["tasks"]), ""]
     md += ["## Latency", "", _md_table(t["latency"]), ""]
     md += [f"![{f.stem}]({f.name})" for f in figs] + [""]
@@ -143,6 +146,8 @@ def write_report(run_dir: Path) -> tuple[Path, Path]:
     md_path.write_text("\n".join(md))
     body = [f"<h1>{html.escape(title)}</h1>", f"<p>{html.escape(setup)}</p>"]
     body += ["<h2>Success per level</h2>", _html_table(t["levels"])]
+    if reference:
+        body += ["<h2>Against the oracle planner (same episodes)</h2>", _html_table(reference)]
     body += ["<h2>Success per task (%, mean ± std over seeds)</h2>", _html_table(t["tasks"])]
     body += ["<h2>Latency</h2>", _html_table(t["latency"])]
     body += [f'<p><img src="{html.escape(f.name)}" alt="{html.escape(f.stem)}"></p>' for f in figs]
@@ -156,6 +161,23 @@ def write_report(run_dir: Path) -> tuple[Path, Path]:
         f"<style>{style}</style></head><body>{''.join(body)}</body></html>"
     )
     return md_path, html_path
+
+
+def _reference_rows(run_dir: Path, summary: dict[str, Any]) -> list[list[str]]:
+    """Level rows of this run beside the oracle's run in ``run_dir/oracle`` (the main job writes both)."""
+    path = run_dir / "oracle" / SUMMARY_FILE
+    if not path.is_file() or summary.get("config", {}).get("planner") == "oracle":
+        return []
+    try:
+        oracle = json.loads(path.read_text())["levels"]
+    except (json.JSONDecodeError, KeyError):
+        return []
+    planner = summary.get("config", {}).get("planner", "this run")
+    rows = [["level", f"{planner} success %", "oracle success %"]]
+    for lv in LEVELS:
+        if lv in summary["levels"]:
+            rows.append([lv, _pct(summary["levels"][lv]), _pct(oracle.get(lv))])
+    return rows
 
 
 def success_table_markdown(summary: dict[str, Any]) -> str:

@@ -1,4 +1,4 @@
-"""The demo drives both robots through a motion and writes its summary and videos."""
+"""The main job's quick version runs the whole pipeline: collect, train, evaluate, report."""
 
 from __future__ import annotations
 
@@ -8,16 +8,15 @@ from pathlib import Path
 from clapmpc.eval.demo import run_demo
 
 
-def test_demo_writes_summary_and_video(tmp_path: Path) -> None:
-    summary = run_demo(tmp_path, ["panda", "ur5"], video=True)
-    assert summary["passed"]
+def test_quick_demo_writes_summary_and_report(tmp_path: Path) -> None:
+    summary = run_demo(tmp_path, quick=True, workers=1)
     saved = json.loads((tmp_path / "summary.json").read_text())
-    for name in ("panda", "ur5"):
-        tour = saved["robots"][name]["tour"]
-        assert tour["final_error"] < 5e-3
-        assert tour["within_limits"]
-        pick = saved["robots"][name]["pick_and_place"]
-        assert pick["success"] and pick["cube_error"] < 0.02
-        assert pick["min_wall_distance"] > 0.0
-        for video in ("tour", "pick_place"):
-            assert (tmp_path / f"{name}_{video}.mp4").stat().st_size > 10_000
+    assert saved["config"]["planner"] == "learned" and set(saved["levels"]) == {"L1", "L2"}
+    assert set(saved["oracle_levels"]) == {"L1", "L2"} and saved["oracle_levels"]["L1"]["success_mean"] == 1.0
+    assert summary["timings"]["train_s"] > 0 and saved["demonstrations"]["press_button"]["written"] == 6
+    report = (tmp_path / "report.md").read_text()
+    assert "| L1 |" in report and "Against the oracle planner" in report
+    assert (tmp_path / "report.html").is_file() and saved["videos"]
+    assert all(Path(v).stat().st_size > 10_000 for v in saved["videos"])
+    for model in ("planner", "keypoint", "mask"):
+        assert (tmp_path / "checkpoint" / f"{model}.safetensors").is_file()

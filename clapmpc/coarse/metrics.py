@@ -1,0 +1,92 @@
+"""Offline metrics of a learned planner's models on demonstration files, per level.
+
+* planner: next-step accuracy (given the true memory) and whole-plan accuracy (rolled out on
+  its own predictions);
+* keypoint: error of the lifted 3D keypoint against the label target [cm] (mean, median);
+* mask: IoU of the predicted top-view mask (probability ≥ 0.5) with the referred entity's;
+* tokens: accuracy of the macro tokens that have a label.
+"""
+
+from __future__ import annotations
+
+from collections import defaultdict
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from clapmpc.coarse import batch as K
+from clapmpc.coarse.checkpoint import load_model
+from clapmpc.coarse.dataset import PreparedKeyframes, TokenSettings
+from clapmpc.data.labels import TARGET
+from clapmpc.errors import CheckpointError
+from clapmpc.geometry.lifting import lift_heatmaps
+from clapmpc.geometry.views import DEFAULT_WORKSPACE
+
+BATCH = 32
+
+
+def score_checkpoint(checkpoint: Path, files: Sequence[Path], cache: Path | None = None) -> dict[str, dict[str, Any]]:
+    """Metrics of every model found in ``checkpoint`` on the key frames of ``files``, per level."""
+    if not checkpoint.is_dir():
+        raise CheckpointError(f"{checkpoint}: no such checkpoint folder")
+    out: dict[str, dict[str, Any]] = defaultdict(dict)
+    if (checkpoint / "planner.json").is_file():
+        from clapmpc.coarse.step_planner import evaluate_step_planner, step_examples
+
+        planner: Any = load_model(checkpoint, "planner")[0]
+        for level, m in evaluate_step_planner(planner, step_examples(files)).items():
+            out[level].update({"step_acc": m["step_acc"], "plan_acc": m["plan_acc"], "plans": m["plans"]})
+    vision = [n for n in ("keypoint", "mask", "tokens") if (checkpoint / f"{n}.json").is_file()]
+    if not vision:
+        return dict(out)
+    first: Any = load_model(checkpoint, vision[0])[0]
+    size = int(first.config.image_size)
+    data = PreparedKeyframes.build(files, cache, size, TokenSettings() if "tokens" in vision else None)
+    levels = np.asarray(data.texts["level"])
+    for name in vision:
+        model, extra = load_model(checkpoint, name)
+        per_frame = _per_frame(name, model, extra, data)
+        for level in [*sorted(set(levels)), "all"]:
+            keep = np.ones(len(levels), bool) if level == "all" else levels == level
+            out[level].update(_aggregate(name, per_frame, keep))
+    return dict(out)
+
+
+@torch.no_grad()
+def _per_frame(name: str, model: Any, extra: dict[str, Any], data: PreparedKeyframes) -> dict[str, np.ndarray]:
+    n = len(data)
+    err, iou, tok_ok, tok_n = np.full(n, np.nan), np.full(n, np.nan), np.zeros(n), np.zeros(n)
+    for start in range(0, n, BATCH):
+        idx = list(range(start, min(n, start + BATCH)))
+        b = data.batch(idx, "instruction" if name == "tokens" else "step_text")
+        if name == "keypoint":
+            pred = model.predict(b[K.VIEWS], b[K.VALID], b[K.TEXT])
+            points = lift_heatmaps(pred.heatmaps, DEFAULT_WORKSPACE).point
+            err[idx] = (100 * torch.linalg.norm(points - b[TARGET], dim=-1)).numpy()
+        elif name == "mask":
+            pred = model.predict(b[K.VIEWS], b[K.VALID], b[K.TEXT])
+            p, t = pred.mask >= 0.5, b[K.MASK] > 0.5
+            inter, union = (p & t).flatten(1).sum(1).float(), (p | t).flatten(1).sum(1).float()
+            iou[idx] = torch.where(t.flatten(1).any(1), inter / union.clamp(min=1), torch.nan).numpy()
+        else:
+            pred = model.predict(b[K.VIEWS], b[K.VALID], b[K.TEXT], b[K.PROPRIO])
+            labels = b[K.TOKENS]
+            valid = labels != K.IGNORE_INDEX
+            tok_ok[idx] = ((pred.tokens == labels) & valid).flatten(1).sum(1).numpy()
+            tok_n[idx] = valid.flatten(1).sum(1).numpy()
+    return {"err": err, "iou": iou, "tok_ok": tok_ok, "tok_n": tok_n}
+
+
+def _aggregate(name: str, f: dict[str, np.ndarray], keep: np.ndarray) -> dict[str, float]:
+    if name == "keypoint":
+        e = f["err"][keep]
+        return {"keypoint_cm_mean": float(np.nanmean(e)), "keypoint_cm_median": float(np.nanmedian(e))}
+    if name == "mask":
+        v = f["iou"][keep]
+        v = v[~np.isnan(v)]
+        return {"mask_iou": float(v.mean()) if len(v) else float("nan")}
+    total = f["tok_n"][keep].sum()
+    return {"token_acc": float(f["tok_ok"][keep].sum() / total) if total else float("nan")}
