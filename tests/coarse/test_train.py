@@ -40,7 +40,7 @@ def test_resumed_training_takes_the_same_steps(demos: Path, tmp_path: Path) -> N
     assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
     lines = (tmp_path / "split" / "train" / "keypoint" / "metrics.jsonl").read_text().splitlines()
     assert len(lines) == 4 and '"val/loss"' in lines[1]
-    model, extra = load_model(tmp_path / "whole", "keypoint")
+    _, extra = load_model(tmp_path / "whole", "keypoint")
     assert "press" in extra["templates"] and extra["templates"]["press"]["primitive"] == "press"
     assert extra["templates"]["grasp"]["top_down"] and extra["templates"]["place it"]["keep_rotation"]
 
