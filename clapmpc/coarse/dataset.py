@@ -28,12 +28,16 @@ from clapmpc.errors import DatasetError
 from clapmpc.geometry.views import DEFAULT_SIZE, DEFAULT_WORKSPACE
 from clapmpc.tokens import MacroTokenCodec
 
-CACHE_VERSION = 2
+CACHE_VERSION = 3
 TENSOR_KEYS = (K.VIEWS, K.VALID, K.HEATMAPS, K.TARGET_PIXELS, K.YAW_BIN, K.WIDTH, K.GRIPPER_CLOSED, K.MASK,
                K.GRASP, K.GRASP_WEIGHT, TARGET)  # fmt: skip
 HALF = (K.VIEWS, K.HEATMAPS, K.GRASP, K.GRASP_WEIGHT)  # stored as float16 (they are the bulk)
 INTENT_KEYS = ("T_world_tcp", "gripper_width", "approach", "direction", "distance")  # the label intent
 TEXT_KEYS = ("step_text", "instruction", "primitive", "task", "level", "demo", "referred")
+ZOOM_SCALE = 0.25  # the zoom stage's box: a quarter of the workspace's extent (0.24 m at 96 px: 2.5 mm a pixel)
+ZOOM_JITTER = 0.03  # [m] training boxes are centred this far (uniform, per axis) around the target
+ZOOM_SPLAT = 1  # the cloud is sparser than the zoomed pixels: splat each point over its neighbours
+ZOOM_KEYS = {"zoom_views": K.VIEWS, "zoom_valid": K.VALID, "zoom_heatmaps": K.HEATMAPS, "zoom_pixels": K.TARGET_PIXELS}
 PROPRIO_DIM = 4  # TCP x, y, z normalized to the workspace and the gripper width / 0.08 m
 
 
@@ -109,7 +113,9 @@ class PreparedKeyframes:
         from clapmpc.robot.model import RobotModel
 
         labels = LabelMaker(size=size)
-        rows: dict[str, list[Any]] = {k: [] for k in (*TENSOR_KEYS, *INTENT_KEYS, "T_now", "proprio", K.TOKENS)}
+        rows: dict[str, list[Any]] = {
+            k: [] for k in (*TENSOR_KEYS, *INTENT_KEYS, *ZOOM_KEYS, "T_now", "proprio", K.TOKENS)
+        }
         texts: dict[str, list[str]] = {k: [] for k in TEXT_KEYS}
         codec = None
         if tokens is not None:
@@ -134,6 +140,8 @@ class PreparedKeyframes:
                 lab = labels(item)
                 for name in TENSOR_KEYS:
                     rows[name].append(lab[name])
+                for name, value in _zoom_sample(labels, item, lab[TARGET], size, done).items():
+                    rows[name].append(value)
                 T_now = robot.tcp_pose(item["q"].numpy(), float(item["gripper"]))
                 rows["T_world_tcp"].append(item["T_world_tcp"].float())
                 rows["T_now"].append(torch.as_tensor(T_now, dtype=torch.float32))
@@ -152,7 +160,7 @@ class PreparedKeyframes:
         if not texts["step_text"]:
             raise DatasetError(f"{', '.join(map(str, files))}: no successful demonstration key frames to train on")
         tensors = {k: torch.stack(v) for k, v in rows.items() if v}
-        for k in HALF:
+        for k in (*HALF, "zoom_views", "zoom_heatmaps"):
             tensors[k] = tensors[k].half()
         meta = {
             "codec": codec.to_dict() if codec else None,
@@ -189,15 +197,39 @@ class PreparedKeyframes:
         val = [i for i, d in enumerate(self.texts["demo"]) if d in held]
         return train, val
 
-    def batch(self, indices: Sequence[int], text: str = "step_text") -> dict[str, Any]:
-        """A training batch of the given key frames; ``text`` picks the texts fed as :data:`~K.TEXT`."""
+    def batch(self, indices: Sequence[int], text: str = "step_text", zoom: bool = False) -> dict[str, Any]:
+        """A training batch of the given key frames; ``text`` picks the texts fed as :data:`~K.TEXT`.
+
+        With ``zoom``, the views, heatmaps and target pixels are the zoom stage's.
+        """
         idx = torch.as_tensor(list(indices), dtype=torch.long)
         out: dict[str, Any] = {k: (v[idx].float() if v.dtype == torch.float16 else v[idx]) for k, v in
                                self.tensors.items()}  # fmt: skip
+        if zoom:
+            for key, name in ZOOM_KEYS.items():
+                out[name] = out.pop(key)
         out[K.TEXT] = [self.texts[text][i] for i in indices]
         if K.PROPRIO in out:
             out[K.PROPRIO] = out[K.PROPRIO].float()
         return out
+
+
+def _zoom_sample(labels: LabelMaker, item: dict[str, Any], target: torch.Tensor, size: int, k: int) -> dict[str, Any]:
+    """The zoom stage's training views: a small box around the target, jittered, with its heatmaps."""
+    from clapmpc.data.labels import target_heatmaps, target_pixels
+    from clapmpc.geometry.lifting import zoom_workspace
+    from clapmpc.geometry.views import render_views
+
+    rng = np.random.default_rng([CACHE_VERSION, k])
+    center = target + torch.as_tensor(rng.uniform(-ZOOM_JITTER, ZOOM_JITTER, 3), dtype=torch.float32)
+    box = zoom_workspace(DEFAULT_WORKSPACE, center, ZOOM_SCALE)
+    views = render_views(labels.cloud(item), box, size, splat=ZOOM_SPLAT, allow_empty=True)
+    return {
+        "zoom_views": views.normalized()[0],
+        "zoom_valid": views.valid[0],
+        "zoom_heatmaps": target_heatmaps(target, box, size, labels.sigma)[0],
+        "zoom_pixels": target_pixels(target, box, size)[0],
+    }
 
 
 def _file_info(path: Path) -> tuple[str, dict[str, str]]:

@@ -234,3 +234,10 @@ class KeypointModel(nn.Module):
             view_confidence=view_conf,
             confidence=view_conf.mean(-1),
         )
+
+
+class ZoomKeypointModel(KeypointModel):
+    """The zoom stage (RVT-2's second stage): the same network on views of a small box around the
+    first stage's estimate, trained on boxes re-centred on jittered targets."""
+
+    name: ClassVar[str] = "keypoint_zoom"

@@ -18,6 +18,7 @@ from clapmpc.errors import ClapmpcError, UnknownNameError
 MODELS: dict[str, str] = {
     "planner": "clapmpc.coarse.step_planner:StepPlanner",
     "keypoint": "clapmpc.coarse.keypoint:KeypointModel",
+    "keypoint_zoom": "clapmpc.coarse.keypoint:ZoomKeypointModel",
     "mask": "clapmpc.coarse.mask_grasp:MaskGraspModel",
     "tokens": "clapmpc.coarse.macro_tokens:MacroTokenModel",
 }

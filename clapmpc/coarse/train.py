@@ -25,10 +25,10 @@ from torch import nn
 from clapmpc.coarse.checkpoint import save_model
 from clapmpc.errors import CheckpointError, ClapmpcError, UnknownNameError
 
-TRAINABLE = ("planner", "keypoint", "mask", "tokens")
-DEFAULT_STEPS = {"planner": 800, "keypoint": 1500, "mask": 800, "tokens": 600}
-DEFAULT_LR = {"planner": 2e-3, "keypoint": 1e-3, "mask": 1e-3, "tokens": 1e-3}
-DEFAULT_BATCH = {"planner": 64, "keypoint": 16, "mask": 16, "tokens": 16}
+TRAINABLE = ("planner", "keypoint", "keypoint_zoom", "mask", "tokens")
+DEFAULT_STEPS = {"planner": 800, "keypoint": 1500, "keypoint_zoom": 1500, "mask": 800, "tokens": 600}
+DEFAULT_LR = {"planner": 2e-3, "keypoint": 1e-3, "keypoint_zoom": 1e-3, "mask": 1e-3, "tokens": 1e-3}
+DEFAULT_BATCH = {"planner": 64, "keypoint": 16, "keypoint_zoom": 16, "mask": 16, "tokens": 16}
 
 
 @dataclass(frozen=True)
@@ -106,6 +106,7 @@ class _Task:
         self.data = PreparedKeyframes.build(files, out / "cache", s.image_size, tokens, progress)
         self.train, self.val = self.data.split(s.val_fraction, s.seed)
         self.text = "instruction" if name == "tokens" else "step_text"
+        self.zoom = name == "keypoint_zoom"
         if name == "mask":  # only key frames whose referred entity is seen from the top
             seen = self.data.tensors["mask"].flatten(1).amax(1) > 0
             self.train = [i for i in self.train if seen[i]]
@@ -113,10 +114,14 @@ class _Task:
         if not self.train:
             raise ClapmpcError(f"{files}: no key frames to train the {name} model on")
         self.extra = {"templates": template_table(self.data)}
-        if name == "keypoint":
-            from clapmpc.coarse.keypoint import KeypointConfig, KeypointModel
+        if name in ("keypoint", "keypoint_zoom"):
+            from clapmpc.coarse.dataset import ZOOM_SCALE, ZOOM_SPLAT
+            from clapmpc.coarse.keypoint import KeypointConfig, KeypointModel, ZoomKeypointModel
 
-            self.model = KeypointModel(KeypointConfig(image_size=s.image_size))
+            cls = ZoomKeypointModel if self.zoom else KeypointModel
+            self.model = cls(KeypointConfig(image_size=s.image_size))
+            if self.zoom:
+                self.extra["zoom"] = {"scale": ZOOM_SCALE, "splat": ZOOM_SPLAT}
         elif name == "mask":
             from clapmpc.coarse.mask_grasp import MaskGraspConfig, MaskGraspModel
 
@@ -139,7 +144,7 @@ class _Task:
     def batch(self, indices: Sequence[int]) -> dict[str, Any]:
         if self.name == "planner":
             return self.model.make_batch([self.examples[i] for i in indices])  # type: ignore[operator]
-        return self.data.batch(indices, self.text)
+        return self.data.batch(indices, self.text, self.zoom)
 
 
 def template_table(data: Any) -> dict[str, dict[str, Any]]:

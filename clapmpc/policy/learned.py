@@ -22,7 +22,7 @@ import torch
 from clapmpc.coarse.checkpoint import load_model
 from clapmpc.coarse.train import template_key
 from clapmpc.errors import CheckpointError
-from clapmpc.geometry.lifting import lift_heatmaps, roi_box
+from clapmpc.geometry.lifting import lift_heatmaps, roi_box, zoom_workspace
 from clapmpc.geometry.pointcloud import fuse_cameras
 from clapmpc.geometry.views import DEFAULT_WORKSPACE, render_views
 from clapmpc.intent import Intent, Primitive
@@ -52,8 +52,10 @@ class LearnedPlanner:
         templates: dict[str, dict[str, Any]],
         robot: RobotModel,
         mask: Any | None = None,
+        zoom: tuple[Any, dict[str, Any]] | None = None,
     ):
         self.planner, self.keypoint, self.mask = planner, keypoint, mask
+        self.zoom = zoom
         self.templates = templates
         self.robot = robot
         self.size = int(keypoint.config.image_size)
@@ -63,6 +65,8 @@ class LearnedPlanner:
     @classmethod
     def load(cls, directory: str | Path, robot: RobotModel) -> LearnedPlanner:
         """The models of a checkpoint folder (``planner`` and ``keypoint`` required, ``mask`` optional).
+
+        ``keypoint_zoom`` (the zoom stage) is used when present.
 
         Raises:
             CheckpointError: a missing, corrupt or mismatched model file.
@@ -76,7 +80,11 @@ class LearnedPlanner:
         if not isinstance(templates, dict) or not templates:
             raise CheckpointError(f"{directory / 'keypoint.json'}: no step-template table in its extra data")
         mask = load_model(directory, "mask")[0] if (directory / "mask.json").is_file() else None
-        return cls(planner, keypoint, templates, robot, mask)
+        zoom = None
+        if (directory / "keypoint_zoom.json").is_file():
+            model, zextra = load_model(directory, "keypoint_zoom")
+            zoom = (model, zextra["zoom"])
+        return cls(planner, keypoint, templates, robot, mask, zoom)
 
     # -- CoarsePlanner --------------------------------------------------------------------------
     def reset(self, instruction: str) -> None:
@@ -159,13 +167,20 @@ class LearnedPlanner:
         pred = self.keypoint.predict(x, valid, [step])
         lifted = lift_heatmaps(pred.heatmaps, self.workspace)
         point = lifted.point[0].double().numpy()
-        yaw = float(pred.yaw[0])
+        yaw, confidence = float(pred.yaw[0]), float(pred.confidence[0])
+        if self.zoom is not None:  # second stage: re-render a small box around the estimate, predict again
+            model, settings = self.zoom
+            box = zoom_workspace(self.workspace, lifted.point[0], settings["scale"])
+            zviews = render_views(cloud, box, self.size, splat=settings["splat"], allow_empty=True)
+            zpred = model.predict(zviews.normalized(), zviews.valid, [step])
+            point = lift_heatmaps(zpred.heatmaps, box).point[0].double().numpy()
+            yaw, confidence = float(zpred.yaw[0]), min(confidence, float(zpred.confidence[0]))
         if self.mask is not None:
             grasp = self.mask.predict(x, valid, [step])
             if float(grasp.quality[0]) > 0.3:
                 yaw = float(grasp.yaw[0])
         self.last_prediction = {"heatmaps": pred.heatmaps[0], "point": point, "views": views, "yaw": yaw}
-        return point, yaw, float(pred.confidence[0])
+        return point, yaw, confidence
 
 
 def _roi(point: np.ndarray) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
