@@ -139,7 +139,7 @@ def task_list() -> None:
 def run(
     task: Annotated[str, typer.Option("--task", help="task family (see `clapmpc task list`)")],
     robot: Annotated[str, typer.Option("--robot", help="robot name or robot.toml")] = "panda",
-    planner: Annotated[str, typer.Option("--planner", help="oracle or learned")] = "oracle",
+    planner: Annotated[str, typer.Option("--planner", help="oracle, learned or tokens")] = "oracle",
     checkpoint: Annotated[str, typer.Option("--checkpoint", help="learned planner folder")] = "",
     episodes: Annotated[int, typer.Option("--episodes", min=1)] = 1,
     level: Annotated[str, typer.Option("--level", help="L1, L2, L3 or L4")] = "L1",
@@ -187,7 +187,7 @@ def eval_cmd(
     out: Annotated[Path, typer.Option("--out", help="run folder (episodes.jsonl, summary.json); resumes")],
     tasks: Annotated[str, typer.Option("--tasks", help="comma-separated families (default: all)")] = "",
     levels: Annotated[str, typer.Option("--levels", help="comma-separated levels")] = "L1,L2,L3,L4",
-    planner: Annotated[str, typer.Option("--planner", help="oracle or learned")] = "oracle",
+    planner: Annotated[str, typer.Option("--planner", help="oracle, learned or tokens")] = "oracle",
     checkpoint: Annotated[str, typer.Option("--checkpoint", help="learned planner folder")] = "",
     refiner: Annotated[str, typer.Option("--refiner", help="qp")] = "qp",
     robot: Annotated[str, typer.Option("--robot")] = "panda",

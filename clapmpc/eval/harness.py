@@ -26,7 +26,7 @@ from clapmpc.errors import ClapmpcError, UnknownNameError
 EPISODES_FILE = "episodes.jsonl"
 SUMMARY_FILE = "summary.json"
 LEVELS = ("L1", "L2", "L3", "L4")
-PLANNERS = ("oracle", "learned")
+PLANNERS = ("oracle", "learned", "tokens")
 REFINERS = ("qp",)
 SEED_STRIDE = 1000
 
@@ -54,8 +54,8 @@ class EvalConfig:
         for level in self.levels:
             if level not in LEVELS:
                 raise UnknownNameError("level", level, list(LEVELS))
-        if self.planner == "learned" and not self.checkpoint:
-            raise ClapmpcError("--planner learned needs --checkpoint DIR (a folder written by `clapmpc train coarse`)")
+        if self.planner != "oracle" and not self.checkpoint:
+            raise ClapmpcError(f"--planner {self.planner} needs --checkpoint DIR (written by `clapmpc train coarse`)")
         if self.episodes < 1 or self.seeds < 1 or self.workers < 1:
             raise ClapmpcError("episodes, seeds and workers must each be at least 1")
 

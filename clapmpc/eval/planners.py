@@ -8,7 +8,7 @@ from clapmpc.robot.model import RobotModel
 
 
 def planner_factory(kind: str, checkpoint: str, robot: RobotModel) -> PlannerFactory:
-    """``oracle`` reads the simulator's state; ``learned`` loads a checkpoint folder once."""
+    """``oracle`` reads the simulator's state; ``learned`` and ``tokens`` load a checkpoint folder once."""
     if kind == "oracle":
         from clapmpc.sim.oracle import OraclePlanner
 
@@ -22,4 +22,9 @@ def planner_factory(kind: str, checkpoint: str, robot: RobotModel) -> PlannerFac
             return planner
 
         return fresh
-    raise UnknownNameError("planner", kind, ["oracle", "learned"])
+    if kind == "tokens":
+        from clapmpc.policy.learned import TokenPlanner
+
+        tokens = TokenPlanner.load(checkpoint, robot)
+        return lambda env: tokens
+    raise UnknownNameError("planner", kind, ["oracle", "learned", "tokens"])

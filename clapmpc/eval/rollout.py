@@ -75,6 +75,9 @@ def run_policy_episode(
     t0 = time.perf_counter()
     env = TaskEnv(family, robot, variation, seed)
     coarse = planner(env)
+    period = getattr(coarse, "replan_seconds", 0.0)
+    if config is None and period:  # token mode: re-plan every K·H control steps
+        config = PolicyConfig(plan_every=max(1, round(period / env.dt)))
     policy = CoarseToFinePolicy(robot, coarse, config, env.obstacles(), dt=env.dt)
     policy.reset(env.task.instruction, env.sim.q_arm, env.gripper_width())
     moving = env.moving_obstacles()

@@ -187,3 +187,64 @@ def _roi(point: np.ndarray) -> tuple[tuple[float, float, float], tuple[float, fl
     box = roi_box(torch.as_tensor(point, dtype=torch.float32))
     lo, hi = box.lo.reshape(-1).tolist(), box.hi.reshape(-1).tolist()
     return (lo[0], lo[1], lo[2]), (hi[0], hi[1], hi[2])
+
+
+class TokenPlanner:
+    """Token mode (Libra-VLA): every K·H control steps, H macro tokens → H short TCP moves.
+
+    The macro-token model reads the views, the task instruction and the TCP proprioception and
+    predicts H tokens of (dx, dy, dz, dgripper) over ``chunk`` proprio samples each; they decode to
+    bin centres and become a chunk of REACH intents (rotation kept) that the policy buffers and
+    replaces with the next chunk. It has no notion of "done": the episode's horizon ends it.
+    """
+
+    name = "tokens"
+    uses_cameras = True
+
+    def __init__(self, model: Any, codec: Any, chunk_seconds: float, robot: RobotModel):
+        self.model, self.codec, self.robot = model, codec, robot
+        self.chunk_seconds = chunk_seconds
+        self.horizon = int(model.config.horizon)
+        self.replan_seconds = self.horizon * chunk_seconds  # the policy's plan_every, in seconds
+        self.instruction = ""
+
+    @classmethod
+    def load(cls, directory: str | Path, robot: RobotModel) -> TokenPlanner:
+        from clapmpc.coarse.dataset import PROPRIO_DIM
+        from clapmpc.data.schema import PROPRIO_HZ
+        from clapmpc.tokens import MacroTokenCodec
+
+        loaded = load_model(Path(directory), "tokens")
+        model: Any = loaded[0]
+        extra = loaded[1]
+        if "codec" not in extra or int(model.config.proprio_dim) != PROPRIO_DIM:
+            raise CheckpointError(f"{Path(directory) / 'tokens.json'}: no token codec, or another proprio layout")
+        return cls(model, MacroTokenCodec.from_dict(extra["codec"]), float(extra["chunk"]) / PROPRIO_HZ, robot)
+
+    def reset(self, instruction: str) -> None:
+        self.instruction = instruction
+
+    @torch.no_grad()
+    def plan(self, obs: Observation) -> list[Intent]:
+        from clapmpc.coarse.dataset import tcp_proprio
+
+        if not obs.cameras:
+            raise CheckpointError("the token planner needs camera views in the observation on planning ticks")
+        views = render_views(fuse_cameras(obs.cameras, DEFAULT_WORKSPACE), DEFAULT_WORKSPACE,
+                             int(self.model.config.image_size), allow_empty=True)  # fmt: skip
+        T_now = self.robot.tcp_pose(obs.q, obs.gripper)
+        proprio = torch.as_tensor(tcp_proprio(T_now, obs.gripper))[None]
+        pred = self.model.predict(views.normalized(), views.valid, [obs.instruction or self.instruction], proprio)
+        moves = np.asarray(self.codec.decode(pred.tokens[0].numpy()), dtype=float)  # (H, A)
+        steps = np.cumsum(moves, axis=0)
+        out = []
+        for h in range(self.horizon):
+            T = T_now.copy()
+            T[:3, 3] += steps[h, :3]
+            width = float(np.clip(obs.gripper + steps[h, 3], 0.0, 0.08)) if moves.shape[1] > 3 else None
+            out.append(Intent(Primitive.REACH, T, gripper_width=width, step_text=f"token chunk {h + 1}/{self.horizon}",
+                              timeout=2 * self.chunk_seconds + 0.5, confidence=float(pred.confidence[0])))  # fmt: skip
+        return out
+
+    def replan(self, obs: Observation) -> list[Intent]:
+        return self.plan(obs)

@@ -57,7 +57,7 @@ def test_bad_inputs(tmp_path: Path) -> None:
     with pytest.raises(ClapmpcError, match=r"no demonstration files"):
         demo_files(tmp_path)
     (tmp_path / "broken.h5").write_bytes(b"not hdf5 at all")
-    with pytest.raises(ClapmpcError, match="broken.h5"):
+    with pytest.raises(ClapmpcError, match=r"broken\.h5"):
         train_coarse(tmp_path / "broken.h5", "planner", tmp_path / "out", TINY)
 
 
@@ -74,9 +74,14 @@ def test_collect_train_and_run_a_learned_episode(demos: Path, tmp_path: Path) ->
     from clapmpc.robot.model import RobotModel
     from clapmpc.sim.task_spec import find_family
 
-    for model in ("planner", "keypoint", "mask"):
+    for model in ("planner", "keypoint", "keypoint_zoom", "mask", "tokens"):
         assert train_coarse(demos, model, tmp_path, TINY)["finished"]
     robot = RobotModel.from_name("panda")
     rec = run_policy_episode(find_family("press_button"), robot, 0, 0, planner_factory("learned", str(tmp_path), robot))
     assert rec.planner == "learned" and rec.coarse_calls >= 1 and rec.ticks > 0
     assert rec.success or rec.failure  # four training steps: it may well fail, but it must say how
+
+    token_planner = planner_factory("tokens", str(tmp_path), robot)
+    tokens = run_policy_episode(find_family("press_button"), robot, 0, 0, token_planner)
+    assert tokens.planner == "tokens" and tokens.coarse_calls >= 2  # token mode re-plans every K·H ticks
+    assert all(s["primitive"] == "reach" for s in tokens.steps)
