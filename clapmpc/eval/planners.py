@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from clapmpc.errors import UnknownNameError
+from clapmpc.errors import ClapmpcError, UnknownNameError
 from clapmpc.eval.rollout import PlannerFactory
 from clapmpc.robot.model import RobotModel
 
@@ -13,6 +13,8 @@ def planner_factory(kind: str, checkpoint: str, robot: RobotModel) -> PlannerFac
         from clapmpc.sim.oracle import OraclePlanner
 
         return OraclePlanner
+    if kind in ("learned", "tokens") and not checkpoint:
+        raise ClapmpcError(f"--planner {kind} needs --checkpoint DIR (a folder written by `clapmpc train coarse`)")
     if kind == "learned":
         from clapmpc.policy.learned import LearnedPlanner
 
