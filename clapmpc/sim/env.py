@@ -148,8 +148,10 @@ class TaskEnv:
         return out
 
     def moving_obstacles(self) -> list[str]:
-        """Obstacles that can move: free objects and drawers (their poses need refreshing)."""
-        return [o.name for o in self.obstacles() if o.name.startswith("obj/") or "/drawer" in o.name]
+        """Obstacles that can move: free objects, drawers and doors (their poses need refreshing)."""
+        return [
+            o.name for o in self.obstacles() if o.name.startswith("obj/") or "/drawer" in o.name or "/door/" in o.name
+        ]
 
     def obstacle_pose(self, name: str) -> np.ndarray:
         g = self.model.geom(name).id
@@ -205,20 +207,30 @@ class TaskEnv:
             rel = a[:2] - np.asarray(c.position)
             inner = (c.size[0] / 2 - 0.008, c.size[1] / 2 - 0.008) if c.kind == "bin" else (c.size[0], c.size[0])
             return bool(abs(rel[0]) < inner[0] and abs(rel[1]) < inner[1] and a[2] - half_a < c.size[2])
-        if fn in ("drawer_open", "drawer_closed"):
-            fraction = self.drawer_fraction(args[0], self._drawer_of(args[0]))
-            return fraction >= float(args[1]) if fn == "drawer_open" else fraction <= float(args[1])
+        if fn in ("joint_open", "joint_closed", "drawer_open", "drawer_closed"):
+            fraction = self.joint_fraction(self.articulation(args[0]))
+            return fraction >= float(args[1]) if fn.endswith("_open") else fraction <= float(args[1])
         raise AssertionError(fn)  # parse_predicate admits only the names above
 
     def _drawer_of(self, cabinet: str) -> int:
         step = next((s for s in self.task.plan if s.object == cabinet and "drawer" in s.primitive), None)
         return step.drawer if step is not None else 0
 
+    def articulation(self, cabinet: str) -> str:
+        """The joint of ``cabinet`` the task is about: its door, or the drawer its plan works."""
+        if self.task.scene.cabinets[cabinet].door is not None:
+            return f"cabinet/{cabinet}/door"
+        return f"cabinet/{cabinet}/drawer{self._drawer_of(cabinet)}"
+
+    def joint_fraction(self, joint: str) -> float:
+        """Where a joint stands in its range: 0 at its lower limit (closed), 1 at its upper (fully open)."""
+        j = self.model.joint(joint).id
+        lo, hi = self.model.jnt_range[j]
+        return float((self.sim.data.qpos[self.model.jnt_qposadr[j]] - lo) / (hi - lo))
+
     def drawer_fraction(self, cabinet: str, drawer: int) -> float:
         """How far a drawer is open, 0 (closed) to 1 (fully open)."""
-        name = f"cabinet/{cabinet}/drawer{drawer}"
-        travel = self.task.scene.cabinets[cabinet].drawers[drawer].travel
-        return float(self.sim.data.qpos[self._qadr(name)]) / travel
+        return self.joint_fraction(f"cabinet/{cabinet}/drawer{drawer}")
 
 
 def make_env(family: TaskFamily, robot: RobotModel, variation: int, seed: int) -> TaskEnv:

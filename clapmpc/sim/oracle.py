@@ -7,6 +7,7 @@ the fine stage.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 
 import mujoco
@@ -28,8 +29,10 @@ ROI_HALF = 0.08  # [m]
 CARRY_BELOW = 0.10  # [m] a place whose "above" pose is this much higher than the TCP is preceded by a carry
 CLEAR_ENOUGH = 0.04  # [m] grasp yaws with this much free room around the hand count as equally good
 DOOR_CHORD = 0.35  # [rad] a door is swung open in chords of at most this angle, re-grasping in between
+DOOR_SKEW = 0.6  # [rad] the most the hand faces a door's handle off square
 DOOR_OVERSHOOT = 0.03  # [rad] each chord aims this far past the goal angle (the door lags the hand)
 MAX_DOOR_CHORDS = 8
+BACK_AWAY = 0.10  # [m] a retract whose joint-space path is not clear first backs the hand away this far
 FollowUp = Callable[[], Intent | None]  # the next intent of the step in progress; None: the step is done
 
 
@@ -51,11 +54,12 @@ class OraclePlanner:
         self._tip = tip_below_tcp(env.robot)
         self._hand = hand_half_extents(env.robot)
         self._retracted = False
+        self._clearing = False  # backing away before a retract
         self._followups: list[FollowUp] = []  # further intents of the step in progress, built when due
         self._finder: PostureFinder | None = None
 
     def reset(self, instruction: str) -> None:
-        self.memory, self._next, self._retracted, self._followups = [], 0, False, []
+        self.memory, self._next, self._retracted, self._clearing, self._followups = [], 0, False, False, []
 
     def plan(self, obs: Observation) -> Intent | None:
         """The next intent: more of the step in progress, else the next step's first; None once all are done.
@@ -64,17 +68,20 @@ class OraclePlanner:
         planned from the state its predecessor left.
         """
         while self._followups:
-            intent = self._followups.pop(0)()
-            if intent is not None:
-                return self._tagged(intent, self.env.task.plan[self._next - 1].object)
+            more = self._followups.pop(0)()
+            if more is not None:
+                return self._tagged(more, self.env.task.plan[self._next - 1].object)
         task = self.env.task
         if self._next >= len(task.plan):
             return None
         previous = task.plan[self._next - 1] if self._next else None
         if previous is not None and previous.primitive.endswith(("_drawer", "_door")) and not self._retracted:
             # after working a drawer or a door sideways, come back to the home pose before a top-down step
-            self._retracted = True
             robot = self.env.robot
+            if not self._clearing and not self._path_home_clear():
+                self._clearing = True  # first back away: the joint-space path would sweep the hand through it
+                return Intent(Primitive.REACH, self._backed_away(), step_text="move back", metadata={"retract": True})
+            self._clearing, self._retracted = False, True
             return Intent(
                 Primitive.REACH,
                 robot.tcp_pose(robot.home),
@@ -99,8 +106,8 @@ class OraclePlanner:
     def replan(self, obs: Observation) -> Intent | None:
         """The step that just failed, planned again from the current state."""
         self._followups = []
-        if self._retracted:  # the retract itself failed: issue it again
-            self._retracted = False
+        if self._retracted or self._clearing:  # the retract itself failed: issue it again
+            self._retracted = self._clearing = False
             return self.plan(obs)
         if self._next:
             self._next -= 1
@@ -229,9 +236,9 @@ class OraclePlanner:
             carry = T_now.copy()
             carry[2, 3] = T[2, 3] + ABOVE
             self._followups.insert(0, again)
-            contacts = (f"obj/{held}",) if held else ()
             meta: dict[str, object] = {"object": held, "carry": True}
-            return Intent(Primitive.REACH, carry, step_text=text, allowed_contacts=contacts, metadata=meta)
+            held_only: tuple[str, ...] = (f"obj/{held}",) if held else ()
+            return Intent(Primitive.REACH, carry, step_text=text, allowed_contacts=held_only, metadata=meta)
         contacts = (f"obj/{held}", support) if held else (support,)
         return Intent(
             Primitive.PLACE,
@@ -327,9 +334,17 @@ class OraclePlanner:
         stopped, with the hand turned to the door's new angle.
         """
         step = self.env.task.plan[self._next - 1]
-        return self._door_chord(cabinet, text, step.fraction, MAX_DOOR_CHORDS, ready=True)
+        return self._door_chord(cabinet, text, step.fraction, MAX_DOOR_CHORDS)
 
-    def _door_chord(self, cabinet: str, text: str, fraction: float, left: int, ready: bool = False) -> Intent | None:
+    def _door_chord(
+        self, cabinet: str, text: str, fraction: float, left: int, skew: float | None = None
+    ) -> Intent | None:
+        """The next chord's pull, preceded by a joint-space move to a posture for it unless ``skew`` is given.
+
+        ``skew`` [rad] turns the hand off square to the door, about the vertical; without it the
+        candidates are tried in turn (the one facing out from the robot's base first), and the
+        first the arm has a clear posture for wins.
+        """
         env = self.env
         m, d = env.model, env.sim.data
         name = f"cabinet/{cabinet}/door"
@@ -342,26 +357,29 @@ class OraclePlanner:
         swing = min(DOOR_CHORD, goal + DOOR_OVERSHOOT - angle)
         hinge, axis = d.xanchor[j].copy(), d.xaxis[j].copy()
         handle = env.obstacle_pose(f"{name}/handle")[:3, 3]
-        end = hinge + _rotation(axis, swing) @ (handle - hinge)
+        chord = hinge + _rotation(axis, swing) @ (handle - hinge) - handle
         inward = d.xmat[m.body(name).id].reshape(3, 3)[:, 0]  # the door's frame: +x points into the cabinet
-        approach = _rotation(axis, swing / 2) @ inward  # square to the door halfway through the chord
-        fingers = np.cross([0.0, 0.0, 1.0], approach)  # horizontal: they close across the vertical bar
-        fingers /= np.linalg.norm(fingers)
-        T = np.eye(4)
-        T[:3, :3] = np.column_stack([np.cross(fingers, approach), fingers, approach])
-        T[:3, 3] = handle
-        chord = end - handle
-        if ready:  # first move to a posture facing the handle, in joint space (see clapmpc.sim.ik)
-            q = self._posture(_shifted(T, -PRE_GRASP * approach))
-            if q is not None:
-                self._followups.insert(0, lambda: self._door_chord(cabinet, text, fraction, left))
-                return Intent(
-                    Primitive.REACH,
-                    self.env.robot.tcp_pose(q),
-                    step_text=text,
-                    q_target=tuple(q.tolist()),
-                    metadata={"object": cabinet, "door": True, "ready": True},
-                )
+        square = _rotation(axis, swing / 2) @ inward  # square to the door halfway through the chord
+        facing = float(np.arctan2(square[1], square[0]))
+        if skew is None:
+            base = env.robot.T_world_base[:3, 3]
+            outward = float(np.arctan2(handle[1] - base[1], handle[0] - base[0]))
+            preferred = float(np.clip((outward - facing + np.pi) % (2 * np.pi) - np.pi, -DOOR_SKEW, DOOR_SKEW))
+            candidates = [
+                preferred,
+                *sorted((k * DOOR_SKEW / 2 for k in (-2, -1, 0, 1, 2)), key=lambda c: abs(c - preferred)),
+            ]
+            for cand in candidates:
+                T = _door_grasp(handle, facing + cand)
+                way = self._posture(_shifted(T, -PRE_GRASP * T[:3, 2]), then=(T, _shifted(T, chord)))
+                if way is not None:  # move there in joint space first (see clapmpc.sim.ik), then pull
+                    moves = [self._joint_move(q, text, cabinet) for q in way]
+                    chord_at = functools.partial(self._door_chord, cabinet, text, fraction, left, cand)
+                    self._followups[:0] = [*moves[1:], chord_at]
+                    return moves[0]()
+            skew = preferred
+        T = _door_grasp(handle, facing + skew)
+        approach = T[:3, 2]
         self._followups.insert(0, lambda: self._door_chord(cabinet, text, fraction, left - 1))
         return Intent(
             Primitive.PULL,
@@ -376,13 +394,34 @@ class OraclePlanner:
             metadata={"object": cabinet, "door": True, "chord": MAX_DOOR_CHORDS - left},
         )
 
-    def _posture(self, T: np.ndarray) -> np.ndarray | None:
+    def _joint_move(self, q: np.ndarray, text: str, entity: str) -> FollowUp:
+        robot = self.env.robot
+        meta: dict[str, object] = {"object": entity, "ready": True}
+        return lambda: Intent(
+            Primitive.REACH, robot.tcp_pose(q), step_text=text, q_target=tuple(q.tolist()), metadata=meta
+        )
+
+    def _posture(self, T: np.ndarray, then: tuple[np.ndarray, ...] = ()) -> list[np.ndarray] | None:
         env = self.env
+        return self.finder.solve(T, env.sim.q_arm, env.sim.data.qpos, seed=env.task.seed, then=then)
+
+    @property
+    def finder(self) -> PostureFinder:
         if self._finder is None:
-            self._finder = PostureFinder(env.robot, env.obstacles(), env.model, env.dt)
-        for name in env.moving_obstacles():
-            self._finder.move_obstacle(name, env.obstacle_pose(name))
-        return self._finder.solve(T, env.sim.q_arm, env.sim.data.qpos, seed=env.task.seed)
+            self._finder = PostureFinder(self.env.robot, self.env.model)
+        return self._finder
+
+    def _path_home_clear(self) -> bool:
+        env = self.env
+        return self.finder.path_clear(env.sim.q_arm, env.robot.home, env.sim.data.qpos)
+
+    def _backed_away(self) -> np.ndarray:
+        """The TCP moved back towards the robot's base and up, keeping its orientation."""
+        T = self._tcp()
+        back = self.env.robot.T_world_base[:3, 3] - T[:3, 3]
+        back[2] = 0.0
+        T[:3, 3] += BACK_AWAY * back / max(float(np.linalg.norm(back)), 1e-9) + np.array([0.0, 0.0, BACK_AWAY / 2])
+        return T
 
     def _door_geoms(self, cabinet: str) -> tuple[str, ...]:
         prefix = f"cabinet/{cabinet}/door/"
@@ -404,6 +443,16 @@ class OraclePlanner:
             roi=self._roi(T[:3, 3]),
             metadata={"object": button},
         )
+
+
+def _door_grasp(handle: np.ndarray, yaw: float) -> np.ndarray:
+    """TCP pose on a vertical bar handle, approaching horizontally at ``yaw`` [rad], fingers closing across it."""
+    approach = _rz(yaw)[:, 0]
+    fingers = np.cross([0.0, 0.0, 1.0], approach)  # horizontal
+    T = np.eye(4)
+    T[:3, :3] = np.column_stack([np.cross(fingers, approach), fingers, approach])
+    T[:3, 3] = handle
+    return T
 
 
 def _shifted(T: np.ndarray, offset: np.ndarray) -> np.ndarray:

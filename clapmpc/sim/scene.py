@@ -17,6 +17,7 @@ import numpy as np
 from clapmpc.errors import TaskSpecError
 from clapmpc.geometry.se3 import matrix_to_quat
 from clapmpc.robot.model import RobotModel
+from clapmpc.robot.urdf import read_srdf, spec_srdf_path
 
 PALETTE: dict[str, tuple[float, float, float]] = {
     "red": (0.85, 0.12, 0.10), "green": (0.15, 0.65, 0.20), "blue": (0.12, 0.30, 0.85),
@@ -96,14 +97,63 @@ class DrawerSpec:
 
 
 @dataclass(frozen=True)
+class DoorSpec:
+    """A door across a cabinet's front on a vertical hinge, with a vertical bar handle near its free edge.
+
+    ``hinge`` is the side of the hinge seen from the robot (``left``: +y). The joint angle is 0
+    when closed and grows as the door swings open towards the robot.
+    """
+
+    hinge: Literal["left", "right"] = "left"
+    width: float = 0.30  # [m] along y
+    height: float = 0.30  # [m]
+    bottom: float = 0.04  # [m] of its lower edge above the table
+    thickness: float = 0.015  # [m]
+    handle_length: float = 0.12  # [m]
+    handle_offset: float = 0.05  # [m] bar in front of the door's face
+    handle_inset: float = 0.04  # [m] bar from the door's free edge
+    handle_height: float | None = None  # [m] of the bar's centre above the table; None: the door's middle
+    max_angle: float = 1.75  # [rad] fully open
+    mass: float = 0.6  # [kg] of the panel
+    damping: float = 0.2  # [N·m·s/rad] of the hinge
+    friction: float = 0.05  # [N·m] dry friction of the hinge
+
+    @property
+    def handle_z(self) -> float:
+        return self.bottom + self.height / 2 if self.handle_height is None else self.handle_height
+
+
+@dataclass(frozen=True)
 class CabinetSpec:
-    """A cabinet whose drawers open towards the robot (its front faces −x)."""
+    """A cabinet whose front faces the robot (−x): drawers on slide joints, or one hinged door."""
 
     name: str
     position: tuple[float, float]  # [m] centre of the cabinet's footprint
-    drawers: tuple[DrawerSpec, ...]
+    drawers: tuple[DrawerSpec, ...] = ()
     color: str = "brown"
-    opened: tuple[float, ...] = ()  # initial opening fraction of each drawer
+    opened: tuple[float, ...] = ()  # initial opening fraction of each drawer (or of the door)
+    door: DoorSpec | None = None
+    depth: float = 0.26  # [m] along x, of a cabinet with a door (drawer cabinets fit their drawers)
+
+    @property
+    def size(self) -> tuple[float, float, float]:
+        """Outer depth (x), width (y) and height of the shell [m]."""
+        if self.door is not None:
+            return self.depth, self.door.width, self.door.bottom + self.door.height
+        depth = max(d.depth for d in self.drawers) + 0.02
+        width = max(d.width for d in self.drawers) + 0.04
+        top = max(d.height + d.drawer_height / 2 for d in self.drawers) + 0.02
+        return depth, width, top
+
+    def footprint(self) -> tuple[float, float, float, float]:
+        """Centre x, y and half extents of the table area it takes, open drawers and a swung door included."""
+        depth, width, _ = self.size
+        if self.door is not None:
+            reach = self.door.width + self.door.thickness  # the swept quarter circle in front
+        else:
+            reach = max(d.travel + d.handle_offset + 0.01 for d in self.drawers)
+        front, back = self.position[0] - depth / 2 - reach, self.position[0] + depth / 2
+        return (front + back) / 2, self.position[1], (back - front) / 2, width / 2
 
 
 @dataclass
@@ -151,6 +201,7 @@ class SceneBuilder:
         self._initial_qpos: dict[str, float] = {}
         self._table_and_lights()
         self._grippy_fingers()
+        self._srdf_excludes()
 
     def _table_and_lights(self) -> None:
         world = self.spec.worldbody
@@ -186,6 +237,21 @@ class SceneBuilder:
                 geom.friction = [2.0, 0.02, 0.001]
                 geom.condim = 4
                 geom.solref = [0.005, 1.0]
+
+    def _srdf_excludes(self) -> None:
+        """No contacts between link pairs the robot's SRDF says never collide.
+
+        The fine stage leaves these pairs out of its self-collision model; MuJoCo collides the
+        meshes' convex hulls, which for some pairs (the UR5's forearm and wrist 2) touch where the
+        real links do not, and would jam a joint the fine stage believes free.
+        """
+        srdf = spec_srdf_path(self.robot.spec)
+        if srdf is None or not srdf.is_file():
+            return
+        names = {b.name for b in self.spec.bodies}
+        for a, b in read_srdf(srdf)[0]:
+            if a in names and b in names:
+                self.spec.add_exclude(bodyname1=a, bodyname2=b)
 
     def add_object(self, obj: ObjectSpec) -> None:
         if obj.name in self.scene_objects:
@@ -279,21 +345,26 @@ class SceneBuilder:
         self.buttons[b.name] = b
 
     def add_cabinet(self, cab: CabinetSpec) -> None:
-        depth = max(d.depth for d in cab.drawers) + 0.02
-        width = max(d.width for d in cab.drawers) + 0.04
-        top = max(d.height + d.drawer_height / 2 for d in cab.drawers) + 0.02
+        if (cab.door is None) == (not cab.drawers):
+            raise TaskSpecError(f"cabinet {cab.name!r} needs either drawers or a door")
+        depth, width, top = cab.size
         rgba = _rgba(cab.color)
         body = self.spec.worldbody.add_body(name=f"cabinet/{cab.name}", pos=[cab.position[0], cab.position[1], 0.0])
         t = 0.01
-        for i, (pos, size) in enumerate((
+        panels = [
             ([0, 0, top - t / 2], [depth / 2, width / 2, t / 2]),  # top
             ([0, width / 2 - t / 2, top / 2], [depth / 2, t / 2, top / 2]),  # sides
             ([0, -width / 2 + t / 2, top / 2], [depth / 2, t / 2, top / 2]),
             ([depth / 2 - t / 2, 0, top / 2], [t / 2, width / 2, top / 2]),  # back
-        )):  # fmt: skip
+        ]
+        if cab.door is not None:  # a plinth under the door, so the cabinet is a closed box
+            panels.append(([0, 0, cab.door.bottom / 2], [depth / 2, width / 2, cab.door.bottom / 2]))
+        for i, (pos, size) in enumerate(panels):
             body.add_geom(
                 name=f"cabinet/{cab.name}/shell{i}", type=mujoco.mjtGeom.mjGEOM_BOX, size=size, pos=pos, rgba=rgba
             )
+        if cab.door is not None:
+            self._add_door(body, cab, cab.door, depth)
         for k, d in enumerate(cab.drawers):
             opened = cab.opened[k] if k < len(cab.opened) else 0.0
             name = f"cabinet/{cab.name}/drawer{k}"
@@ -349,6 +420,54 @@ class SceneBuilder:
             if opened:
                 self._initial_qpos[name] = opened * d.travel
         self.cabinets[cab.name] = cab
+
+    def _add_door(self, cabinet: mujoco.MjsBody, cab: CabinetSpec, door: DoorSpec, depth: float) -> None:
+        """The door body hangs on a hinge at the outer front corner of its hinge side, so it swings clear."""
+        side = 1.0 if door.hinge == "left" else -1.0  # the hinge's y side
+        name = f"cabinet/{cab.name}/door"
+        body = cabinet.add_body(name=name, pos=[-depth / 2 - door.thickness, side * door.width / 2, 0.0])
+        body.add_joint(
+            name=name,
+            type=mujoco.mjtJoint.mjJNT_HINGE,
+            axis=[0.0, 0.0, -side],  # positive angles swing the free edge towards −x
+            range=[0.0, door.max_angle],
+            damping=[door.damping, 0.0, 0.0],
+            frictionloss=door.friction,
+            armature=0.01,
+        )
+        rgba = [c * 0.85 for c in _rgba(cab.color)[:3]] + [1.0]
+        free_y = -side * door.width  # the free edge, in the door's frame
+        body.add_geom(
+            name=f"{name}/panel",
+            type=mujoco.mjtGeom.mjGEOM_BOX,
+            size=[door.thickness / 2, door.width / 2 - 0.002, door.height / 2],
+            pos=[door.thickness / 2, free_y / 2, door.bottom + door.height / 2],
+            rgba=rgba,
+            mass=door.mass,
+        )
+        metal = [0.75, 0.75, 0.78, 1.0]
+        bar_y = free_y + side * door.handle_inset
+        body.add_geom(
+            name=f"{name}/handle",
+            type=mujoco.mjtGeom.mjGEOM_CAPSULE,
+            size=[0.008, door.handle_length / 2, 0],
+            pos=[-door.handle_offset, bar_y, door.handle_z],
+            rgba=metal,
+            mass=0.05,
+            friction=[2.0, 0.02, 0.001],
+            condim=4,
+        )
+        for k, dz in enumerate((-1, 1)):
+            body.add_geom(
+                name=f"{name}/handle_post{k}",
+                type=mujoco.mjtGeom.mjGEOM_BOX,
+                size=[door.handle_offset / 2, 0.006, 0.006],
+                pos=[-door.handle_offset / 2, bar_y, door.handle_z + dz * door.handle_length / 2],
+                rgba=metal,
+                mass=0.01,
+            )
+        if cab.opened and cab.opened[0]:
+            self._initial_qpos[name] = cab.opened[0] * door.max_angle
 
     def build(self) -> Scene:
         try:

@@ -14,6 +14,7 @@ from clapmpc.sim.scene import (
     ButtonSpec,
     CabinetSpec,
     ContainerSpec,
+    DoorSpec,
     DrawerSpec,
     ObjectSpec,
     Scene,
@@ -22,8 +23,11 @@ from clapmpc.sim.scene import (
 )
 from clapmpc.sim.task_spec import ButtonEntry, CabinetEntry, ContainerEntry, ObjectEntry, Step, TaskFamily
 
+Footprint = tuple[float, float, float]  # half extents x, y of a rectangle and the radius rounding it [m]
+
 NOUNS = {"box": "block", "cylinder": "cylinder", "sphere": "ball"}
-MAX_PLACEMENT_TRIES = 2000
+MAX_PLACEMENT_TRIES = 2000  # candidate spots in all
+PLACEMENT_RESTARTS = 20  # a dead end (no spot left for the next entity) starts the sampling over
 
 
 @dataclass(frozen=True)
@@ -86,10 +90,18 @@ def instantiate(family: TaskFamily, robot: RobotModel, variation: int, seed: int
         *(e.color for e in cabinets),
     ]:
         color(name)  # unknown colours fail here, naming the palette
+    jitter = np.random.default_rng([seed, variation, 1])  # its own stream: the other draws stay as they were
+    cabinet_specs = [_cabinet(c, jitter) for c in cabinets]
+    _check_plan_on_cabinets(family, cabinet_specs)
     # containers first: they are the largest, and the rejection sampler places them best early
-    n_free = len(containers) + len(objects) + len(buttons)
-    cabinet_spots = [c.position for c in cabinets]
-    spots = iter(_sample_spots(family, rng, n_free, cabinet_spots))
+    footprints = [_container_footprint(c) for c in containers]
+    footprints += [_object_footprint(o) for o in objects]
+    footprints += [(0.0, 0.0, 0.035) for _ in buttons]  # a button's base
+    fixed = []
+    for cab in cabinet_specs:
+        cx, cy, hx, hy = cab.footprint()
+        fixed.append(((cx, cy), (hx, hy, 0.0)))
+    spots = iter(_sample_spots(family, rng, footprints, fixed))
     builder = SceneBuilder(robot)
     descriptions: dict[str, str] = {}
     for c in containers:
@@ -102,38 +114,106 @@ def instantiate(family: TaskFamily, robot: RobotModel, variation: int, seed: int
     for btn in buttons:
         builder.add_button(ButtonSpec(btn.name, next(spots), btn.color))
         descriptions[btn.name] = f"{btn.color} button"
-    for cab in cabinets:
-        drawers = tuple(
-            DrawerSpec(d.height, handle_length=d.handle_length, handle_offset=d.handle_offset, travel=d.travel)
-            for d in cab.drawers
-        )
-        builder.add_cabinet(CabinetSpec(cab.name, cab.position, drawers, cab.color, tuple(cab.opened)))
-        step = next((s for s in family.plan if s.object == cab.name), None)
-        k = step.drawer if step is not None else 0
-        order = sorted(range(len(drawers)), key=lambda i: drawers[i].height)
-        words = ["bottom", "middle", "top"] if len(drawers) == 3 else ["bottom", "top"] if len(drawers) == 2 else [""]
-        descriptions[cab.name] = f"{words[order.index(k)]} drawer".strip()
+    for spec in cabinet_specs:
+        builder.add_cabinet(spec)
+        descriptions[spec.name] = _cabinet_description(family, spec)
     scene = builder.build()
     instruction = render(family.instructions[int(rng.integers(len(family.instructions)))], descriptions)
     texts = tuple(render(s.text, descriptions) for s in family.plan)
     return TaskInstance(family, variation, seed, scene, instruction, descriptions, family.plan, texts)
 
 
+def _cabinet(entry: CabinetEntry, rng: np.random.Generator) -> CabinetSpec:
+    drawers = tuple(
+        DrawerSpec(d.height, handle_length=d.handle_length, handle_offset=d.handle_offset, travel=d.travel)
+        for d in entry.drawers
+    )
+    door = None
+    if entry.door is not None:
+        door = DoorSpec(**entry.door.model_dump())
+    dx, dy = (float(rng.uniform(-j, j)) if j else 0.0 for j in entry.jitter)
+    position = (entry.position[0] + dx, entry.position[1] + dy)
+    return CabinetSpec(entry.name, position, drawers, entry.color, tuple(entry.opened), door)
+
+
+def _check_plan_on_cabinets(family: TaskFamily, cabinets: list[CabinetSpec]) -> None:
+    """Drawer steps name a drawer the cabinet has; door steps a cabinet with a door."""
+    by_name = {c.name: c for c in cabinets}
+    for i, step in enumerate(family.plan):
+        cab = by_name.get(step.object)
+        if cab is None or not step.primitive.endswith(("_drawer", "_door")):
+            continue
+        if step.primitive.endswith("_door") and cab.door is None:
+            raise TaskSpecError(f"{step.primitive} needs a cabinet with a door; {cab.name!r} has drawers",
+                                file=family.spec_path, field=f"plan[{i}].primitive")  # fmt: skip
+        if step.primitive.endswith("_drawer") and not step.drawer < len(cab.drawers):
+            raise TaskSpecError(
+                f"cabinet {cab.name!r} has {len(cab.drawers)} drawer(s); there is no drawer {step.drawer}",
+                file=family.spec_path,
+                field=f"plan[{i}].drawer",
+            )
+
+
+def _cabinet_description(family: TaskFamily, cab: CabinetSpec) -> str:
+    """ "cabinet door", or the drawer the plan works: "bottom drawer", "top drawer", "drawer"."""
+    if cab.door is not None:
+        return "cabinet door"
+    step = next((s for s in family.plan if s.object == cab.name), None)
+    k = step.drawer if step is not None else 0
+    order = sorted(range(len(cab.drawers)), key=lambda i: cab.drawers[i].height)
+    n = len(cab.drawers)
+    words = ["bottom", "middle", "top"] if n == 3 else ["bottom", "top"] if n == 2 else [""]
+    return f"{words[order.index(k)]} drawer".strip()
+
+
+def _container_footprint(c: ContainerEntry) -> Footprint:
+    return (c.size[0] / 2, c.size[1] / 2, 0.0) if c.kind == "bin" else (0.0, 0.0, c.size[0])
+
+
+def _object_footprint(o: ObjectEntry) -> Footprint:
+    """A disc that holds the object whatever its yaw."""
+    return (0.0, 0.0, float(np.hypot(o.size[0], o.size[1]) / 2) if o.shape == "box" else float(o.size[0]))
+
+
+def footprint_gap(a: tuple[float, float], fa: Footprint, b: tuple[float, float], fb: Footprint) -> float:
+    """Free distance between two axis-aligned rounded rectangles on the table [m] (negative: overlap)."""
+    dx = max(abs(a[0] - b[0]) - fa[0] - fb[0], 0.0)
+    dy = max(abs(a[1] - b[1]) - fa[1] - fb[1], 0.0)
+    inside = min(max(abs(a[0] - b[0]) - fa[0] - fb[0], abs(a[1] - b[1]) - fa[1] - fb[1]), 0.0)
+    return float(np.hypot(dx, dy)) + inside - fa[2] - fb[2]
+
+
 def _sample_spots(
-    family: TaskFamily, rng: np.random.Generator, n: int, fixed: list[tuple[float, float]]
+    family: TaskFamily,
+    rng: np.random.Generator,
+    footprints: list[Footprint],
+    fixed: list[tuple[tuple[float, float], Footprint]],
 ) -> list[tuple[float, float]]:
+    """Spots for entities with these footprints, uniform in the placement box, apart and clear of each other.
+
+    Every pair keeps ``min_separation`` between centres and ``clearance`` between footprints.
+    """
     p = family.placement
-    spots: list[tuple[float, float]] = []
-    for _ in range(MAX_PLACEMENT_TRIES):
-        if len(spots) == n:
-            return spots
-        cand = (float(rng.uniform(*p.x)), float(rng.uniform(*p.y)))
-        if all(np.hypot(cand[0] - s[0], cand[1] - s[1]) >= p.min_separation for s in [*spots, *fixed]):
-            spots.append(cand)
-    if len(spots) == n:
-        return spots
+    n = len(footprints)
+    per_restart = max(1, MAX_PLACEMENT_TRIES // PLACEMENT_RESTARTS)
+    for _ in range(PLACEMENT_RESTARTS):
+        placed: list[tuple[tuple[float, float], Footprint]] = []
+        tries = 0
+        while len(placed) < n and tries < per_restart:
+            tries += 1
+            cand = (float(rng.uniform(*p.x)), float(rng.uniform(*p.y)))
+            mine = footprints[len(placed)]
+            if all(
+                np.hypot(cand[0] - s[0], cand[1] - s[1]) >= p.min_separation
+                and footprint_gap(cand, mine, s, f) >= p.clearance
+                for s, f in [*placed, *fixed]
+            ):
+                placed.append((cand, mine))
+        if len(placed) == n:
+            return [s for s, _ in placed]
     raise TaskSpecError(
-        f"cannot place {n} entities {p.min_separation} m apart in x {p.x}, y {p.y} after {MAX_PLACEMENT_TRIES} tries",
+        f"cannot place {n} entities {p.min_separation} m apart (footprints {p.clearance} m clear) in x {p.x}, "
+        f"y {p.y} after {MAX_PLACEMENT_TRIES} tries",
         file=family.spec_path,
         field="placement",
     )

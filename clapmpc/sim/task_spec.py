@@ -20,7 +20,16 @@ from clapmpc.specfile import read_toml, validate
 
 LEVELS = ("L1", "L2", "L3", "L4")
 TASKS_PATH_ENV = "CLAPMPC_TASKS_PATH"
-PREDICATES = {"lifted": 2, "on": 2, "inside": 2, "pressed": 1, "drawer_open": 2, "drawer_closed": 2}
+PREDICATES = {
+    "lifted": 2,
+    "on": 2,
+    "inside": 2,
+    "pressed": 1,
+    "joint_open": 2,  # joint_open(cabinet, f): the joint the plan works (drawer or door) ≥ f of its range
+    "joint_closed": 2,
+    "drawer_open": 2,  # older names of joint_open / joint_closed
+    "drawer_closed": 2,
+}
 Level = Literal["L1", "L2", "L3", "L4"]
 
 
@@ -55,12 +64,56 @@ class DrawerEntry(_Frozen):
     travel: float = 0.18
 
 
+class DoorEntry(_Frozen):
+    """A hinged door across the cabinet's front (see :class:`clapmpc.sim.scene.DoorSpec`); lengths in m."""
+
+    hinge: Literal["left", "right"] = "left"
+    width: float = Field(default=0.30, gt=0.1, le=0.5)
+    height: float = Field(default=0.30, gt=0.1, le=0.6)
+    bottom: float = Field(default=0.04, ge=0.0)
+    handle_length: float = Field(default=0.12, gt=0.02)
+    handle_offset: float = Field(default=0.05, gt=0.02)
+    handle_inset: float = Field(default=0.04, gt=0.0)
+    handle_height: float | None = None  # [m] above the table; None: the door's middle
+    max_angle: float = Field(default=1.75, gt=0.5, le=2.6)  # [rad]
+    mass: float = Field(default=0.6, gt=0)  # [kg]
+    damping: float = Field(default=0.2, ge=0)  # [N·m·s/rad]
+    friction: float = Field(default=0.05, ge=0)  # [N·m]
+
+    @model_validator(mode="after")
+    def _handle_on_the_door(self) -> DoorEntry:
+        if self.handle_inset >= self.width / 2:
+            raise ValueError(f"handle_inset {self.handle_inset} must be less than half the door's width {self.width}")
+        z = self.bottom + self.height / 2 if self.handle_height is None else self.handle_height
+        if not self.bottom + self.handle_length / 2 <= z <= self.bottom + self.height - self.handle_length / 2:
+            raise ValueError(f"the handle (centre {z} m, length {self.handle_length} m) does not fit on the door")
+        return self
+
+
 class CabinetEntry(_Frozen):
+    """A cabinet with drawers, or with one hinged door (exactly one of the two)."""
+
     name: str
-    drawers: tuple[DrawerEntry, ...] = Field(min_length=1)
+    drawers: tuple[DrawerEntry, ...] = ()
+    door: DoorEntry | None = None
     color: str = "brown"
-    opened: tuple[float, ...] = ()
+    opened: tuple[float, ...] = ()  # initial opening fraction of each drawer, or of the door
     position: tuple[float, float] = (0.72, 0.0)
+    jitter: tuple[float, float] = (0.0, 0.0)  # [m] the position varies per seed by up to ± this in x and y
+
+    @model_validator(mode="after")
+    def _jitter(self) -> CabinetEntry:
+        if min(self.jitter) < 0:
+            raise ValueError(f"'jitter' must be ≥ 0, got {list(self.jitter)}")
+        return self
+
+    @model_validator(mode="after")
+    def _drawers_or_door(self) -> CabinetEntry:
+        if (self.door is None) == (not self.drawers):
+            raise ValueError(f"cabinet {self.name!r} needs either 'drawers' (at least one) or a 'door', not both")
+        if any(not 0.0 <= f <= 1.0 for f in self.opened):
+            raise ValueError(f"'opened' fractions must lie in [0, 1], got {list(self.opened)}")
+        return self
 
 
 class Placement(_Frozen):
@@ -70,6 +123,7 @@ class Placement(_Frozen):
     y: tuple[float, float] = (-0.22, 0.22)
     yaw: tuple[float, float] = (-0.6, 0.6)  # [rad]
     min_separation: float = 0.10  # [m] between footprint centres
+    clearance: float = Field(default=0.04, ge=0.0)  # [m] free gap between footprints (room for the fingers)
 
     @model_validator(mode="after")
     def _ranges(self) -> Placement:
@@ -83,11 +137,11 @@ class Placement(_Frozen):
 class Step(_Frozen):
     """One key frame of the plan."""
 
-    primitive: Literal["grasp", "lift", "place_on", "place_in", "press", "pull_drawer", "push_drawer"]
+    primitive: Literal["grasp", "lift", "place_on", "place_in", "press", "pull_drawer", "push_drawer", "pull_door"]
     object: str  # the entity acted on (the held object for lift; the target for place_*)
     text: str  # step instruction template
     drawer: int = Field(default=0, ge=0)  # which drawer of a cabinet
-    fraction: float = Field(default=0.8, ge=0.0, le=1.0)  # how far to open a drawer
+    fraction: float = Field(default=0.8, ge=0.0, le=1.0)  # how far to open a drawer or a door (of its range)
 
 
 class Variation(_Frozen):
@@ -127,7 +181,10 @@ class TaskFamily(_Frozen):
             for ref in re.findall(r"\{(\w+)\}", template):
                 if ref not in names:
                     raise ValueError(f"template {template!r} refers to unknown entity {ref!r}; known: {names}")
-        parse_predicate(self.success, names)
+        cabinets = [c.name for c in self.cabinets]
+        for fn, args in parse_predicate(self.success, names):
+            if fn.startswith(("joint_", "drawer_")) and args[0] not in cabinets:
+                raise ValueError(f"{fn} needs a cabinet, got {args[0]!r}; cabinets: {cabinets}")
         return self
 
     def entity_names(self) -> list[str]:

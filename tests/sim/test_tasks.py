@@ -22,7 +22,7 @@ TABLETOP = ["pick_and_lift", "put_on", "put_in_bin", "stack_blocks", "press_butt
 
 
 def test_suite_has_the_families() -> None:
-    assert set(TABLETOP) | {"open_drawer", "close_drawer", "drawer_and_put"} <= set(FAMILIES)
+    assert set(TABLETOP) | {"open_drawer", "close_drawer", "drawer_and_put", "open_door"} <= set(FAMILIES)
     levels = {lvl for name in FAMILIES for lvl in find_family(name).levels()}
     assert levels == {"L1", "L2", "L3", "L4"}
 
