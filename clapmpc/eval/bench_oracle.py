@@ -11,6 +11,7 @@ from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from typing import Any
 
+from clapmpc.errors import ClapmpcError
 from clapmpc.robot.model import RobotModel
 from clapmpc.sim.episode import run_episode
 from clapmpc.sim.task_spec import available_families, find_family
@@ -19,9 +20,27 @@ _robots: dict[str, RobotModel] = {}
 
 
 def _episode(robot: str, task: str, variation: int, seed: int) -> dict[str, Any]:
+    """One episode's record; an exception inside it (a solver failing, say) is a failed episode, not a dead bench."""
     if robot not in _robots:
         _robots[robot] = RobotModel.from_name(robot)
-    return run_episode(find_family(task), _robots[robot], variation, seed).record()
+    family = find_family(task)
+    try:
+        return run_episode(family, _robots[robot], variation, seed).record()
+    except ClapmpcError:
+        raise  # a bad spec or robot: every episode would fail the same way
+    except Exception as exc:  # reported in the table, with its type
+        return {
+            "task": task,
+            "variation": variation,
+            "level": family.variations[variation].level,
+            "seed": seed,
+            "success": False,
+            "sim_seconds": 0.0,
+            "wall_seconds": 0.0,
+            "instruction": "",
+            "failure": f"error: {type(exc).__name__}",
+            "steps": [],
+        }
 
 
 def run_oracle_bench(

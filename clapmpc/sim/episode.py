@@ -118,7 +118,9 @@ def run_episode(
         if recorder is not None:
             recorder.tick(env, "")
     result.success = env.success()
-    if not result.success and result.failure is None:
+    if result.success:
+        result.failure = None  # a step that stalled after the goal was already met (a door open enough)
+    elif result.failure is None:
         result.failure = "timeout" if env.time >= family.horizon else "predicate"
     result.sim_seconds = env.time
     if every:
