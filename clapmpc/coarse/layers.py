@@ -23,6 +23,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from clapmpc.coarse.colour import colour_maps
 from clapmpc.coarse.text import TextConfig, build_text_encoder
 from clapmpc.errors import ConfigError, DatasetError
 from clapmpc.geometry.views import NUM_CHANNELS, Workspace, position_embedding
@@ -155,11 +156,14 @@ class GroundingConfig(ViewHeadConfig):
         context_layers: self-attention layers over all views' tokens at the pooled resolution.
         context_pool: tokens are average-pooled by this factor for that attention (1: full resolution).
         cross_layers: bidirectional word ↔ token cross-attention blocks.
+        colour_prior: add the colour-name prior's hue match as an input channel
+            (:mod:`clapmpc.coarse.colour`).
     """
 
     context_layers: int = 1
     context_pool: int = 2
     cross_layers: int = 1
+    colour_prior: bool = True
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -323,16 +327,16 @@ class ViewEncoder(nn.Module):
     embedding of each token's mean valid world point is added to the tokens.
     """
 
-    def __init__(self, dim: int, stem: int):
+    def __init__(self, dim: int, stem: int, extra: int = 0):
         super().__init__()
-        self.stem = _norm_act(nn.Conv2d(8, stem, 4, 4), stem)
+        self.stem = _norm_act(nn.Conv2d(8 + extra, stem, 4, 4), stem)
         self.merge = _norm_act(nn.Conv2d(stem, dim, 2, 2), dim)
         self.xyz = XYZEmbedding(dim)
 
-    def forward(self, view: torch.Tensor, valid: torch.Tensor) -> ViewFeatures:
-        """Encode N views (N, 7, S, S) with their valid masks (N, S, S)."""
+    def forward(self, view: torch.Tensor, valid: torch.Tensor, extra: torch.Tensor | None = None) -> ViewFeatures:
+        """Encode N views (N, 7, S, S) with their valid masks (N, S, S) and ``extra`` channels (N, E, S, S)."""
         v = valid.unsqueeze(1).to(view.dtype)
-        skip = self.stem(torch.cat([view, v], dim=1))
+        skip = self.stem(torch.cat([view, v] if extra is None else [view, v, extra], dim=1))
         vf = F.avg_pool2d(v, PATCH)
         xyz = F.avg_pool2d(view[:, 4:7] * v, PATCH) / vf.clamp(min=1e-3)
         return ViewFeatures(tokens=self.merge(skip) + self.xyz(xyz, vf), skip=skip)
@@ -478,7 +482,8 @@ class GroundedViews(nn.Module):
         d = config.dim
         self.size = config.image_size
         self.text = TextInputs(config.text, d)
-        self.encoder = ViewEncoder(d, config.stem)
+        self.colour_prior = config.colour_prior
+        self.encoder = ViewEncoder(d, config.stem, extra=int(config.colour_prior))
         self.view_embed = nn.Parameter(torch.randn(views, d) * 0.02)
         self.context = GlobalContext(d, config.heads, config.context_layers, config.context_pool)
         self.film = FiLM(d, d)
@@ -489,7 +494,10 @@ class GroundedViews(nn.Module):
         """views (B, V, 7, S, S), valid (B, V, S, S), B texts."""
         b, v, c, s, _ = views.shape
         words, mask, sentence = self.text(texts)
-        feats = self.encoder(views.reshape(b * v, c, s, s), valid.reshape(b * v, s, s))
+        extra = None
+        if self.colour_prior:  # the hue the text names, matched per pixel (clapmpc.coarse.colour)
+            extra = (colour_maps(views[:, :, 0:3], texts) * valid.to(views.dtype)).reshape(b * v, 1, s, s)
+        feats = self.encoder(views.reshape(b * v, c, s, s), valid.reshape(b * v, s, s), extra)
         d, h, w = feats.tokens.shape[1:]
         visual = self.context(feats.tokens.reshape(b, v, d, h, w) + self.view_embed[None, :, :, None, None])
         x = self.film(visual.reshape(b, v, d, h * w).transpose(2, 3).reshape(b, v * h * w, d), sentence)

@@ -40,6 +40,7 @@ def _view_model(cls_name: str, module: Any) -> Callable[[], tuple[nn.Module, dic
 EXAMPLES: dict[str, Callable[[], tuple[nn.Module, dict[str, Any]]]] = {
     "planner": _planner,
     "keypoint": _view_model("keypoint", test_keypoint),
+    "keypoint_zoom": _view_model("keypoint_zoom", test_keypoint),
     "mask": _view_model("mask", test_mask_grasp),
     "tokens": _view_model("tokens", test_macro_tokens),
 }
@@ -70,7 +71,7 @@ def test_contract(name: str) -> None:
 
 
 def test_unknown_name_lists_the_valid_ones() -> None:
-    with pytest.raises(UnknownNameError, match="available: keypoint, mask, planner, tokens"):
+    with pytest.raises(UnknownNameError, match="available: keypoint, keypoint_zoom, mask, planner, tokens"):
         model_class("heatmap")
 
 
