@@ -85,19 +85,24 @@ class PreparedKeyframes:
         size: int = DEFAULT_SIZE,
         tokens: TokenSettings | None = TokenSettings(),
         progress: Callable[[int, int], None] | None = None,
+        codec: MacroTokenCodec | None = None,
     ) -> PreparedKeyframes:
-        """Prepare (or load from ``cache_dir``) every non-retract key frame of successful demos."""
+        """Prepare (or load from ``cache_dir``) every non-retract key frame of successful demos.
+
+        Token labels use ``codec`` (a trained model's, to score it on other files) or a codec fitted
+        on these files.
+        """
         files = [Path(p) for p in paths]
         for f in files:
             if not f.is_file():
                 raise DatasetError(f"{f}: demonstration file not found")
-        key = _cache_key(files, size, tokens)
+        key = _cache_key(files, size, tokens, codec)
         if cache_dir is not None and (cache_dir / f"{key}.json").is_file():
             try:
                 return cls._load(cache_dir, key)
             except (OSError, ValueError, KeyError):
                 pass  # a torn cache: prepare again
-        made = cls._prepare(files, size, tokens, progress)
+        made = cls._prepare(files, size, tokens, progress, codec)
         if cache_dir is not None:
             made._save(cache_dir, key)
         return made
@@ -109,6 +114,7 @@ class PreparedKeyframes:
         size: int,
         tokens: TokenSettings | None,
         progress: Callable[[int, int], None] | None,
+        codec: MacroTokenCodec | None = None,
     ) -> PreparedKeyframes:
         from clapmpc.robot.model import RobotModel
 
@@ -117,8 +123,7 @@ class PreparedKeyframes:
             k: [] for k in (*TENSOR_KEYS, *INTENT_KEYS, *ZOOM_KEYS, "T_now", "proprio", K.TOKENS)
         }
         texts: dict[str, list[str]] = {k: [] for k in TEXT_KEYS}
-        codec = None
-        if tokens is not None:
+        if tokens is not None and codec is None:
             from clapmpc.data.labels import fit_token_codec
 
             codec = fit_token_codec(files, tokens.bins, tokens.chunk, tokens.horizon)
@@ -240,10 +245,10 @@ def _file_info(path: Path) -> tuple[str, dict[str, str]]:
         return str(f["data"].attrs["robot"]), {d: str(f["data"][d].attrs.get("level", "")) for d in demo_names(f)}
 
 
-def _cache_key(files: list[Path], size: int, tokens: TokenSettings | None) -> str:
+def _cache_key(files: list[Path], size: int, tokens: TokenSettings | None, codec: MacroTokenCodec | None) -> str:
     h = hashlib.sha256()
     for f in sorted(files):
         st = f.stat()
         h.update(f"{f.resolve()}:{st.st_size}:{st.st_mtime_ns};".encode())
-    h.update(f"{CACHE_VERSION}:{size}:{tokens}".encode())
+    h.update(f"{CACHE_VERSION}:{size}:{tokens}:{codec.to_dict() if codec else None}".encode())
     return h.hexdigest()[:16]

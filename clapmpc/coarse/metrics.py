@@ -44,7 +44,14 @@ def score_checkpoint(checkpoint: Path, files: Sequence[Path], cache: Path | None
         return dict(out)
     first: Any = load_model(checkpoint, vision[0])[0]
     size = int(first.config.image_size)
-    data = PreparedKeyframes.build(files, cache, size, TokenSettings() if "tokens" in vision else None)
+    codec, settings = None, None
+    if "tokens" in vision:  # score against the labels the model was trained to give: its own codec
+        from clapmpc.tokens import MacroTokenCodec
+
+        extra = load_model(checkpoint, "tokens")[1]
+        codec = MacroTokenCodec.from_dict(extra["codec"])
+        settings = TokenSettings(bins=codec.bins, chunk=int(extra["chunk"]))
+    data = PreparedKeyframes.build(files, cache, size, settings, codec=codec)
     levels = np.asarray(data.texts["level"])
     for name in vision:
         model, extra = load_model(checkpoint, name)
