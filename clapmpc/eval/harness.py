@@ -2,10 +2,11 @@
 
 Every episode is a job ``(task, level, seed, index)``: variation ``index mod V`` of the level,
 simulation seed ``1000·(seed + 1) + index``. Demonstrations use seeds from 0 up (``clapmpc
-collect``: episode i has seed i div V), so evaluation scenes are never training scenes.
-Records stream into ``RUN_DIR/episodes.jsonl`` as jobs finish, so an interrupted run resumes
-where it stopped; ``RUN_DIR/summary.json`` aggregates them. Success per level is the mean over seeds of each seed's success rate (``success_std``:
-their standard deviation), so two configurations compare on the very same episodes.
+collect``: episode i has seed i div V), so evaluation scenes are never training scenes. Records
+stream into ``RUN_DIR/episodes.jsonl`` as jobs finish, so an interrupted run resumes where it
+stopped; ``RUN_DIR/summary.json`` aggregates them. Success per level is the mean over seeds of each
+seed's success rate (``success_std``: their standard deviation), so two configurations compare on
+the very same episodes.
 """
 
 from __future__ import annotations
