@@ -165,6 +165,13 @@ class GroundingConfig(ViewHeadConfig):
     cross_layers: int = 1
     colour_prior: bool = True
 
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> Self:
+        """As :meth:`ModelConfig.from_dict`; a config saved before the colour prior existed had none."""
+        if isinstance(d, dict) and "colour_prior" not in d:
+            d = {**d, "colour_prior": False}
+        return super().from_dict(d)
+
     def __post_init__(self) -> None:
         super().__post_init__()
         owner = type(self).__name__
