@@ -13,12 +13,13 @@ from collections.abc import Callable
 import mujoco
 import numpy as np
 
-from clapmpc.fine.alignment import ABOVE, PRE_GRASP
+from clapmpc.fine.alignment import ABOVE, BEHIND, PRE_GRASP
 from clapmpc.intent import Intent, Primitive
 from clapmpc.robot.model import RobotModel
 from clapmpc.robot.mujoco_model import TCP_SITE
 from clapmpc.sim.env import ENTITY_PREFIXES, Observation, TaskEnv
 from clapmpc.sim.ik import PostureFinder
+from clapmpc.sim.scene import HANDLE_RADIUS
 
 DOWN = np.array([[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]])  # TCP z down, fingers along world y
 FORWARD = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])  # TCP z along +x, fingers vertical
@@ -28,9 +29,10 @@ PLACE_CLEARANCE = 0.012  # [m] released this far above the support
 ROI_HALF = 0.08  # [m]
 CARRY_BELOW = 0.10  # [m] a place whose "above" pose is this much higher than the TCP is preceded by a carry
 CLEAR_ENOUGH = 0.04  # [m] grasp yaws with this much free room around the hand count as equally good
-DOOR_CHORD = 0.35  # [rad] a door is swung open in chords of at most this angle, re-grasping in between
-DOOR_SKEW = 0.6  # [rad] the most the hand faces a door's handle off square
+DOOR_CHORD = 0.35  # [rad] a door is swung open in equal chords of at most this angle, re-grasping in between
+MAX_SKEW = 0.6  # [rad] the most the hand faces a handle off square
 DOOR_OVERSHOOT = 0.03  # [rad] each chord aims this far past the goal angle (the door lags the hand)
+MIN_DOOR_CHORD = 0.1  # [rad] a door this close to its goal angle is left as it is
 MAX_DOOR_CHORDS = 8
 BACK_AWAY = 0.10  # [m] a retract whose joint-space path is not clear first backs the hand away this far
 FollowUp = Callable[[], Intent | None]  # the next intent of the step in progress; None: the step is done
@@ -302,22 +304,64 @@ class OraclePlanner:
         step = env.task.plan[self._next - 1]
         d = env.task.scene.cabinets[cabinet].drawers[step.drawer]
         opened = env.drawer_fraction(cabinet, step.drawer)
-        T = np.eye(4)
-        T[:3, :3] = FORWARD
-        T[:3, 3] = self._handle(cabinet, step.drawer)
-        distance = max(0.0, step.fraction - opened) * d.travel + 0.01 if pull else opened * d.travel + 0.005
-        return Intent(
-            Primitive.PULL if pull else Primitive.PUSH,
-            T,
-            gripper_width=0.0,
-            approach=(1.0, 0.0, 0.0),
-            direction=(-1.0, 0.0, 0.0) if pull else (1.0, 0.0, 0.0),
-            distance=distance,
-            step_text=text,
-            allowed_contacts=self._drawer_geoms(cabinet, step.drawer),
-            roi=self._roi(T[:3, 3]),
-            metadata={"object": cabinet, "drawer": step.drawer},
-        )
+        handle = self._handle(cabinet, step.drawer)
+        if pull:
+            distance = max(0.0, step.fraction - opened) * d.travel + 0.01
+        else:  # the closed fingertips touch the bar short of the TCP: push them on to the drawer's stop
+            distance = opened * d.travel + self._tip + HANDLE_RADIUS
+        direction = np.array([-1.0, 0.0, 0.0]) if pull else np.array([1.0, 0.0, 0.0])  # along the slide
+
+        def facing(skew: float) -> tuple[Intent, np.ndarray, tuple[np.ndarray, ...]]:
+            T = np.eye(4)
+            T[:3, :3] = _rz(skew) @ FORWARD  # fingers stay vertical: they pinch the bar whatever the yaw
+            T[:3, 3] = handle
+            approach = T[:3, 2]
+            intent = Intent(
+                Primitive.PULL if pull else Primitive.PUSH,
+                T,
+                gripper_width=0.0,
+                approach=(float(approach[0]), float(approach[1]), 0.0),
+                direction=(float(direction[0]), 0.0, 0.0),
+                distance=distance,
+                step_text=text,
+                allowed_contacts=self._drawer_geoms(cabinet, step.drawer),
+                roi=self._roi(handle),
+                metadata={"object": cabinet, "drawer": step.drawer},
+            )
+            first = _shifted(T, -PRE_GRASP * approach) if pull else _shifted(T, -BEHIND * direction)
+            return intent, first, (T, _shifted(T, distance * direction))
+
+        return self._facing(facing, 0.0, handle, cabinet)
+
+    def _facing(
+        self,
+        build: Callable[[float], tuple[Intent, np.ndarray, tuple[np.ndarray, ...]]],
+        square: float,
+        target: np.ndarray,
+        entity: str,
+    ) -> Intent:
+        """A sideways intent (on a handle), preceded by a joint-space move to a posture for it.
+
+        ``build(skew)`` gives the intent with the hand turned ``skew`` [rad] about the vertical
+        off ``square`` (the yaw facing the handle square on), its first pose and the poses it
+        goes on to. The fine stage's local IK, started far from a pose that faces sideways, can
+        run into joint limits on the way there; so the skews are tried in turn (the one facing
+        out from the robot's base first) until :class:`PostureFinder` finds a posture from which
+        every pose is a short move, and the arm goes there in joint space first. A handle is
+        grasped as well up to ``MAX_SKEW`` off square.
+        """
+        base = self.env.robot.T_world_base[:3, 3]
+        outward = float(np.arctan2(target[1] - base[1], target[0] - base[0]))
+        preferred = float(np.clip((outward - square + np.pi) % (2 * np.pi) - np.pi, -MAX_SKEW, MAX_SKEW))
+        others = sorted((k * MAX_SKEW / 2 for k in (-2, -1, 0, 1, 2)), key=lambda c: abs(c - preferred))
+        for skew in [preferred, *others]:
+            intent, first, then = build(skew)
+            way = self._posture(first, then)
+            if way is not None:
+                later = [functools.partial(self._joint_move, q, intent.step_text, entity) for q in way[1:]]
+                self._followups[:0] = [*later, _given(intent)]
+                return self._joint_move(way[0], intent.step_text, entity)
+        return build(preferred)[0]
 
     def _pull_drawer(self, cabinet: str, text: str) -> Intent:
         return self._drawer_intent(cabinet, text, pull=True)
@@ -329,77 +373,56 @@ class OraclePlanner:
         """Swing the door open to the step's fraction of its range, one chord at a time.
 
         The handle moves on an arc about the hinge; the fine stage's pull is a straight line.
-        So each intent grasps the handle, pulls it along the chord to where it will be
-        ``DOOR_CHORD`` further on, and lets go; the next chord is planned from where the door
-        stopped, with the hand turned to the door's new angle.
+        So each intent grasps the handle, pulls it along the chord to where it will be a turn
+        of at most ``DOOR_CHORD`` further on, and lets go; the next chord is planned from where
+        the door stopped, with the hand turned to the door's new angle.
         """
         step = self.env.task.plan[self._next - 1]
         return self._door_chord(cabinet, text, step.fraction, MAX_DOOR_CHORDS)
 
-    def _door_chord(
-        self, cabinet: str, text: str, fraction: float, left: int, skew: float | None = None
-    ) -> Intent | None:
-        """The next chord's pull, preceded by a joint-space move to a posture for it unless ``skew`` is given.
-
-        ``skew`` [rad] turns the hand off square to the door, about the vertical; without it the
-        candidates are tried in turn (the one facing out from the robot's base first), and the
-        first the arm has a clear posture for wins.
-        """
+    def _door_chord(self, cabinet: str, text: str, fraction: float, left: int) -> Intent | None:
+        """The next chord (after a posture for it), or None once the door is open to ``fraction``."""
         env = self.env
         m, d = env.model, env.sim.data
         name = f"cabinet/{cabinet}/door"
         j = m.joint(name).id
         lo, hi = m.jnt_range[j]
         angle = float(d.qpos[m.jnt_qposadr[j]])
-        goal = lo + fraction * (hi - lo)
-        if angle >= goal or left <= 0:
+        rest = lo + fraction * (hi - lo) + DOOR_OVERSHOOT - angle
+        if rest < MIN_DOOR_CHORD or left <= 0:  # open enough (the goal has that much margin)
             return None
-        swing = min(DOOR_CHORD, goal + DOOR_OVERSHOOT - angle)
+        swing = rest / np.ceil(rest / DOOR_CHORD)  # equal chords: no short one at the end
         hinge, axis = d.xanchor[j].copy(), d.xaxis[j].copy()
         handle = env.obstacle_pose(f"{name}/handle")[:3, 3]
         chord = hinge + _rotation(axis, swing) @ (handle - hinge) - handle
         inward = d.xmat[m.body(name).id].reshape(3, 3)[:, 0]  # the door's frame: +x points into the cabinet
         square = _rotation(axis, swing / 2) @ inward  # square to the door halfway through the chord
-        facing = float(np.arctan2(square[1], square[0]))
-        if skew is None:
-            base = env.robot.T_world_base[:3, 3]
-            outward = float(np.arctan2(handle[1] - base[1], handle[0] - base[0]))
-            preferred = float(np.clip((outward - facing + np.pi) % (2 * np.pi) - np.pi, -DOOR_SKEW, DOOR_SKEW))
-            candidates = [
-                preferred,
-                *sorted((k * DOOR_SKEW / 2 for k in (-2, -1, 0, 1, 2)), key=lambda c: abs(c - preferred)),
-            ]
-            for cand in candidates:
-                T = _door_grasp(handle, facing + cand)
-                way = self._posture(_shifted(T, -PRE_GRASP * T[:3, 2]), then=(T, _shifted(T, chord)))
-                if way is not None:  # move there in joint space first (see clapmpc.sim.ik), then pull
-                    moves = [self._joint_move(q, text, cabinet) for q in way]
-                    chord_at = functools.partial(self._door_chord, cabinet, text, fraction, left, cand)
-                    self._followups[:0] = [*moves[1:], chord_at]
-                    return moves[0]()
-            skew = preferred
-        T = _door_grasp(handle, facing + skew)
-        approach = T[:3, 2]
-        self._followups.insert(0, lambda: self._door_chord(cabinet, text, fraction, left - 1))
-        return Intent(
-            Primitive.PULL,
-            T,
-            gripper_width=0.0,
-            approach=(float(approach[0]), float(approach[1]), float(approach[2])),
-            direction=tuple(float(v) for v in chord / np.linalg.norm(chord)),  # type: ignore[arg-type]
-            distance=float(np.linalg.norm(chord)),
-            step_text=text,
-            allowed_contacts=self._door_geoms(cabinet),
-            roi=self._roi(handle),
-            metadata={"object": cabinet, "door": True, "chord": MAX_DOOR_CHORDS - left},
-        )
+        square_yaw = float(np.arctan2(square[1], square[0]))
 
-    def _joint_move(self, q: np.ndarray, text: str, entity: str) -> FollowUp:
+        def facing(skew: float) -> tuple[Intent, np.ndarray, tuple[np.ndarray, ...]]:
+            T = _door_grasp(handle, square_yaw + skew)
+            approach = T[:3, 2]
+            intent = Intent(
+                Primitive.PULL,
+                T,
+                gripper_width=0.0,
+                approach=(float(approach[0]), float(approach[1]), float(approach[2])),
+                direction=tuple(float(v) for v in chord / np.linalg.norm(chord)),  # type: ignore[arg-type]
+                distance=float(np.linalg.norm(chord)),
+                step_text=text,
+                allowed_contacts=self._door_geoms(cabinet),
+                roi=self._roi(handle),
+                metadata={"object": cabinet, "door": True, "chord": MAX_DOOR_CHORDS - left},
+            )
+            return intent, _shifted(T, -PRE_GRASP * approach), (T, _shifted(T, chord))
+
+        self._followups.insert(0, lambda: self._door_chord(cabinet, text, fraction, left - 1))
+        return self._facing(facing, square_yaw, handle, cabinet)
+
+    def _joint_move(self, q: np.ndarray, text: str, entity: str) -> Intent:
         robot = self.env.robot
         meta: dict[str, object] = {"object": entity, "ready": True}
-        return lambda: Intent(
-            Primitive.REACH, robot.tcp_pose(q), step_text=text, q_target=tuple(q.tolist()), metadata=meta
-        )
+        return Intent(Primitive.REACH, robot.tcp_pose(q), step_text=text, q_target=tuple(q.tolist()), metadata=meta)
 
     def _posture(self, T: np.ndarray, then: tuple[np.ndarray, ...] = ()) -> list[np.ndarray] | None:
         env = self.env
@@ -443,6 +466,10 @@ class OraclePlanner:
             roi=self._roi(T[:3, 3]),
             metadata={"object": button},
         )
+
+
+def _given(intent: Intent) -> FollowUp:
+    return lambda: intent
 
 
 def _door_grasp(handle: np.ndarray, yaw: float) -> np.ndarray:

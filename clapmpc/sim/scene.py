@@ -28,6 +28,7 @@ PALETTE: dict[str, tuple[float, float, float]] = {
 TABLE_SIZE = (1.6, 1.4)  # [m] x, y
 TABLE_CENTER_X = 0.45  # [m]
 OBJECT_FRICTION = (1.5, 0.01, 0.0005)  # sliding, torsional, rolling
+HANDLE_RADIUS = 0.008  # [m] of the bar handles of drawers and doors
 CAMERA_TARGET = np.array([0.5, 0.0, 0.05])
 CAMERAS: dict[str, tuple[tuple[float, float, float], float]] = {  # name: (eye, fovy [deg])
     "front": ((1.35, 0.0, 0.65), 45.0),
@@ -400,7 +401,7 @@ class SceneBuilder:
             drawer.add_geom(
                 name=f"{name}/handle",
                 type=mujoco.mjtGeom.mjGEOM_CAPSULE,
-                size=[0.008, d.handle_length / 2, 0],
+                size=[HANDLE_RADIUS, d.handle_length / 2, 0],
                 pos=[bar_x, 0, 0],
                 quat=matrix_to_quat(np.array([[1.0, 0, 0], [0, 0, -1.0], [0, 1.0, 0]])),
                 rgba=[0.75, 0.75, 0.78, 1.0],
@@ -450,7 +451,7 @@ class SceneBuilder:
         body.add_geom(
             name=f"{name}/handle",
             type=mujoco.mjtGeom.mjGEOM_CAPSULE,
-            size=[0.008, door.handle_length / 2, 0],
+            size=[HANDLE_RADIUS, door.handle_length / 2, 0],
             pos=[-door.handle_offset, bar_y, door.handle_z],
             rgba=metal,
             mass=0.05,
