@@ -180,7 +180,8 @@ class OraclePlanner:
         out = []
         for g in range(m.ngeom):
             name = m.geom(g).name
-            if not name.startswith(ENTITY_PREFIXES) or name.startswith(exclude) or m.geom_contype[g] == 0:
+            mine = name == exclude or name.startswith(exclude + "/")
+            if not name.startswith(ENTITY_PREFIXES) or mine or m.geom_contype[g] == 0:
                 continue
             c = d.geom_xpos[g][:2]
             if np.linalg.norm(c - near) > radius:

@@ -179,3 +179,17 @@ def test_oracle_opens_the_door(robot: RobotModel, variation: int) -> None:
     assert result.success, result.record()
     reached = [s for s in result.steps if s["text"] == "pull the door handle" and s["status"] == "reached"]
     assert len(reached) >= 4  # postures and chords: the door swings on an arc, the hand in straight lines
+
+
+def test_drawer_place_is_preceded_by_a_carry_and_the_retract_backs_away(ur5: RobotModel) -> None:
+    frames: list = []
+    result = run_episode(find_family("drawer_and_put"), ur5, 2, 0, keyframes=frames)
+    assert result.success, result.record()
+    kinds = [(kf.intent.primitive.value, kf.intent.step_text, kf.intent.metadata) for kf in frames]
+    place = next(i for i, k in enumerate(kinds) if k[0] == "place")
+    assert kinds[place - 1][0] == "reach" and kinds[place - 1][2].get("carry")  # straight up first
+    assert kinds[place - 1][1] == kinds[place][1] == "put it in the drawer"
+    retracts = [kf.intent for kf in frames if kf.intent.metadata.get("retract")]
+    # straight home in joint space would sweep the hand through the handle: it backs away first
+    assert len(retracts) == 2 and retracts[0].q_target is None and retracts[1].q_target is not None
+    assert frames[0].intent.q_target is not None  # the drawer's handle: a posture first
