@@ -45,7 +45,7 @@ FULL = DemoPlan(
     train_tasks=("press_button", "put_in_bin", "put_on", "open_drawer"),
     eval_tasks=("press_button", "put_in_bin", "put_on", "open_drawer", "two_in_bin"),
     demos_per_variation=10,
-    steps={"planner": 400, "keypoint": 1200, "mask": 500},
+    steps={"planner": 400, "keypoint": 1200, "keypoint_zoom": 800, "mask": 500},
     episodes=6,
 )
 QUICK = DemoPlan(
