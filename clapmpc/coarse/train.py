@@ -239,8 +239,8 @@ def _load_state(folder: Path, model: nn.Module, opt: torch.optim.Optimizer, sett
         tensors = load_file(str(folder / "state.safetensors"))
     except (OSError, ValueError) as exc:
         raise CheckpointError(f"{folder}: unreadable training state ({exc}); delete the folder to start over") from None
-    theirs = {k: v for k, v in info.get("settings", {}).items() if k != "steps"}
-    ours = {k: v for k, v in settings.items() if k != "steps"}
+    theirs = {k: v for k, v in info.get("settings", {}).items() if k not in ("steps", "threads")}
+    ours = {k: v for k, v in settings.items() if k not in ("steps", "threads")}
     if theirs != ours:
         diff = sorted(k for k in ours if ours.get(k) != theirs.get(k))
         raise CheckpointError(f"{folder}: was trained with other settings ({', '.join(diff)}); use another --out")

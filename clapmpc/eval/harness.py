@@ -117,20 +117,20 @@ def _init_worker(config: EvalConfig) -> None:
 
 
 def _run_job(job: Job) -> dict[str, Any]:
-    from clapmpc.eval.rollout import run_policy_episode
+    from clapmpc.eval.rollout import EpisodeRecord, run_policy_episode
     from clapmpc.sim.task_spec import find_family
 
     config: EvalConfig = _worker["config"]
     if job.video:
         Path(job.video).parent.mkdir(parents=True, exist_ok=True)
-    rec = run_policy_episode(
-        find_family(job.task),
-        _worker["robot"],
-        job.variation,
-        SEED_STRIDE * (job.seed + 1) + job.index,
-        _worker["factory"],
-        video=job.video,
-    )
+    seed = SEED_STRIDE * (job.seed + 1) + job.index
+    family = find_family(job.task)
+    try:
+        rec = run_policy_episode(family, _worker["robot"], job.variation, seed, _worker["factory"], video=job.video)
+    except Exception as exc:  # a planner or solver error ends this episode, not the evaluation
+        message = f"{type(exc).__name__}: {' '.join(str(exc).split())}"
+        rec = EpisodeRecord(job.task, job.variation, job.level, seed, config.robot, config.planner, "",
+                            failure="error", error=message)  # fmt: skip
     out = rec.to_json()
     out.update(level=job.level, eval_seed=job.seed, index=job.index, refiner=config.refiner)
     return out

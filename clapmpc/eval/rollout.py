@@ -26,7 +26,8 @@ from clapmpc.sim.task_spec import TaskFamily
 
 CLOSED_ON_NOTHING = 0.003  # [m] a gripper this closed after a grasp holds nothing
 GRASPED_WITHIN = 0.04  # [m] an object this close to the TCP after a grasp is the one grasped
-FAILURES = ("wrong_object", "grasp_miss", "collision", "unreachable", "timeout", "low_confidence", "goal_not_met")
+FAILURES = ("wrong_object", "grasp_miss", "collision", "unreachable", "timeout", "low_confidence", "goal_not_met",
+            "error")  # fmt: skip
 _STATUS_FAILURE = {"blocked": "collision", "infeasible": "collision", "unreachable": "unreachable"}
 
 PlannerFactory = Callable[[TaskEnv], CoarsePlanner]
@@ -53,6 +54,7 @@ class EpisodeRecord:
     fine_us_per_tick: float = 0.0
     ticks: int = 0
     video: str | None = None
+    error: str | None = None  # the message, when an error ended the episode
 
     def to_json(self) -> dict[str, Any]:
         return asdict(self)
@@ -96,10 +98,10 @@ def run_policy_episode(
         grasped.watch(policy)
         if recorder is not None:
             recorder.tick(env, action.intent.step_text if action.intent is not None else "")
-    hold = policy.act(env.observe())
+    hold_q, hold_gripper = policy.fine.q.copy(), policy.fine.gripper  # no more planning: hold where it is
     settle_until = env.time + SETTLE
     while env.time < settle_until:
-        env.step(hold.q, None, hold.gripper)
+        env.step(hold_q, None, hold_gripper)
         if recorder is not None:
             recorder.tick(env, "")
     if recorder is not None:

@@ -21,7 +21,7 @@ import torch
 
 from clapmpc.coarse.checkpoint import load_model
 from clapmpc.coarse.train import template_key
-from clapmpc.errors import CheckpointError
+from clapmpc.errors import CheckpointError, ClapmpcError
 from clapmpc.geometry.lifting import lift_heatmaps, roi_box, zoom_workspace
 from clapmpc.geometry.pointcloud import fuse_cameras
 from clapmpc.geometry.views import DEFAULT_WORKSPACE, render_views
@@ -122,11 +122,11 @@ class LearnedPlanner:
         if step is None:
             return None
         table = self.templates.get(template_key(step))
-        if table is None:  # a verb never seen in training: the closest known one by its first word
+        if table is None and step.split():  # a verb never seen in training: a known one with its first word
             first = step.split()[0]
             table = next((t for k, t in self.templates.items() if k.split()[0] == first), None)
-        if table is None:
-            return None
+        if table is None:  # not "done": say what went wrong instead of ending the task
+            raise ClapmpcError(f"the step planner wrote {step!r}, which matches no trained step template")
         primitive = Primitive(table["primitive"])
         T_now = self.robot.tcp_pose(obs.q, obs.gripper)
         T = np.eye(4)

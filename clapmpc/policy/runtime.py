@@ -21,7 +21,7 @@ from enum import StrEnum
 
 import numpy as np
 
-from clapmpc.errors import TargetError
+from clapmpc.errors import ClapmpcError, TargetError
 from clapmpc.fine.obstacles import Obstacle
 from clapmpc.fine.stage import FineConfig, FineStage, RobotState, Status
 from clapmpc.intent import Intent, IntentBuffer, Primitive
@@ -241,6 +241,12 @@ class CoarseToFinePolicy:
             if self.current is None:
                 self._next_intent()
             return
+        if len(intents) > self.config.buffer_capacity:
+            raise ClapmpcError(
+                f"planner {self.planner.name!r} returned {len(intents)} intents; the buffer holds "
+                f"{self.config.buffer_capacity} (raise PolicyConfig.buffer_capacity)"
+            )
+        self._planner_done = False
         if self.config.plan_every:  # token mode: a fresh chunk replaces what was left of the old one
             self.buffer.clear()
         for intent in intents:
@@ -259,6 +265,7 @@ class CoarseToFinePolicy:
                     self._need_plan = True
                 return
             if self.config.min_confidence and intent.confidence < self.config.min_confidence:
+                self._intent_time = 0.0
                 self._record(intent, "low_confidence")
                 self._fail_step("low_confidence")
                 return
@@ -266,6 +273,7 @@ class CoarseToFinePolicy:
             try:
                 self.fine.set_intent(intent)
             except TargetError:  # outside the workspace or the joint limits
+                self._intent_time = 0.0
                 self._record(intent, Status.UNREACHABLE.value)
                 self._fail_step(Status.UNREACHABLE.value)
                 return
@@ -286,8 +294,8 @@ class CoarseToFinePolicy:
             near = [(float(_distance(o, tcp)), o.name) for o in movable]
             if near and min(near)[0] < cfg.held_radius:
                 names.add(min(near)[1])
-        bodies = {n.rsplit("/", 1)[0] for n in names if n.count("/") >= 2}  # cabinet/c/drawer0/handle → its drawer
-        names |= {o.name for o in movable if o.name.count("/") >= 2 and o.name.rsplit("/", 1)[0] in bodies}
+        bodies = {n.rsplit("/", 1)[0] for n in names if n.count("/") >= 3}  # cabinet/c/drawer0/handle → its drawer
+        names |= {o.name for o in movable if o.name.count("/") >= 3 and o.name.rsplit("/", 1)[0] in bodies}
         return replace(intent, allowed_contacts=tuple(sorted(names)))
 
     def _after_step(self, status: Status) -> None:
@@ -296,8 +304,8 @@ class CoarseToFinePolicy:
             self._record(self.current, status.value)
             self._attempt, self.failure = 0, None
             self._next_intent()
-        elif status in (Status.BLOCKED, Status.UNREACHABLE) or self._intent_time > self.current.timeout:
-            outcome = status.value if status is not Status.TRACKING else "timeout"
+        elif self._intent_time >= self.current.timeout or status in (Status.BLOCKED, Status.UNREACHABLE):
+            outcome = "timeout" if self._intent_time >= self.current.timeout else status.value
             self._record(self.current, outcome)
             self._fail_step(outcome)
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from clapmpc.errors import TargetError
+from clapmpc.errors import ClapmpcError, TargetError
 from clapmpc.intent import Intent, Primitive
 from clapmpc.observation import Observation
 from clapmpc.policy.runtime import CoarseToFinePolicy, Phase, PolicyConfig
@@ -120,12 +120,23 @@ def test_low_confidence_triggers_a_replan(panda: RobotModel) -> None:
 def test_token_mode_plans_every_k_ticks_and_replaces_the_chunk(panda: RobotModel) -> None:
     chunk = [Intent(Primitive.REACH, _target(panda, 0.0, 0.0, -0.001 * (k + 1))) for k in range(50)]
     planner = ScriptedPlanner([chunk, chunk, chunk])
-    policy = CoarseToFinePolicy(panda, planner, PolicyConfig(plan_every=100))
+    policy = CoarseToFinePolicy(panda, planner, PolicyConfig(plan_every=100, buffer_capacity=64))
     arm = KinematicArm(panda)
     for _ in range(250):
         arm.q = policy.act(arm.observe()).q
     assert planner.calls == ["plan", "plan", "plan"]  # at ticks 0, 100 and 200
     assert len(policy.buffer) < len(chunk)
+    small = CoarseToFinePolicy(panda, ScriptedPlanner([chunk]), PolicyConfig(plan_every=100, buffer_capacity=16))
+    with pytest.raises(ClapmpcError, match="buffer holds 16"):  # never drop intents silently
+        small.act(arm.observe())
+
+
+def test_a_timed_out_intent_is_a_timeout(panda: RobotModel) -> None:
+    far = _target(panda, 0.3, 0.0, -0.2)
+    planner = ScriptedPlanner([Intent(Primitive.REACH, far, timeout=0.05)], [])
+    policy = CoarseToFinePolicy(panda, planner, PolicyConfig(max_replans=0))
+    KinematicArm(panda).run(policy)
+    assert [s.status for s in policy.steps] == ["timeout"] and policy.failure == "timeout"
 
 
 def test_a_nan_intent_is_an_error_not_a_motion(panda: RobotModel) -> None:
