@@ -44,9 +44,9 @@ class DemoPlan:
 FULL = DemoPlan(
     train_tasks=("press_button", "put_in_bin", "put_on", "open_drawer"),
     eval_tasks=("press_button", "put_in_bin", "put_on", "open_drawer", "two_in_bin"),
-    demos_per_variation=10,
-    steps={"planner": 400, "keypoint": 1200, "keypoint_zoom": 800, "mask": 500},
-    episodes=6,
+    demos_per_variation=8,
+    steps={"planner": 300, "keypoint": 1000, "keypoint_zoom": 600, "mask": 300},
+    episodes=4,
 )
 QUICK = DemoPlan(
     train_tasks=("press_button",),
