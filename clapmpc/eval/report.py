@@ -66,13 +66,8 @@ def _plots(summary: dict[str, Any], records: list[dict[str, Any]], out: Path) ->
     means = [100 * summary["levels"][lv]["success_mean"] for lv in levels]
     stds = [100 * summary["levels"][lv]["success_std"] for lv in levels]
     ax.bar(levels, means, yerr=stds, color="#4c72b0", capsize=4)
-    ax.set_ylim(0, 105)
-    ax.set_ylabel("success [%]")
-    ax.set_title("success per level")
-    fig.tight_layout()
-    paths.append(out / "success_levels.png")
-    fig.savefig(paths[-1], dpi=110)
-    plt.close(fig)
+    _success_axis(ax, "success per level")
+    paths.append(_save(fig, out / "success_levels.png"))
 
     tasks = sorted(summary["tasks"])
     fig, ax = plt.subplots(figsize=(max(5, 0.8 * len(tasks) + 2), 3.6))
@@ -82,14 +77,9 @@ def _plots(summary: dict[str, Any], records: list[dict[str, Any]], out: Path) ->
         ys = [100 * summary["tasks"][t][lv]["success_mean"] for t in tasks if lv in summary["tasks"][t]]
         ax.bar(xs, ys, width, label=lv)
     ax.set_xticks([i + 0.4 - width / 2 for i in range(len(tasks))], tasks, rotation=30, ha="right")
-    ax.set_ylim(0, 105)
-    ax.set_ylabel("success [%]")
-    ax.set_title("success per task and level")
+    _success_axis(ax, "success per task and level")
     ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.0, 1.0))
-    fig.tight_layout()
-    paths.append(out / "success_tasks.png")
-    fig.savefig(paths[-1], dpi=110)
-    plt.close(fig)
+    paths.append(_save(fig, out / "success_tasks.png"))
 
     fig, axes = plt.subplots(1, 2, figsize=(8, 3))
     coarse = [float(r["coarse_ms_per_call"]) for r in records if r["coarse_calls"]]
@@ -99,11 +89,23 @@ def _plots(summary: dict[str, Any], records: list[dict[str, Any]], out: Path) ->
         ax.set_xlabel(label)
         ax.set_ylabel("episodes")
     fig.suptitle("latency per episode")
-    fig.tight_layout()
-    paths.append(out / "latency.png")
-    fig.savefig(paths[-1], dpi=110)
-    plt.close(fig)
+    paths.append(_save(fig, out / "latency.png"))
     return paths
+
+
+def _success_axis(ax: Any, title: str) -> None:
+    ax.set_ylim(0, 105)
+    ax.set_ylabel("success [%]")
+    ax.set_title(title)
+
+
+def _save(fig: Any, path: Path) -> Path:
+    import matplotlib.pyplot as plt
+
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
 
 
 def _md_table(rows: list[list[str]]) -> str:
