@@ -241,6 +241,7 @@ def collect_cmd(
     level: Annotated[str, typer.Option("--level")] = "L1",
     episodes: Annotated[int, typer.Option("--episodes", min=1)] = 20,
     robot: Annotated[str, typer.Option("--robot")] = "panda",
+    workers: Annotated[int, typer.Option("--workers", min=1, help="episodes run in this many processes")] = 1,
 ) -> None:
     """Record oracle demonstrations: every key frame's RGB-D views with the oracle's intent as label."""
     from rich.progress import Progress
@@ -250,7 +251,13 @@ def collect_cmd(
     with Progress(console=console) as bar:
         job = bar.add_task(f"collecting {task}/{level}", total=episodes)
         stats = collect(
-            task, robot, level, episodes, out, progress=lambda done, total, ok: bar.update(job, completed=done)
+            task,
+            robot,
+            level,
+            episodes,
+            out,
+            progress=lambda done, total, ok: bar.update(job, completed=done),
+            workers=workers,
         )
     console.print(
         f"{out}: {stats['written']} new episodes ({stats['successes']} successful), {stats['already']} already there"

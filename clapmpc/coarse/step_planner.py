@@ -22,7 +22,6 @@ from __future__ import annotations
 import json
 import math
 import random
-import string
 import time
 from collections import Counter
 from collections.abc import Callable, Iterable, Sequence
@@ -34,6 +33,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
+from clapmpc.coarse.plan_augment import Task, compose_tasks, coordinate, pseudo_word
 from clapmpc.coarse.text import TextConfig, build_text_encoder, tokenize
 from clapmpc.data import schema as S
 from clapmpc.data.reader import demo_names, open_demos
@@ -226,10 +226,6 @@ def substitute(e: StepExample, word: str, new: str) -> StepExample:
     )
 
 
-def _pseudo_word(rng: random.Random) -> str:
-    return "".join(rng.choice(string.ascii_lowercase) for _ in range(rng.randint(3, 8)))
-
-
 # ---------------------------------------------------------------- model
 
 
@@ -244,8 +240,12 @@ class StepPlannerConfig:
         heads: fusion attention heads.
         max_span: longest span the pointer may select [words].
         dropout: dropout of the fusion transformer.
-        compose_prob: in training, chance that an example is replaced by a decision of its
-            demonstration composed with another of the batch (:func:`compose`).
+        compose_prob: in training, chance that an example is replaced by a decision of a task
+            composed from its demonstration (:mod:`clapmpc.coarse.plan_augment`): with another
+            of the batch in sequence or with *after*, or by widening its referred phrase to two.
+        coordinate_prob: share of the compositions that widen a phrase (coordination).
+        bind_prob: share of the two-task compositions whose second task acts on the first's
+            referred phrase, mentioned the second time as "it" or "inside".
         substitute_prob: in training, chance that a word shared by the instruction and the plan
             (not a template word) is replaced by a random letter string everywhere, so the pointer
             learns to copy by context rather than by word identity (:func:`substitute`).
@@ -259,6 +259,8 @@ class StepPlannerConfig:
     dropout: float = 0.1
     compose_prob: float = 0.5
     substitute_prob: float = 0.3
+    coordinate_prob: float = 0.3
+    bind_prob: float = 0.5
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "templates", tuple(self.templates))
@@ -271,7 +273,7 @@ class StepPlannerConfig:
                 raise ConfigError(f"StepPlannerConfig.{name}: expected a positive integer, got {getattr(self, name)}")
         if self.text.dim % self.heads:
             raise ConfigError(f"StepPlannerConfig.heads: {self.heads} does not divide text.dim={self.text.dim}")
-        for name in ("dropout", "compose_prob", "substitute_prob"):
+        for name in ("dropout", "compose_prob", "substitute_prob", "coordinate_prob", "bind_prob"):
             if not 0.0 <= float(getattr(self, name)) <= 1.0 or (name == "dropout" and self.dropout == 1.0):
                 raise ConfigError(f"StepPlannerConfig.{name}: expected a probability, got {getattr(self, name)}")
 
@@ -286,6 +288,8 @@ class StepPlannerConfig:
             "dropout": self.dropout,
             "compose_prob": self.compose_prob,
             "substitute_prob": self.substitute_prob,
+            "coordinate_prob": self.coordinate_prob,
+            "bind_prob": self.bind_prob,
         }
 
     @classmethod
@@ -335,6 +339,7 @@ class StepPlanner(nn.Module):
         self.end_query = nn.Linear(d, d)
         self.end_from_start = nn.Linear(d, d, bias=False)
         self._literals = {w for t in config.templates for w in t.split(" ")}
+        self._phrase_cache: dict[tuple[str, tuple[str, ...]], tuple[tuple[str, ...], ...]] = {}
 
     @property
     def device(self) -> torch.device:
@@ -344,23 +349,45 @@ class StepPlanner(nn.Module):
     # ------------------------------------------------------------ batches
 
     def augment(self, examples: Sequence[StepExample], rng: random.Random) -> list[StepExample]:
-        """Training augmentations: compositions of demonstrations and word substitutions (see the config)."""
+        """Training augmentations: composed tasks and word substitutions (see the config)."""
         cfg = self.config
         with_plan = [e for e in examples if e.plan]
+        pool = [p for e in with_plan for p in self.phrases(e) if p]
         out: list[StepExample] = []
         for e in examples:
             if e.plan and rng.random() < cfg.compose_prob:
-                other = rng.choice(with_plan)
-                a, b = (e, other) if rng.random() < 0.5 else (other, e)
-                e = compose(a, b, rng.randrange(len(a.plan) + len(b.plan) + 1))
+                task: Task | None = None
+                if rng.random() < cfg.coordinate_prob:
+                    task = coordinate((e.instruction, e.plan), self.phrases(e), pool, rng)
+                if task is None:
+                    other = rng.choice(with_plan)
+                    a, b = (e, other) if rng.random() < 0.5 else (other, e)
+                    ta, tb = (a.instruction, a.plan), (b.instruction, b.plan)
+                    task = compose_tasks(ta, self.phrases(a), tb, self.phrases(b), rng, cfg.bind_prob)
+                k = rng.randrange(len(task[1]) + 1)
+                plan = task[1]
+                e = StepExample(task[0], plan[:k], plan[k] if k < len(plan) else None, e.task, e.level, "", plan)
             if rng.random() < cfg.substitute_prob:
                 inst = set(tokenize(e.instruction))
                 used = {w for t in (*e.memory, e.target or "") for w in tokenize(t)}
                 shared = sorted((inst & used) - self._literals)
                 if shared:
-                    e = substitute(e, rng.choice(shared), _pseudo_word(rng))
+                    e = substitute(e, rng.choice(shared), pseudo_word(rng))
             out.append(e)
         return out
+
+    def phrases(self, e: StepExample) -> tuple[tuple[str, ...], ...]:
+        """The instruction words each plan step of a demonstration points at (empty: no slot)."""
+        key = (e.instruction, e.plan)
+        found = self._phrase_cache.get(key)
+        if found is None:
+            inst = tokenize(e.instruction)[: self.config.text.max_tokens]
+            spans = []
+            for step in e.plan:
+                lab = label_step(step, inst, self.config.templates)
+                spans.append(() if lab is None or lab[1] == IGNORE else tuple(inst[lab[1] : lab[2] + 1]))
+            found = self._phrase_cache[key] = tuple(spans)
+        return found
 
     def make_batch(self, examples: Sequence[StepExample]) -> dict[str, Any]:
         """Texts, exact-match features and labels of examples (targets outside the vocabulary get IGNORE).
@@ -601,6 +628,8 @@ def main(argv: Sequence[str] | None = None) -> None:
     p.add_argument("--batch-size", type=int, default=32)
     p.add_argument("--compose-prob", type=float, default=0.5)
     p.add_argument("--substitute-prob", type=float, default=0.3)
+    p.add_argument("--coordinate-prob", type=float, default=0.3)
+    p.add_argument("--bind-prob", type=float, default=0.5)
     p.add_argument("--holdout", type=float, default=0.25, help="fraction of each training file's demos held out")
     p.add_argument("--show", action="store_true", help="print each held-out plan and its rollout")
     a = p.parse_args(argv)
@@ -615,7 +644,13 @@ def main(argv: Sequence[str] | None = None) -> None:
     test += step_examples(a.test)
     text = TextConfig(dim=a.dim, layers=a.layers, max_tokens=64)
     cfg = StepPlannerConfig.from_examples(
-        train, text=text, layers=a.layers, compose_prob=a.compose_prob, substitute_prob=a.substitute_prob
+        train,
+        text=text,
+        layers=a.layers,
+        compose_prob=a.compose_prob,
+        substitute_prob=a.substitute_prob,
+        coordinate_prob=a.coordinate_prob,
+        bind_prob=a.bind_prob,
     )
     model, info = fit_step_planner(train, test, a.steps, a.seed, batch_size=a.batch_size, config=cfg)
     if a.show:

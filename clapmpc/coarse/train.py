@@ -26,7 +26,7 @@ from clapmpc.coarse.checkpoint import save_model
 from clapmpc.errors import CheckpointError, ClapmpcError, UnknownNameError
 
 TRAINABLE = ("planner", "keypoint", "keypoint_zoom", "mask", "tokens")
-DEFAULT_STEPS = {"planner": 800, "keypoint": 1500, "keypoint_zoom": 1500, "mask": 800, "tokens": 600}
+DEFAULT_STEPS = {"planner": 1500, "keypoint": 1500, "keypoint_zoom": 1500, "mask": 800, "tokens": 600}
 DEFAULT_LR = {"planner": 2e-3, "keypoint": 1e-3, "keypoint_zoom": 1e-3, "mask": 1e-3, "tokens": 1e-3}
 DEFAULT_BATCH = {"planner": 64, "keypoint": 16, "keypoint_zoom": 16, "mask": 16, "tokens": 16}
 
