@@ -3,7 +3,9 @@
 Preparing a key frame fuses its cameras, renders the canonical views and derives every label
 (:class:`~clapmpc.data.labels.LabelMaker`); that costs tens of milliseconds, so it is done once
 and cached (safetensors + JSON, keyed by the source files' sizes and times and the settings).
-Retract key frames ("move back") are not coarse decisions and are skipped.
+Retract key frames ("move back") are not coarse decisions and are skipped, as are the REACHes that
+only lead into a step's own action (a posture before a pull, a carry before a place): a step is
+learned from the key frame that does it.
 """
 
 from __future__ import annotations
@@ -28,7 +30,7 @@ from clapmpc.errors import DatasetError
 from clapmpc.geometry.views import DEFAULT_SIZE, DEFAULT_WORKSPACE
 from clapmpc.tokens import MacroTokenCodec
 
-CACHE_VERSION = 3
+CACHE_VERSION = 4
 TENSOR_KEYS = (K.VIEWS, K.VALID, K.HEATMAPS, K.TARGET_PIXELS, K.YAW_BIN, K.WIDTH, K.GRIPPER_CLOSED, K.MASK,
                K.GRASP, K.GRASP_WEIGHT, TARGET)  # fmt: skip
 HALF = (K.VIEWS, K.HEATMAPS, K.GRASP, K.GRASP_WEIGHT)  # stored as float16 (they are the bulk)
@@ -139,6 +141,8 @@ class PreparedKeyframes:
                 done += 1
                 if progress:
                     progress(done, total)
+                if ds.preparatory[i]:
+                    continue
                 item = ds[i]
                 if is_retract(item["step_text"], item["referred"]):
                     continue

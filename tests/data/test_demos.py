@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from clapmpc.data import schema as S
-from clapmpc.data.reader import KeyframeDataset, open_demos
+from clapmpc.data.reader import KeyframeDataset, _preparatory, open_demos
 from clapmpc.data.writer import collect
 from clapmpc.errors import DatasetError
 
@@ -41,12 +41,29 @@ def test_round_trip(demos: Path) -> None:
         first["rgb"].shape == (3, 3, 128, 128) and 0.0 <= float(first["rgb"].min()) <= float(first["rgb"].max()) <= 1.0
     )
     assert first["primitive"] == "grasp" and first["memory"] == []
+    assert ds.preparatory == [False] * 6 and not first["preparatory"]
     assert second["primitive"] == "place" and second["memory"] == [first["step_text"]]
     assert first["step_text"].startswith("grasp the ")
     assert first["referred"] == "obj/item" and second["referred"] == "obj/base"
     seg = first["segmentation"][0]  # the front camera sees the item's geoms under their ids
     assert np.isin(seg.numpy(), first["segments"]["obj/item"]).sum() > 20
     assert {"table", "robot", "obj/item", "obj/base"} <= set(first["segments"])
+
+
+def test_preparatory_key_frames_are_the_reaches_leading_into_their_steps_action() -> None:
+    def kf(primitive: str, text: str, memory: str = "[]") -> dict[str, str]:
+        return {"primitive": primitive, "step_text": text, "memory": memory}
+
+    pull = "pull the drawer handle"
+    frames = [
+        kf("reach", pull),  # a posture for the pull
+        kf("pull", pull),
+        kf("reach", "move back", f'["{pull}"]'),  # a retract is a step of its own
+        kf("reach", "lift the block", f'["{pull}"]'),  # a REACH that is the step
+        kf("reach", pull, '["x"]'),  # same text, another memory: another step
+        kf("place", pull),  # the pull's step again, after the posture
+    ]
+    assert _preparatory(frames) == [True, False, False, False, False, False]
 
 
 def test_interrupted_collection_resumes_without_loss_or_duplicates(tmp_path: Path) -> None:
