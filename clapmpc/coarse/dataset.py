@@ -3,9 +3,9 @@
 Preparing a key frame fuses its cameras, renders the canonical views and derives every label
 (:class:`~clapmpc.data.labels.LabelMaker`); that costs tens of milliseconds, so it is done once
 and cached (safetensors + JSON, keyed by the source files' sizes and times and the settings).
-Retract key frames ("move back") are not coarse decisions and are skipped, as are the REACHes that
-only lead into a step's own action (a posture before a pull, a carry before a place): a step is
-learned from the key frame that does it.
+Retract key frames ("move back") are not coarse decisions and are skipped. A step that took several
+key frames (a posture before a pull, a carry before a place) is one decision: the observation of
+its first key frame with the intent of the one that does the step.
 """
 
 from __future__ import annotations
@@ -30,11 +30,12 @@ from clapmpc.errors import DatasetError
 from clapmpc.geometry.views import DEFAULT_SIZE, DEFAULT_WORKSPACE
 from clapmpc.tokens import MacroTokenCodec
 
-CACHE_VERSION = 4
+CACHE_VERSION = 5
 TENSOR_KEYS = (K.VIEWS, K.VALID, K.HEATMAPS, K.TARGET_PIXELS, K.YAW_BIN, K.WIDTH, K.GRIPPER_CLOSED, K.MASK,
                K.GRASP, K.GRASP_WEIGHT, TARGET)  # fmt: skip
 HALF = (K.VIEWS, K.HEATMAPS, K.GRASP, K.GRASP_WEIGHT)  # stored as float16 (they are the bulk)
 INTENT_KEYS = ("T_world_tcp", "gripper_width", "approach", "direction", "distance")  # the label intent
+ACTION_ITEM_KEYS = ("T_world_tcp", "gripper_width", "approach", "direction", "distance", "primitive", "referred")
 TEXT_KEYS = ("step_text", "instruction", "primitive", "task", "level", "demo", "referred")
 ZOOM_SCALE = 0.25  # the zoom stage's box: a quarter of the workspace's extent (0.24 m at 96 px: 2.5 mm a pixel)
 ZOOM_JITTER = 0.03  # [m] training boxes are centred this far (uniform, per axis) around the target
@@ -135,15 +136,19 @@ class PreparedKeyframes:
         for path, ds in zip(files, datasets, strict=True):
             robot_name, levels = _file_info(path)
             robot = robots.setdefault(robot_name, RobotModel.from_name(robot_name))
+            taken = {j for i, j in enumerate(ds.action_of) if j != i}
             token_labels = keyframe_tokens(path, codec, tokens.chunk, tokens.horizon) if codec and tokens else {}
             for i in range(len(ds)):
                 demo, k = ds.index[i]
                 done += 1
                 if progress:
                     progress(done, total)
-                if ds.preparatory[i]:
+                if i in taken:
                     continue
                 item = ds[i]
+                if ds.action_of[i] != i:  # decided here, done by a later key frame: its intent is the label
+                    action = ds[ds.action_of[i]]
+                    item = {**item, **{key: action[key] for key in ACTION_ITEM_KEYS}}
                 if is_retract(item["step_text"], item["referred"]):
                     continue
                 lab = labels(item)

@@ -151,9 +151,10 @@ def template_table(data: Any) -> dict[str, dict[str, Any]]:
     """What every step template does, from the training labels (the learned planner's decoder).
 
     For each primitive seen after a step-text prefix, the mean label pose relative to the TCP at
-    the key frame (``offset``, [m]) and its spread, the rotation (``rotation``: the label's, when
-    it never varies), whether the rotation keeps the TCP's, the gripper command, and which steps
-    are followed by a retract in the demonstrations.
+    the key frame (``offset``, [m]) and its spread, the rotation (``rotation``: the label's when it
+    never varies, their mean when it varies and is not top-down; top-down ones take the predicted
+    yaw), whether the rotation keeps the TCP's, the gripper command, and which steps are followed
+    by a retract in the demonstrations.
     """
     import numpy as np
 
@@ -176,14 +177,15 @@ def template_table(data: Any) -> dict[str, dict[str, Any]]:
         spread = float(np.linalg.norm(offsets.std(0)))
         rot_spread = float(np.abs(R - R.mean(0)).max())
         w = widths[idx]
+        top_down = bool(np.all(R[:, 2, 2] < -0.95))
         out[key] = {
             "primitive": max(set(data.texts["primitive"][i] for i in idx), key=[data.texts["primitive"][i]
                                                                              for i in idx].count),
             "offset": offsets.mean(0).tolist(),
             "offset_spread": spread,
-            "rotation": R[0].tolist() if rot_spread < 0.02 else None,
+            "rotation": R[0].tolist() if rot_spread < 0.02 else None if top_down else _mean_rotation(R).tolist(),
             "keep_rotation": same_as_now > 0.9,
-            "top_down": bool(np.all(R[:, 2, 2] < -0.95)),
+            "top_down": top_down,
             "gripper_width": None if np.all(np.isnan(w)) else float(np.nanmedian(w)),
             "approach": _unit(approach[idx].mean(0)),
             "direction": _unit(direction[idx].mean(0)),
@@ -191,6 +193,14 @@ def template_table(data: Any) -> dict[str, dict[str, Any]]:
             "samples": len(idx),
         }  # fmt: skip
     return out
+
+
+def _mean_rotation(R: Any) -> Any:
+    """The chordal mean of rotations (N, 3, 3): their sum projected onto SO(3)."""
+    import numpy as np
+
+    U, _, Vt = np.linalg.svd(np.asarray(R).sum(0))
+    return U @ np.diag([1.0, 1.0, float(np.linalg.det(U @ Vt))]) @ Vt
 
 
 def _unit(v: Any) -> list[float]:

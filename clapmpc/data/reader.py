@@ -39,12 +39,13 @@ def demo_names(f: h5py.File) -> list[str]:
     return sorted(names, key=lambda k: int(k.removeprefix(S.DEMO_PREFIX)))
 
 
-def _preparatory(intents: list[Any]) -> list[bool]:
-    """Per key frame of one demonstration: is it a REACH that only leads into its step's own action?
+def _action_of(intents: list[Any]) -> list[int]:
+    """Per key frame of one demonstration, the key frame (index into ``intents``) that does its step.
 
     A step may take several key frames: a move to a posture before a handle is pulled, a carry
-    before a place. Those REACHes share the step's text and memory with a later key frame of
-    another primitive; the later one is what the step does.
+    before a place. Such a REACH leads into a later key frame of the same step (same text and
+    memory) with another primitive; that one is what the step does. Every other key frame does
+    its own step.
     """
 
     def step(a: Any) -> tuple[str, str]:
@@ -52,8 +53,9 @@ def _preparatory(intents: list[Any]) -> list[bool]:
 
     out = []
     for i, a in enumerate(intents):
-        later = [b for b in intents[i + 1 :] if step(b) == step(a)]
-        out.append(str(a["primitive"]) == "reach" and any(str(b["primitive"]) != "reach" for b in later))
+        later = [j for j in range(i + 1, len(intents)) if step(intents[j]) == step(a)]
+        action = next((j for j in later if str(intents[j]["primitive"]) != "reach"), i)
+        out.append(action if str(a["primitive"]) == "reach" else i)
     return out
 
 
@@ -63,22 +65,23 @@ class KeyframeDataset(Dataset[dict[str, Any]]):
     An item: ``rgb`` (V, 3, H, W) float in [0, 1], ``depth`` (V, H, W), ``segmentation``,
     ``K`` (V, 3, 3), ``T_world_cam`` (V, 4, 4), ``q``, ``gripper``, the intent's ``T_world_tcp``,
     ``gripper_width``, ``primitive``, the texts ``instruction``, ``step_text``, ``memory``, the
-    ``referred`` entity, the episode's ``segments`` (entity → segmentation ids) and whether the
-    key frame is ``preparatory`` (a REACH leading into its step's own action, see :func:`_preparatory`).
+    ``referred`` entity and the episode's ``segments`` (entity → segmentation ids).
+    ``action_of[i]`` is the key frame that does key frame ``i``'s step (see :func:`_action_of`).
     """
 
     def __init__(self, path: str | Path, cameras: tuple[str, ...] | None = None, successes_only: bool = True):
         self.path = Path(path)
         self.index: list[tuple[str, str]] = []
-        self.preparatory: list[bool] = []
+        self.action_of: list[int] = []
         with open_demos(self.path) as f:
             for name in demo_names(f):
                 demo = f[S.DATA][name]
                 if successes_only and not bool(demo.attrs.get("success", False)):
                     continue
                 keys = sorted(demo[S.KEYFRAMES], key=int)
+                first = len(self.index)
                 self.index += [(name, k) for k in keys]
-                self.preparatory += _preparatory([demo[S.KEYFRAMES][k][S.INTENT].attrs for k in keys])
+                self.action_of += [first + j for j in _action_of([demo[S.KEYFRAMES][k][S.INTENT].attrs for k in keys])]
             if self.index and cameras is None:
                 name, k = self.index[0]
                 cameras = tuple(sorted(f[S.DATA][name][S.KEYFRAMES][k][S.OBS][S.CAMERAS]))
@@ -113,7 +116,6 @@ class KeyframeDataset(Dataset[dict[str, Any]]):
                 "step_text": str(kf[S.INTENT].attrs["step_text"]),
                 "memory": json.loads(kf[S.INTENT].attrs["memory"]),
                 "referred": str(kf[S.INTENT].attrs["referred"]),
-                "preparatory": self.preparatory[i],
                 "segments": json.loads(demo.attrs["segments"]),
                 "instruction": str(demo.attrs["instruction"]),
                 "task": str(demo.attrs["task"]),

@@ -85,3 +85,28 @@ def test_collect_train_and_run_a_learned_episode(demos: Path, tmp_path: Path) ->
     tokens = run_policy_episode(find_family("press_button"), robot, 0, 0, token_planner)
     assert tokens.planner == "tokens" and tokens.coarse_calls >= 2  # token mode re-plans every K·H ticks
     assert all(s["primitive"] == "reach" for s in tokens.steps)
+
+
+def test_a_drawer_pull_is_one_decision_taught_by_the_pull(tmp_path: Path) -> None:
+    """The oracle moves to a posture before a pull, under the pull's step text: one decision, the pull's label."""
+    import numpy as np
+
+    from clapmpc.coarse.dataset import PreparedKeyframes
+    from clapmpc.coarse.train import template_table
+    from clapmpc.data.reader import KeyframeDataset
+    from clapmpc.robot.model import RobotModel
+
+    path = tmp_path / "open_drawer.h5"
+    collect("open_drawer", "panda", "L1", 2, path)
+    ds = KeyframeDataset(path)
+    data = PreparedKeyframes.build([path], None, 32, None)
+    assert len(ds) == 4 and ds.action_of == [1, 1, 3, 3]  # posture, pull; posture, pull
+    assert len(data) == 2 and data.texts["primitive"] == ["pull", "pull"]
+    home = RobotModel.from_name("panda").tcp_pose(ds[0]["q"].numpy(), float(ds[0]["gripper"]))
+    assert np.allclose(data.tensors["T_now"][0].double().numpy(), home, atol=1e-5)  # seen from the step's start
+    assert torch.allclose(data.tensors["T_world_tcp"][0], ds[1]["T_world_tcp"].float())  # done as the pull
+    pull = template_table(data)["pull"]
+    assert pull["primitive"] == "pull" and pull["direction"][0] < -0.9 and pull["distance"] > 0.1
+    R = np.asarray(pull["rotation"])  # sideways: a fixed rotation, its tool axis into the cabinet (+x)
+    assert np.allclose(R @ R.T, np.eye(3), atol=1e-9) and R[0, 2] > 0.9
+    assert pull["offset_spread"] > 0.01  # not a move relative to the TCP

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from clapmpc.data import schema as S
-from clapmpc.data.reader import KeyframeDataset, _preparatory, open_demos
+from clapmpc.data.reader import KeyframeDataset, _action_of, open_demos
 from clapmpc.data.writer import collect
 from clapmpc.errors import DatasetError
 
@@ -41,7 +41,7 @@ def test_round_trip(demos: Path) -> None:
         first["rgb"].shape == (3, 3, 128, 128) and 0.0 <= float(first["rgb"].min()) <= float(first["rgb"].max()) <= 1.0
     )
     assert first["primitive"] == "grasp" and first["memory"] == []
-    assert ds.preparatory == [False] * 6 and not first["preparatory"]
+    assert ds.action_of == list(range(6))
     assert second["primitive"] == "place" and second["memory"] == [first["step_text"]]
     assert first["step_text"].startswith("grasp the ")
     assert first["referred"] == "obj/item" and second["referred"] == "obj/base"
@@ -50,7 +50,7 @@ def test_round_trip(demos: Path) -> None:
     assert {"table", "robot", "obj/item", "obj/base"} <= set(first["segments"])
 
 
-def test_preparatory_key_frames_are_the_reaches_leading_into_their_steps_action() -> None:
+def test_action_of_key_frames_are_the_reaches_leading_into_their_steps_action() -> None:
     def kf(primitive: str, text: str, memory: str = "[]") -> dict[str, str]:
         return {"primitive": primitive, "step_text": text, "memory": memory}
 
@@ -61,9 +61,9 @@ def test_preparatory_key_frames_are_the_reaches_leading_into_their_steps_action(
         kf("reach", "move back", f'["{pull}"]'),  # a retract is a step of its own
         kf("reach", "lift the block", f'["{pull}"]'),  # a REACH that is the step
         kf("reach", pull, '["x"]'),  # same text, another memory: another step
-        kf("place", pull),  # the pull's step again, after the posture
+        kf("place", pull),  # a later action of the same step does not take the posture back
     ]
-    assert _preparatory(frames) == [True, False, False, False, False, False]
+    assert _action_of(frames) == [1, 1, 2, 3, 4, 5]
 
 
 def test_interrupted_collection_resumes_without_loss_or_duplicates(tmp_path: Path) -> None:
