@@ -152,8 +152,9 @@ def template_table(data: Any) -> dict[str, dict[str, Any]]:
 
     For each primitive seen after a step-text prefix, the mean label pose relative to the TCP at
     the key frame (``offset``, [m]) and its spread, the rotation (``rotation``: the label's when it
-    never varies, their mean when it varies and is not top-down; top-down ones take the predicted
-    yaw), whether the rotation keeps the TCP's, the gripper command, and which steps are followed
+    never varies; when it varies and is not top-down, ``rotations`` holds the distinct ones the
+    demonstrations used, most frequent first, and ``rotation`` the first of them; top-down ones take
+    the predicted yaw), whether the rotation keeps the TCP's, the gripper command, and which steps are followed
     by a retract in the demonstrations.
     """
     import numpy as np
@@ -178,12 +179,14 @@ def template_table(data: Any) -> dict[str, dict[str, Any]]:
         rot_spread = float(np.abs(R - R.mean(0)).max())
         w = widths[idx]
         top_down = bool(np.all(R[:, 2, 2] < -0.95))
+        modes = _turn_modes(R)
         out[key] = {
             "primitive": max(set(data.texts["primitive"][i] for i in idx), key=[data.texts["primitive"][i]
                                                                              for i in idx].count),
             "offset": offsets.mean(0).tolist(),
             "offset_spread": spread,
-            "rotation": R[0].tolist() if rot_spread < 0.02 else None if top_down else _mean_rotation(R).tolist(),
+            "rotation": R[0].tolist() if rot_spread < 0.02 else None if top_down else modes[0],
+            "rotations": [R[0].tolist()] if rot_spread < 0.02 else [] if top_down else modes,
             "keep_rotation": same_as_now > 0.9,
             "top_down": top_down,
             "gripper_width": None if np.all(np.isnan(w)) else float(np.nanmedian(w)),
@@ -201,6 +204,22 @@ def _mean_rotation(R: Any) -> Any:
 
     U, _, Vt = np.linalg.svd(np.asarray(R).sum(0))
     return U @ np.diag([1.0, 1.0, float(np.linalg.det(U @ Vt))]) @ Vt
+
+
+def _turn_modes(R: Any, resolution: float = 0.05) -> list[list[list[float]]]:
+    """Distinct rotations among (N, 3, 3) that differ by turns about the vertical, most frequent first.
+
+    Turns from their chordal mean are binned at ``resolution`` [rad]; each bin's chordal mean
+    stands for it.
+    """
+    import numpy as np
+
+    R = np.asarray(R)
+    rel = R @ _mean_rotation(R).T  # world-frame turn from the mean
+    bins = np.round(np.arctan2(rel[:, 1, 0], rel[:, 0, 0]) / resolution).astype(int)
+    labels, counts = np.unique(bins, return_counts=True)
+    order = sorted(range(len(labels)), key=lambda k: (-counts[k], abs(int(labels[k]))))
+    return [_mean_rotation(R[bins == labels[k]]).tolist() for k in order]
 
 
 def _unit(v: Any) -> list[float]:

@@ -93,6 +93,7 @@ class LearnedPlanner:
         self._last: str | None = None  # the step of the last intent issued
         self._last_primitive: Primitive | None = None
         self._retract_pending = False
+        self._attempt = 0  # of the current step: 0, then 1, 2 … after each re-plan
         self.last_prediction: dict[str, Any] = {}
 
     def plan(self, obs: Observation) -> Intent | None:
@@ -104,11 +105,13 @@ class LearnedPlanner:
         if self._retract_pending:
             self._retract_pending = False
             return self._retract()
+        self._attempt = 0
         return self._step(obs)
 
     def replan(self, obs: Observation) -> Intent | None:
         """The step that failed, predicted again from the current views (the memory stays)."""
         self._last = None
+        self._attempt += 1
         return self._step(obs)
 
     # -- internals ------------------------------------------------------------------------------
@@ -135,10 +138,13 @@ class LearnedPlanner:
             point = T_now[:3, 3] + np.asarray(table["offset"])
         else:
             point, yaw_pred, confidence = self._keypoint(obs, step)
+        approach = np.asarray(table["approach"]) if np.linalg.norm(table["approach"]) > 0.5 else np.array([0, 0, -1.0])
+        direction, distance = np.asarray(table["direction"]), float(table["distance"])
         if table["keep_rotation"]:
             T[:3, :3] = T_now[:3, :3]
-        elif table["rotation"] is not None:
-            T[:3, :3] = np.asarray(table["rotation"])
+        elif table["rotation"] is not None:  # each new attempt at a step takes the next demonstrated rotation
+            rotations = table.get("rotations") or [table["rotation"]]
+            T[:3, :3] = np.asarray(rotations[self._attempt % len(rotations)])
         else:
             T[:3, :3] = _rz(yaw_pred) @ DOWN
         T[:3, 3] = point
@@ -147,9 +153,9 @@ class LearnedPlanner:
             primitive,
             T,
             gripper_width=None if width is None else float(width),
-            approach=tuple(table["approach"]) if np.linalg.norm(table["approach"]) > 0.5 else (0.0, 0.0, -1.0),
-            direction=tuple(table["direction"]),
-            distance=float(table["distance"]),
+            approach=tuple(approach.tolist()),
+            direction=tuple(direction.tolist()),
+            distance=distance,
             step_text=step,
             timeout=STEP_TIMEOUT,
             confidence=float(confidence),

@@ -107,6 +107,8 @@ def test_a_drawer_pull_is_one_decision_taught_by_the_pull(tmp_path: Path) -> Non
     assert torch.allclose(data.tensors["T_world_tcp"][0], ds[1]["T_world_tcp"].float())  # done as the pull
     pull = template_table(data)["pull"]
     assert pull["primitive"] == "pull" and pull["direction"][0] < -0.9 and pull["distance"] > 0.1
-    R = np.asarray(pull["rotation"])  # sideways: a fixed rotation, its tool axis into the cabinet (+x)
+    R = np.asarray(pull["rotation"])  # sideways: a demonstrated rotation, its tool axis into the cabinet (+x)
     assert np.allclose(R @ R.T, np.eye(3), atol=1e-9) and R[0, 2] > 0.9
+    assert pull["rotations"][0] == pull["rotation"] and all(np.asarray(r)[0, 2] > 0.8 for r in pull["rotations"])
+    assert template_table(data)["pull"]["rotations"] == pull["rotations"]  # deterministic
     assert pull["offset_spread"] > 0.01  # not a move relative to the TCP

@@ -1,0 +1,76 @@
+"""The learned planner's decoding of steps into intents, with stand-in models (no training)."""
+
+from __future__ import annotations
+
+from types import SimpleNamespace
+from typing import Any
+
+import numpy as np
+import pytest
+
+from clapmpc.intent import Primitive
+from clapmpc.observation import Observation
+from clapmpc.policy.learned import LearnedPlanner, _rz
+from clapmpc.robot.model import RobotModel
+
+SIDEWAYS = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])  # tool axis +x, fingers closing vertically
+TURNS = [(_rz(0.3) @ SIDEWAYS).tolist(), (_rz(-0.3) @ SIDEWAYS).tolist()]
+HANDLE = np.array([0.7, 0.05, 0.22])
+
+
+class OneStep:
+    """A step planner that writes one step, then done."""
+
+    def predict(self, instruction: str, memory: list[str]) -> str | None:
+        return None if memory else "pull the drawer handle"
+
+
+def pull_table(**changes: Any) -> dict[str, dict[str, Any]]:
+    row = {"primitive": "pull", "offset": [0.3, 0.0, -0.2], "offset_spread": 0.05, "rotation": TURNS[0],
+           "rotations": TURNS, "keep_rotation": False, "top_down": False, "gripper_width": 0.0,
+           "approach": [1.0, 0.0, 0.0], "direction": [-1.0, 0.0, 0.0], "distance": 0.15}  # fmt: skip
+    return {"pull": {**row, **changes}}
+
+
+@pytest.fixture(scope="module")
+def panda() -> RobotModel:
+    return RobotModel.from_name("panda")
+
+
+def planner(panda: RobotModel, table: dict[str, dict[str, Any]]) -> LearnedPlanner:
+    lp = LearnedPlanner(OneStep(), SimpleNamespace(config=SimpleNamespace(image_size=32)), table, panda)
+    lp._keypoint = lambda obs, step: (HANDLE.copy(), 0.0, 0.9)  # type: ignore[method-assign]
+    lp.reset("open the drawer")
+    return lp
+
+
+def test_each_new_attempt_at_a_sideways_step_takes_the_next_demonstrated_rotation(panda: RobotModel) -> None:
+    lp = planner(panda, pull_table())
+    obs = Observation(panda.home, np.zeros(panda.dof), 0.08, "open the drawer")
+    first, again, third = lp.plan(obs), lp.replan(obs), lp.replan(obs)
+    for intent, rotation in zip((first, again, third), (TURNS[0], TURNS[1], TURNS[0]), strict=True):
+        assert intent is not None and intent.primitive == Primitive.PULL
+        assert np.allclose(intent.T_world_tcp[:3, :3], rotation) and np.allclose(intent.T_world_tcp[:3, 3], HANDLE)
+        assert intent.direction == (-1.0, 0.0, 0.0) and intent.distance == 0.15 and intent.approach == (1.0, 0.0, 0.0)
+    retract = lp.plan(obs)  # the pull was carried out: back home, then done
+    assert retract is not None and retract.step_text == "move back"
+    assert lp.plan(obs) is None and lp.memory == ["pull the drawer handle"]
+
+
+def test_a_new_step_starts_again_from_the_most_demonstrated_rotation(panda: RobotModel) -> None:
+    lp = planner(panda, pull_table())
+    obs = Observation(panda.home, np.zeros(panda.dof), 0.08, "open the drawer")
+    lp.plan(obs)
+    lp.replan(obs)
+    lp.reset("open the drawer")
+    intent = lp.plan(obs)
+    assert intent is not None and np.allclose(intent.T_world_tcp[:3, :3], TURNS[0])
+
+
+def test_a_table_of_one_rotation_still_works(panda: RobotModel) -> None:
+    """Tables written before ``rotations`` existed hold only ``rotation``."""
+    table = pull_table()
+    del table["pull"]["rotations"]
+    lp = planner(panda, table)
+    obs = Observation(panda.home, np.zeros(panda.dof), 0.08, "open the drawer")
+    assert all(np.allclose(i.T_world_tcp[:3, :3], TURNS[0]) for i in (lp.plan(obs), lp.replan(obs)) if i is not None)
