@@ -153,9 +153,9 @@ def template_table(data: Any) -> dict[str, dict[str, Any]]:
     For each primitive seen after a step-text prefix, the mean label pose relative to the TCP at
     the key frame (``offset``, [m]) and its spread, the rotation (``rotation``: the label's when it
     never varies; when it varies and is not top-down, ``rotations`` holds the distinct ones the
-    demonstrations used, most frequent first, and ``rotation`` the first of them; top-down ones take
-    the predicted yaw), whether the rotation keeps the TCP's, the gripper command, and which steps are followed
-    by a retract in the demonstrations.
+    demonstrations used, most frequent first, and ``rotation`` the first of them; top-down ones
+    take the predicted yaw), whether the rotation keeps the TCP's, the gripper command, and which
+    steps are followed by a retract in the demonstrations.
     """
     import numpy as np
 

@@ -138,8 +138,6 @@ class LearnedPlanner:
             point = T_now[:3, 3] + np.asarray(table["offset"])
         else:
             point, yaw_pred, confidence = self._keypoint(obs, step)
-        approach = np.asarray(table["approach"]) if np.linalg.norm(table["approach"]) > 0.5 else np.array([0, 0, -1.0])
-        direction, distance = np.asarray(table["direction"]), float(table["distance"])
         if table["keep_rotation"]:
             T[:3, :3] = T_now[:3, :3]
         elif table["rotation"] is not None:  # each new attempt at a step takes the next demonstrated rotation
@@ -153,9 +151,9 @@ class LearnedPlanner:
             primitive,
             T,
             gripper_width=None if width is None else float(width),
-            approach=tuple(approach.tolist()),
-            direction=tuple(direction.tolist()),
-            distance=distance,
+            approach=tuple(table["approach"]) if np.linalg.norm(table["approach"]) > 0.5 else (0.0, 0.0, -1.0),
+            direction=tuple(table["direction"]),
+            distance=float(table["distance"]),
             step_text=step,
             timeout=STEP_TIMEOUT,
             confidence=float(confidence),
