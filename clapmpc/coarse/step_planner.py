@@ -33,7 +33,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from clapmpc.coarse.plan_augment import Task, compose_tasks, coordinate, pseudo_word
+from clapmpc.coarse.plan_augment import Task, compose_tasks, coordinate, find_phrase, pseudo_word
 from clapmpc.coarse.text import TextConfig, build_text_encoder, tokenize
 from clapmpc.data import schema as S
 from clapmpc.data.reader import demo_names, open_demos
@@ -128,14 +128,6 @@ def demo_plans(examples: Iterable[StepExample]) -> list[tuple[StepExample, tuple
 # ---------------------------------------------------------------- templates and spans
 
 
-def _find(seq: Sequence[str], sub: Sequence[str]) -> int:
-    n = len(sub)
-    for i in range(len(seq) - n + 1):
-        if list(seq[i : i + n]) == list(sub):
-            return i
-    return -1
-
-
 def _splits(step: list[str], instruction: list[str]) -> list[tuple[str, int, int]]:
     """Every (template, start, end) that renders ``step`` from a span of ``instruction`` (end inclusive)."""
     out = [(" ".join(step), IGNORE, IGNORE)]  # no slot
@@ -143,7 +135,7 @@ def _splits(step: list[str], instruction: list[str]) -> list[tuple[str, int, int
         for j in range(i + 1, len(step) + 1):
             if j - i == len(step):
                 continue  # a template needs at least one literal word
-            start = _find(instruction, step[i:j])
+            start = find_phrase(instruction, step[i:j])
             if start >= 0:
                 out.append((" ".join([*step[:i], SLOT, *step[j:]]), start, start + j - i - 1))
     return out
