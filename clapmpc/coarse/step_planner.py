@@ -187,18 +187,16 @@ def render(template: str, words: Sequence[str]) -> str:
 # ---------------------------------------------------------------- training augmentations
 
 
+def decision(task: Task, k: int, like: StepExample) -> StepExample:
+    """The ``k``-th decision of a task (instruction, plan): memory ``plan[:k]``, target ``plan[k]`` or done."""
+    instruction, plan = task
+    return StepExample(instruction, plan[:k], plan[k] if k < len(plan) else None, like.task, like.level, "", plan)
+
+
 def compose(a: StepExample, b: StepExample, k: int) -> StepExample:
     """Two demonstrations as one task (``"<a> and <b>"``, plan of a then plan of b); its ``k``-th decision."""
-    plan = (*a.plan, *b.plan)
-    return StepExample(
-        f"{a.instruction}{CONJUNCTION}{b.instruction}",
-        plan[:k],
-        plan[k] if k < len(plan) else None,
-        f"{a.task}+{b.task}",
-        a.level,
-        "",
-        plan,
-    )
+    both = StepExample("", (), None, f"{a.task}+{b.task}", a.level)
+    return decision((f"{a.instruction}{CONJUNCTION}{b.instruction}", (*a.plan, *b.plan)), k, both)
 
 
 def substitute(e: StepExample, word: str, new: str) -> StepExample:
@@ -356,9 +354,7 @@ class StepPlanner(nn.Module):
                     a, b = (e, other) if rng.random() < 0.5 else (other, e)
                     ta, tb = (a.instruction, a.plan), (b.instruction, b.plan)
                     task = compose_tasks(ta, self.phrases(a), tb, self.phrases(b), rng, cfg.bind_prob)
-                k = rng.randrange(len(task[1]) + 1)
-                plan = task[1]
-                e = StepExample(task[0], plan[:k], plan[k] if k < len(plan) else None, e.task, e.level, "", plan)
+                e = decision(task, rng.randrange(len(task[1]) + 1), e)
             if rng.random() < cfg.substitute_prob:
                 inst = set(tokenize(e.instruction))
                 used = {w for t in (*e.memory, e.target or "") for w in tokenize(t)}
