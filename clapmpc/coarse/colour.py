@@ -30,6 +30,7 @@ LEXICON: dict[str, tuple[int, int, int]] = {
 HUE_SIGMA = math.radians(15.0)  # width of the hue match
 MIN_SATURATION = 0.4  # pixels greyer than this (the table, the robot) match no colour
 MIN_VALUE = 0.12  # nor do pixels this dark
+NAMED_MIN_SATURATION = 0.2  # a colour name paler than this (white, lavender, beige) names no hue; pink (0.25) does
 
 
 def _hue_saturation_value(rgb: torch.Tensor, dim: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -73,4 +74,4 @@ def colour_maps(rgb: torch.Tensor, texts: list[str]) -> torch.Tensor:
     delta = torch.remainder(ph - th[:, None, None, None] + math.pi, 2 * math.pi) - math.pi
     match = torch.exp(-0.5 * (delta / HUE_SIGMA) ** 2)
     lit = ((ps > MIN_SATURATION) & (pv > MIN_VALUE)).to(rgb.dtype)
-    return match * lit * (named * (ts > MIN_SATURATION).to(rgb.dtype))[:, None, None, None]
+    return match * lit * (named * (ts > NAMED_MIN_SATURATION).to(rgb.dtype))[:, None, None, None]

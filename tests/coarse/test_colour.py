@@ -27,3 +27,12 @@ def test_no_colour_word_no_prior() -> None:
     assert colour_of("pull the bottom drawer handle") is None
     assert float(colour_maps(img, ["pull the bottom drawer handle"]).abs().sum()) == 0.0
     assert colour_of("press the Crimson button") is not None
+
+
+def test_pale_names_keep_their_hue_and_colourless_names_have_none() -> None:
+    # the simulator's pink (not the lexicon's), a blue distractor and a green one
+    img = _image((0.95, 0.45, 0.70), (0.1, 0.2, 0.9), (0.1, 0.7, 0.2))
+    m = colour_maps(img, ["grasp the pink cylinder"])[0, 0, 0]
+    assert int(m.argmax()) == 0 and float(m[0]) > 0.3 and float(m[1:].max()) < 0.01
+    for pale in ("white", "lavender", "beige"):
+        assert float(colour_maps(img, [f"grasp the {pale} block"]).abs().sum()) == 0.0
