@@ -31,13 +31,9 @@ AFTER_FORMS = ("{b} after {a}", "after {a} {b}")
 CONTAINER_PREPOSITIONS = ("in", "into", "inside")
 
 
-def words(text: str) -> list[str]:
-    return tokenize(text)
-
-
 def replace_phrase(text: str, old: Sequence[str], new: Sequence[str]) -> str:
     """``text`` (normalized) with every occurrence of the word sequence ``old`` replaced by ``new``."""
-    w, n, out, i = words(text), len(old), [], 0
+    w, n, out, i = tokenize(text), len(old), [], 0
     while i < len(w):
         if n and w[i : i + n] == list(old):
             out += list(new)
@@ -78,7 +74,7 @@ def gerund(verb: str) -> str:
 
 def as_gerund(instruction: str) -> str:
     """An imperative clause as a gerund clause (``open the drawer`` → ``opening the drawer``)."""
-    w = words(instruction)
+    w = tokenize(instruction)
     return " ".join([gerund(w[0]), *w[1:]]) if w else ""
 
 
@@ -91,7 +87,7 @@ def refer_back(instruction: str, phrase: Sequence[str], rng: random.Random) -> s
 
     ``in/into/inside the X`` becomes ``inside``; any other mention becomes ``it``.
     """
-    w = words(instruction)
+    w = tokenize(instruction)
     target = ["the", *phrase]
     hits, i = [], find_phrase(w, target)
     while i >= 0:
@@ -141,7 +137,7 @@ def coordinate(e: Task, pe: Phrases, pool: Sequence[tuple[str, ...]], rng: rando
     None where the instruction does not mention its first step's phrase as ``the <phrase>``.
     """
     first = next((p for p in pe if p), ())
-    w = words(e[0])
+    w = tokenize(e[0])
     at = find_phrase(w, ["the", *first]) if first else -1
     if at < 0:
         return None

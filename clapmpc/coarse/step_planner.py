@@ -33,7 +33,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from clapmpc.coarse.plan_augment import Task, compose_tasks, coordinate, find_phrase, pseudo_word
+from clapmpc.coarse.plan_augment import Task, compose_tasks, coordinate, find_phrase, pseudo_word, replace_phrase
 from clapmpc.coarse.text import TextConfig, build_text_encoder, tokenize
 from clapmpc.data import schema as S
 from clapmpc.data.reader import demo_names, open_demos
@@ -203,7 +203,7 @@ def substitute(e: StepExample, word: str, new: str) -> StepExample:
     """The example with every occurrence of the word ``word`` replaced by ``new`` (texts normalized)."""
 
     def sub(text: str) -> str:
-        return " ".join(new if w == word else w for w in tokenize(text))
+        return replace_phrase(text, [word], [new])
 
     return StepExample(
         sub(e.instruction),

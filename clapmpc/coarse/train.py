@@ -179,14 +179,14 @@ def template_table(data: Any) -> dict[str, dict[str, Any]]:
         rot_spread = float(np.abs(R - R.mean(0)).max())
         w = widths[idx]
         top_down = bool(np.all(R[:, 2, 2] < -0.95))
-        modes = _turn_modes(R)
+        rotations = [R[0].tolist()] if rot_spread < 0.02 else [] if top_down else _turn_modes(R)
         out[key] = {
             "primitive": max(set(data.texts["primitive"][i] for i in idx), key=[data.texts["primitive"][i]
                                                                              for i in idx].count),
             "offset": offsets.mean(0).tolist(),
             "offset_spread": spread,
-            "rotation": R[0].tolist() if rot_spread < 0.02 else None if top_down else modes[0],
-            "rotations": [R[0].tolist()] if rot_spread < 0.02 else [] if top_down else modes,
+            "rotation": rotations[0] if rotations else None,
+            "rotations": rotations,
             "keep_rotation": same_as_now > 0.9,
             "top_down": top_down,
             "gripper_width": None if np.all(np.isnan(w)) else float(np.nanmedian(w)),
