@@ -154,8 +154,9 @@ def template_table(data: Any) -> dict[str, dict[str, Any]]:
     the key frame (``offset``, [m]) and its spread, the rotation (``rotation``: the label's when it
     never varies; when it varies and is not top-down, ``rotations`` holds the distinct ones the
     demonstrations used, most frequent first, and ``rotation`` the first of them; top-down ones
-    take the predicted yaw), whether the rotation keeps the TCP's, the gripper command, and which
-    steps are followed by a retract in the demonstrations.
+    take the predicted yaw), whether the rotation keeps the TCP's, the gripper command, and, for
+    places, how high above a cavity's floor they let go where the label lies in one
+    (``above_floor`` [m], None where no label does; see :mod:`clapmpc.geometry.cavity`).
     """
     import numpy as np
 
@@ -193,9 +194,30 @@ def template_table(data: Any) -> dict[str, dict[str, Any]]:
             "approach": _unit(approach[idx].mean(0)),
             "direction": _unit(direction[idx].mean(0)),
             "distance": float(np.median(distance[idx])),
+            "above_floor": _above_floor(data, idx, T[idx, :3, 3]),
             "samples": len(idx),
         }  # fmt: skip
     return out
+
+
+def _above_floor(data: Any, idx: list[int], targets: Any) -> float | None:
+    """Median height [m] of the label points above the floor of the cavity each lies in (None: none does)."""
+    import numpy as np
+
+    from clapmpc.coarse import batch as K
+    from clapmpc.geometry.cavity import find_cavity, top_height_map
+    from clapmpc.geometry.views import DEFAULT_WORKSPACE
+
+    if K.VIEWS not in data.tensors or any(data.texts["primitive"][i] != "place" for i in idx):
+        return None
+    above = []
+    for i, target in zip(idx, targets, strict=True):
+        views, valid = data.tensors[K.VIEWS][i].float(), data.tensors[K.VALID][i]
+        height, xs, ys = top_height_map(views, valid, DEFAULT_WORKSPACE, normalized=True)
+        cavity = find_cavity(height, xs, ys, target, reach=0.01)  # the cell under the label
+        if cavity is not None:
+            above.append(float(target[2] - cavity.center[2]))
+    return float(np.median(above)) if above else None
 
 
 def _mean_rotation(R: Any) -> Any:

@@ -2,7 +2,7 @@
 
     reach(pose)                      → pose
     grasp(pose, width)               → pre-grasp (back along the approach) → pose → close → lift
-    place(pose)                      → above → pose → open → retreat above
+    place(pose)                      → (carry straight up) → above → pose → open → retreat above
     push(pose, direction, distance)  → above the start → behind it → along the direction → up
                                        (along the approach, as a drawer shut: behind → push → back)
     pull(handle, direction, distance)→ grasp the handle → along the direction → open → back off
@@ -27,6 +27,7 @@ VIA = 0.006  # [m] tolerance of a waypoint that only leads to the next one (pre-
 HANDLE = 0.005  # [m] a handle bar is grasped along its length: millimetres do not matter
 LIFT = 0.10  # [m]
 ABOVE = 0.10  # [m]
+CARRY_BELOW = 0.10  # [m] a place whose "above" pose is this much higher than the TCP first carries straight up
 BEHIND = 0.04  # [m] push start behind the contact
 GRIPPER_SETTLE = 0.5  # [s] wait for the fingers after a width change
 BACK_OFF = 0.05  # [m] retreat from a released handle
@@ -88,7 +89,12 @@ def expand(intent: Intent, T_current: Array, open_width: float, symmetric_grippe
             Waypoint(_shifted(T, LIFT * up), None, 0.0, True, "lift"),
         ]
     if p is Primitive.PLACE:
+        rise = T[2, 3] + ABOVE - T_current[2, 3]
+        carry = []  # the held object is no obstacle the QP avoids: it must not sweep through what lies between
+        if rise > CARRY_BELOW:
+            carry = [Waypoint(_shifted(T_current, rise * up), None, 0.0, True, "carry", VIA)]
         return [
+            *carry,
             Waypoint(_shifted(T, ABOVE * up), None, 0.0, True, "above"),
             Waypoint(T, width if width is not None else open_width, GRIPPER_SETTLE, True, "place", 0.001),
             Waypoint(_shifted(T, ABOVE * up), None, 0.0, True, "retreat"),

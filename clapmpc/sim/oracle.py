@@ -13,7 +13,7 @@ from collections.abc import Callable
 import mujoco
 import numpy as np
 
-from clapmpc.fine.alignment import ABOVE, BEHIND, PRE_GRASP
+from clapmpc.fine.alignment import ABOVE, BEHIND, CARRY_BELOW, PRE_GRASP
 from clapmpc.intent import Intent, Primitive
 from clapmpc.robot.model import RobotModel
 from clapmpc.robot.mujoco_model import TCP_SITE
@@ -27,7 +27,6 @@ LIFT_HEIGHT = 0.15  # [m]
 MIN_TCP_HEIGHT = 0.022  # [m] keeps the fingertips off the table
 PLACE_CLEARANCE = 0.012  # [m] released this far above the support
 ROI_HALF = 0.08  # [m]
-CARRY_BELOW = 0.10  # [m] a place whose "above" pose is this much higher than the TCP is preceded by a carry
 CLEAR_ENOUGH = 0.04  # [m] grasp yaws with this much free room around the hand count as equally good
 DOOR_CHORD = 0.35  # [rad] a door is swung open in equal chords of at most this angle, re-grasping in between
 MAX_SKEW = 0.6  # [rad] the most the hand faces a handle off square

@@ -6,7 +6,7 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from clapmpc.fine.alignment import LIFT, PRE_GRASP, closest_symmetric, expand
+from clapmpc.fine.alignment import ABOVE, LIFT, PRE_GRASP, closest_symmetric, expand
 from clapmpc.geometry.se3 import rotation_angle
 from clapmpc.intent import Intent, Primitive
 
@@ -76,6 +76,10 @@ def test_place_push_release_waypoints() -> None:
     push = expand(Intent(Primitive.PUSH, T, direction=(2.0, 0.0, 0.0), distance=0.1), here, OPEN)
     assert [w.label for w in push] == ["above", "behind", "push", "retreat"]
     np.testing.assert_allclose(push[2].T_world_tcp[:3, 3], T[:3, 3] + [0.1, 0.0, 0.0])
+    low = _down(0.0, (0.3, 0.0, T[2, 3] - 0.02))  # holding the object below the target: carry it up first
+    carried = expand(Intent(Primitive.PLACE, T), low, OPEN)
+    assert [w.label for w in carried] == ["carry", "above", "place", "retreat"]
+    np.testing.assert_allclose(carried[0].T_world_tcp[:3, 3], [0.3, 0.0, T[2, 3] + ABOVE])
     release = expand(Intent(Primitive.RELEASE, T), here, OPEN)
     np.testing.assert_allclose(release[0].T_world_tcp, here)
     np.testing.assert_allclose(release[1].T_world_tcp[:3, 3], here[:3, 3] + [0.0, 0.0, PRE_GRASP])
