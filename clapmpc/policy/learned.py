@@ -1,13 +1,16 @@
 """The learned coarse planner: step planner → keypoint (and mask + grasp) → :class:`Intent`.
 
-From the instruction and the memory of completed steps, the step planner writes the next step
-instruction ("grasp the red block") or says done. The keypoint model turns that step and the
+From the instruction and the memory of the steps before, the step planner writes each step
+instruction ("grasp the red block") until it says done; the plan is carried out in support
+order, so nothing is stacked on an object that is moved later (:mod:`clapmpc.policy.plan_order`).
+The keypoint model turns that step and the
 canonical views of the fused cameras into per-view heatmaps, lifted to a 3D point; when a mask
 model is in the checkpoint, the best planar grasp inside the referred object's mask gives the
 yaw and width of top-down grasps. How a step becomes an intent (which primitive, whether the
 target is the keypoint or an offset from the TCP, the rotation, the gripper command, the
 push/pull direction and travel) is read from the step-template table that training measured on
-the demonstrations. Intents are in the world frame and name no objects, so the planner drives
+the demonstrations. A place "in" something aims inside the cavity nearest its keypoint
+(:mod:`clapmpc.geometry.cavity`). Intents are in the world frame and name no objects, so the planner drives
 any robot; the policy allows contacts near the target (``PolicyConfig.auto_contacts``).
 """
 
@@ -22,16 +25,21 @@ import torch
 from clapmpc.coarse.checkpoint import load_model
 from clapmpc.coarse.train import template_key
 from clapmpc.errors import CheckpointError, ClapmpcError
+from clapmpc.geometry.cavity import find_cavity, top_height_map
 from clapmpc.geometry.lifting import lift_heatmaps, roi_box, zoom_workspace
 from clapmpc.geometry.pointcloud import fuse_cameras
 from clapmpc.geometry.views import DEFAULT_WORKSPACE, render_views
 from clapmpc.intent import Intent, Primitive
 from clapmpc.observation import Observation
+from clapmpc.policy.plan_order import support_first
 from clapmpc.robot.model import RobotModel
 
 DOWN = np.array([[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]])  # TCP z down
 RETRACT_AFTER = (Primitive.PUSH, Primitive.PULL)  # sideways handle work: back home before the next step
 STEP_TIMEOUT = 10.0  # [s]
+MAX_PLAN = 16  # steps: a step planner that never says "done" stops here
+INSIDE_WORDS = frozenset({"in", "into", "inside"})  # a place with one of these puts the object into a cavity
+ELONGATED = 1.3  # a cavity this much longer than wide sets the fingers' axis
 
 
 def _rz(yaw: float) -> np.ndarray:
@@ -94,6 +102,7 @@ class LearnedPlanner:
         self._last_primitive: Primitive | None = None
         self._retract_pending = False
         self._attempt = 0  # of the current step: 0, then 1, 2 … after each re-plan
+        self._written: tuple[str, list[str]] | None = None  # (instruction, its plan in support order)
         self.last_prediction: dict[str, Any] = {}
 
     def plan(self, obs: Observation) -> Intent | None:
@@ -119,26 +128,51 @@ class LearnedPlanner:
         home = self.robot.home
         return Intent(Primitive.REACH, self.robot.tcp_pose(home), step_text="move back", q_target=tuple(home.tolist()))
 
-    @torch.no_grad()
-    def _step(self, obs: Observation) -> Intent | None:
-        step = self.planner.predict(obs.instruction or self.instruction, self.memory)
-        if step is None:
-            return None
+    def _next_step(self, instruction: str) -> str | None:
+        """The step after the memory in the instruction's written plan, or None when it is done.
+
+        The step planner reads only text, so its whole plan is written once per instruction
+        (each step from the ones before it) and put in support order (:mod:`clapmpc.policy.plan_order`).
+        """
+        if self._written is None or self._written[0] != instruction:
+            steps: list[str] = []
+            while len(steps) < MAX_PLAN and (step := self.planner.predict(instruction, steps)) is not None:
+                steps.append(step)
+            primitive_of = lambda s: None if (t := self._template(s)) is None else str(t["primitive"])  # noqa: E731
+            self._written = (instruction, support_first(steps, primitive_of))
+        plan, k = self._written[1], len(self.memory)
+        return plan[k] if k < len(plan) else None
+
+    def _template(self, step: str) -> dict[str, Any] | None:
+        """The step-template table's row for a step (a verb never seen in training: a known one with its first word)."""
         table = self.templates.get(template_key(step))
-        if table is None and step.split():  # a verb never seen in training: a known one with its first word
+        if table is None and step.split():
             first = step.split()[0]
             table = next((t for k, t in self.templates.items() if k.split()[0] == first), None)
+        return table
+
+    @torch.no_grad()
+    def _step(self, obs: Observation) -> Intent | None:
+        step = self._next_step(obs.instruction or self.instruction)
+        if step is None:
+            return None
+        table = self._template(step)
         if table is None:  # not "done": say what went wrong instead of ending the task
             raise ClapmpcError(f"the step planner wrote {step!r}, which matches no trained step template")
         primitive = Primitive(table["primitive"])
         T_now = self.robot.tcp_pose(obs.q, obs.gripper)
         T = np.eye(4)
         yaw_pred, confidence, point = 0.0, 1.0, T_now[:3, 3].copy()
+        fit_yaw = None  # a yaw the hand must take to fit where it goes
         if table["offset_spread"] < 0.01:  # a move relative to the TCP (a lift)
             point = T_now[:3, 3] + np.asarray(table["offset"])
         else:
             point, yaw_pred, confidence = self._keypoint(obs, step)
-        if table["keep_rotation"]:
+            if primitive is Primitive.PLACE and INSIDE_WORDS & set(step.split()):
+                point, fit_yaw = self._inside(point, table.get("above_floor"))
+        if fit_yaw is not None:
+            T[:3, :3] = _rz(fit_yaw) @ DOWN
+        elif table["keep_rotation"]:
             T[:3, :3] = T_now[:3, :3]
         elif table["rotation"] is not None:  # each new attempt at a step takes the next demonstrated rotation
             rotations = table.get("rotations") or [table["rotation"]]
@@ -185,6 +219,30 @@ class LearnedPlanner:
                 yaw = float(grasp.yaw[0])
         self.last_prediction = {"heatmaps": pred.heatmaps[0], "point": point, "views": views, "yaw": yaw}
         return point, yaw, confidence
+
+    def _inside(self, point: np.ndarray, above_floor: float | None) -> tuple[np.ndarray, float | None]:
+        """A place "in" something, kept inside the cavity nearest the keypoint (:mod:`clapmpc.geometry.cavity`).
+
+        A keypoint without room around it inside the cavity (on a rim, a drawer's front wall)
+        moves to the cavity's innermost spot, and the height is at least ``above_floor``
+        (measured on the demonstrations) over its floor. In an elongated cavity (an open drawer,
+        wider than it is out) the fingers open along its long axis, so the hand fits: the yaw
+        returned for that (None where the cavity sets none).
+        """
+        views = self.last_prediction["views"]
+        height, xs, ys = top_height_map(views.images[0], views.valid[0], views.workspace)
+        cavity = find_cavity(height, xs, ys, point)
+        if cavity is None:
+            return point, None
+        out, yaw = point.copy(), None
+        if not cavity.has_room_at(point):
+            out[:2] = cavity.center[:2]
+        if above_floor is not None:
+            out[2] = max(out[2], cavity.center[2] + above_floor)
+        if cavity.elongation >= ELONGATED:
+            yaw = float(np.arctan2(cavity.axis[0], -cavity.axis[1]))  # TCP y (the finger axis) along it
+        self.last_prediction["cavity"] = cavity
+        return out, yaw
 
 
 def _roi(point: np.ndarray) -> tuple[tuple[float, float, float], tuple[float, float, float]]:

@@ -8,6 +8,8 @@ from typing import Any
 import numpy as np
 import pytest
 
+from clapmpc.geometry.pointcloud import PointCloud
+from clapmpc.geometry.views import DEFAULT_WORKSPACE, render_views
 from clapmpc.intent import Primitive
 from clapmpc.observation import Observation
 from clapmpc.policy.learned import LearnedPlanner, _rz
@@ -74,3 +76,51 @@ def test_a_table_of_one_rotation_still_works(panda: RobotModel) -> None:
     lp = planner(panda, table)
     obs = Observation(panda.home, np.zeros(panda.dof), 0.08, "open the drawer")
     assert all(np.allclose(i.T_world_tcp[:3, :3], TURNS[0]) for i in (lp.plan(obs), lp.replan(obs)) if i is not None)
+
+
+class Steps:
+    """A step planner that writes the given steps in turn, then done."""
+
+    def __init__(self, *steps: str):
+        self.steps = steps
+
+    def predict(self, instruction: str, memory: list[str]) -> str | None:
+        return self.steps[len(memory)] if len(memory) < len(self.steps) else None
+
+
+def drawer_views() -> Any:
+    """Canonical views of an open drawer (floor 0.19 m, walls 0.26 m, 14 cm out, 28 cm wide) on a table."""
+    g = np.arange(0.2, 1.0, 0.005)
+    x, y = np.meshgrid(g, g - 0.6, indexing="ij")
+    z = np.zeros_like(x)
+    z[(x > 0.6) & (x < 0.8) & (abs(y) < 0.15)] = 0.26
+    z[(x > 0.61) & (x < 0.79) & (abs(y) < 0.14)] = 0.19
+    cloud = PointCloud.from_points(np.stack([x, y, z], axis=-1).reshape(-1, 3))
+    return render_views(cloud, DEFAULT_WORKSPACE, 96)
+
+
+def test_a_place_in_a_drawer_goes_inside_it_with_the_fingers_along_it(panda: RobotModel) -> None:
+    front_wall = np.array([0.6, 0.03, 0.21])
+    row = {"primitive": "place", "offset": [0.2, 0.0, 0.0], "offset_spread": 0.2, "rotation": None, "rotations": [],
+           "keep_rotation": True, "top_down": True, "gripper_width": None, "approach": [0.0, 0.0, -1.0],
+           "direction": [0.0, 0.0, 0.0], "distance": 0.0, "above_floor": 0.05}  # fmt: skip
+    lp = LearnedPlanner(Steps("put it in the drawer", "put it on the drawer"),
+                        SimpleNamespace(config=SimpleNamespace(image_size=96)), {"put it": row}, panda)  # fmt: skip
+    views = drawer_views()
+
+    def keypoint(obs: Observation, step: str) -> tuple[np.ndarray, float, float]:
+        lp.last_prediction = {"views": views}
+        return front_wall.copy(), 0.0, 0.5
+
+    lp._keypoint = keypoint  # type: ignore[method-assign]
+    lp.reset("put the block in the drawer")
+    obs = Observation(panda.home, np.zeros(panda.dof), 0.0, "put the block in the drawer")
+    inside = lp.plan(obs)
+    assert inside is not None and inside.primitive == Primitive.PLACE
+    np.testing.assert_allclose(inside.T_world_tcp[:3, 3], [0.7, 0.0, 0.24], atol=0.011)
+    fingers = inside.T_world_tcp[:3, 1]  # TCP y: the axis the fingers open along
+    assert abs(fingers[1]) > 0.99 and inside.T_world_tcp[2, 2] < -0.99
+    on = lp.plan(obs)  # not "in": the keypoint and the hand's rotation stay as they are
+    assert on is not None
+    np.testing.assert_allclose(on.T_world_tcp[:3, 3], front_wall)
+    np.testing.assert_allclose(on.T_world_tcp[:3, :3], panda.tcp_pose(obs.q, obs.gripper)[:3, :3])
