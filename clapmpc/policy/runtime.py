@@ -32,6 +32,7 @@ from clapmpc.robot.model import RobotModel
 CONTACT_PRIMITIVES = (Primitive.GRASP, Primitive.PLACE, Primitive.RELEASE, Primitive.PUSH, Primitive.PULL,
                       Primitive.PRESS)  # fmt: skip
 SUPPORT_SIZE = 0.4  # [m] obstacles with a side longer than this are supports, never auto-allowed
+GRIPPER_SLACK = 0.005  # [m] fingers closed this much short of open hold something
 
 
 def _extent(o: Obstacle) -> tuple[float, ...]:
@@ -80,8 +81,9 @@ class PolicyConfig:
         buffer_capacity: intents the FIFO holds.
         auto_contacts: an intent that names no allowed contacts (a learned planner knows no object
             names) may touch the obstacles within ``contact_radius`` [m] of its target, the parts
-            of the same articulated body (a drawer's panels with its handle), and, when placing,
-            the obstacle within ``held_radius`` [m] of the TCP (the object it holds). Large
+            of the same articulated body (a drawer's panels with its handle), and, when placing
+            or reaching with closed fingers (a lift), the obstacle within ``held_radius`` [m] of
+            the TCP (the object it holds). Large
             supports (the table: any side over 0.4 m) are never allowed.
     """
 
@@ -283,13 +285,19 @@ class CoarseToFinePolicy:
 
     def _with_contacts(self, intent: Intent) -> Intent:
         cfg = self.config
-        if intent.allowed_contacts or not cfg.auto_contacts or intent.primitive not in CONTACT_PRIMITIVES:
+        holding = intent.primitive in (Primitive.PLACE, Primitive.RELEASE) or (
+            intent.primitive is Primitive.REACH and self.fine.gripper < self.fine.open_width - GRIPPER_SLACK
+        )  # a reach with closed fingers (a lift) carries what they hold
+        if intent.allowed_contacts or not cfg.auto_contacts or not (intent.primitive in CONTACT_PRIMITIVES or holding):
             return intent
         movable = [o for o in self._obstacles.values() if max(_extent(o)) <= SUPPORT_SIZE]
-        target = np.asarray(intent.T_world_tcp)[:3, 3]
-        radius = 2 * cfg.contact_radius if intent.primitive in (Primitive.PUSH, Primitive.PULL) else cfg.contact_radius
-        names = {o.name for o in movable if _distance(o, target) < radius}
-        if intent.primitive in (Primitive.PLACE, Primitive.RELEASE):
+        names: set[str] = set()
+        if intent.primitive in CONTACT_PRIMITIVES:
+            target = np.asarray(intent.T_world_tcp)[:3, 3]
+            pushing = intent.primitive in (Primitive.PUSH, Primitive.PULL)
+            radius = 2 * cfg.contact_radius if pushing else cfg.contact_radius
+            names = {o.name for o in movable if _distance(o, target) < radius}
+        if holding:
             tcp = self.robot.tcp_pose(self.fine.q, self.fine.gripper)[:3, 3]
             near = [(float(_distance(o, tcp)), o.name) for o in movable]
             if near and min(near)[0] < cfg.held_radius:

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from clapmpc.errors import ClapmpcError, TargetError
+from clapmpc.fine.obstacles import Obstacle
 from clapmpc.intent import Intent, Primitive
 from clapmpc.observation import Observation
 from clapmpc.policy.runtime import CoarseToFinePolicy, Phase, PolicyConfig
@@ -145,3 +146,18 @@ def test_a_nan_intent_is_an_error_not_a_motion(panda: RobotModel) -> None:
     policy = CoarseToFinePolicy(panda, ScriptedPlanner([Intent(Primitive.REACH, T)]))
     with pytest.raises(TargetError, match="finite"):
         policy.act(KinematicArm(panda).observe())
+
+
+def test_a_reach_with_closed_fingers_may_touch_what_they_hold(panda: RobotModel) -> None:
+    """A learned planner's lift names no objects; the one between the fingers must not block it."""
+    tcp = panda.tcp_pose(panda.home)[:3, 3]
+    block = Obstacle.box("obj/block", (0.04, 0.04, 0.04), tuple(tcp))
+    far = Obstacle.box("obj/other", (0.04, 0.04, 0.04), tuple(tcp + np.array([0.0, 0.3, 0.0])))
+    policy = CoarseToFinePolicy(panda, ScriptedPlanner([]), obstacles=[block, far])
+    policy.reset("lift the block", panda.home)
+    lift = Intent(Primitive.REACH, _target(panda, 0.0, 0.0, 0.15), step_text="lift the block")
+    assert policy._with_contacts(lift).allowed_contacts == ()  # open fingers hold nothing
+    policy.fine.gripper = 0.02
+    assert policy._with_contacts(lift).allowed_contacts == ("obj/block",)
+    policy.config = PolicyConfig(auto_contacts=False)
+    assert policy._with_contacts(lift).allowed_contacts == ()
