@@ -3,15 +3,15 @@
 From the instruction and the memory of the steps before, the step planner writes each step
 instruction ("grasp the red block") until it says done; the plan is carried out in support
 order, so nothing is stacked on an object that is moved later (:mod:`clapmpc.policy.plan_order`).
-The keypoint model turns that step and the
-canonical views of the fused cameras into per-view heatmaps, lifted to a 3D point; when a mask
-model is in the checkpoint, the best planar grasp inside the referred object's mask gives the
-yaw and width of top-down grasps. How a step becomes an intent (which primitive, whether the
-target is the keypoint or an offset from the TCP, the rotation, the gripper command, the
-push/pull direction and travel) is read from the step-template table that training measured on
-the demonstrations. A place "in" something aims inside the cavity nearest its keypoint
-(:mod:`clapmpc.geometry.cavity`). Intents are in the world frame and name no objects, so the planner drives
-any robot; the policy allows contacts near the target (``PolicyConfig.auto_contacts``).
+The keypoint model turns a step and the canonical views of the fused cameras into per-view
+heatmaps, lifted to a 3D point; when a mask model is in the checkpoint, the best planar grasp
+inside the referred object's mask gives the yaw and width of top-down grasps. How a step
+becomes an intent (which primitive, whether the target is the keypoint or an offset from the
+TCP, the rotation, the gripper command, the push/pull direction and travel) is read from the
+step-template table that training measured on the demonstrations. A place "in" something aims
+inside the cavity nearest its keypoint (:mod:`clapmpc.geometry.cavity`). Intents are in the
+world frame and name no objects, so the planner drives any robot; the policy allows contacts
+near the target (``PolicyConfig.auto_contacts``).
 """
 
 from __future__ import annotations
@@ -138,8 +138,7 @@ class LearnedPlanner:
             steps: list[str] = []
             while len(steps) < MAX_PLAN and (step := self.planner.predict(instruction, steps)) is not None:
                 steps.append(step)
-            primitive_of = lambda s: None if (t := self._template(s)) is None else str(t["primitive"])  # noqa: E731
-            self._written = (instruction, support_first(steps, primitive_of))
+            self._written = (instruction, support_first(steps, self._primitive_of))
         plan, k = self._written[1], len(self.memory)
         return plan[k] if k < len(plan) else None
 
@@ -150,6 +149,10 @@ class LearnedPlanner:
             first = step.split()[0]
             table = next((t for k, t in self.templates.items() if k.split()[0] == first), None)
         return table
+
+    def _primitive_of(self, step: str) -> str | None:
+        table = self._template(step)
+        return None if table is None else str(table["primitive"])
 
     @torch.no_grad()
     def _step(self, obs: Observation) -> Intent | None:
