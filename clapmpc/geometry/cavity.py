@@ -37,16 +37,12 @@ class Cavity:
         room: (n, 2) x, y [m] of the cells with room around them: a square of the search's
             ``min_width`` centred on one lies inside the cavity.
         spacing: the cells' (row, column) spacing [m].
-        axis: (2,) unit x, y direction of the cavity's long axis (its cells' first principal axis).
-        elongation: the spread of its cells along that axis over the spread across it (≥ 1).
     """
 
     center: np.ndarray
     area: float
     room: np.ndarray
     spacing: tuple[float, float]
-    axis: np.ndarray
-    elongation: float
 
     def has_room_at(self, point: np.ndarray) -> bool:
         """Whether ``point`` (x, y …) [m] falls on a cell with room around it."""
@@ -110,11 +106,8 @@ def find_cavity(
     cells = np.argwhere(mask)
     floor = float(np.percentile(h[mask], 75))
     center = np.append(xy(_innermost(mask)).mean(axis=0), floor)
-    pts = xy(cells)
-    var, vec = np.linalg.eigh(np.cov((pts - pts.mean(axis=0)).T) + 1e-12 * np.eye(2))  # ascending
     room = xy(np.argwhere(_eroded(mask, erosions)))
-    area = len(cells) * spacing[0] * spacing[1]
-    return Cavity(center, area, room, spacing, vec[:, 1], float(np.sqrt(var[1] / var[0])))
+    return Cavity(center, len(cells) * spacing[0] * spacing[1], room, spacing)
 
 
 def top_height_map(

@@ -37,9 +37,9 @@ from clapmpc.robot.model import RobotModel
 DOWN = np.array([[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]])  # TCP z down
 RETRACT_AFTER = (Primitive.PUSH, Primitive.PULL)  # sideways handle work: back home before the next step
 STEP_TIMEOUT = 10.0  # [s]
+LOOK_AGAIN = 2  # failed attempts at a sideways step that go back home before the next
 MAX_PLAN = 16  # steps: a step planner that never says "done" stops here
 INSIDE_WORDS = frozenset({"in", "into", "inside"})  # a place with one of these puts the object into a cavity
-ELONGATED = 1.3  # a cavity this much longer than wide sets the fingers' axis
 
 
 def _rz(yaw: float) -> np.ndarray:
@@ -100,7 +100,9 @@ class LearnedPlanner:
         self.memory: list[str] = []
         self._last: str | None = None  # the step of the last intent issued
         self._last_primitive: Primitive | None = None
+        self._last_approach: tuple[float, float, float] = (0.0, 0.0, -1.0)
         self._retract_pending = False
+        self._look_again = False  # a retract after a failed attempt is under way
         self._attempt = 0  # of the current step: 0, then 1, 2 … after each re-plan
         self._written: tuple[str, list[str]] | None = None  # (instruction, its plan in support order)
         self.last_prediction: dict[str, Any] = {}
@@ -114,13 +116,27 @@ class LearnedPlanner:
         if self._retract_pending:
             self._retract_pending = False
             return self._retract()
+        if self._look_again:  # back home after a failed attempt: the step again, as its next attempt
+            self._look_again = False
+            return self._step(obs)
         self._attempt = 0
         return self._step(obs)
 
-    def replan(self, obs: Observation) -> Intent | None:
-        """The step that failed, predicted again from the current views (the memory stays)."""
+    def replan(self, obs: Observation) -> Intent | list[Intent] | None:
+        """The step that failed, predicted again from the current views (the memory stays).
+
+        A failed sideways step (a pull or push at a handle) first lets go, backs off along its
+        approach and goes back home, up to ``LOOK_AGAIN`` times per step: the arm is then out of
+        the views the keypoint is predicted from, and the next attempt starts where the
+        demonstrations started.
+        """
         self._last = None
         self._attempt += 1
+        if self._last_primitive in RETRACT_AFTER and self._attempt <= LOOK_AGAIN:
+            self._look_again = True
+            here = self.robot.tcp_pose(obs.q, obs.gripper)
+            let_go = Intent(Primitive.RELEASE, here, approach=self._last_approach, step_text="let go")
+            return [let_go, self._retract()]
         return self._step(obs)
 
     # -- internals ------------------------------------------------------------------------------
@@ -166,16 +182,13 @@ class LearnedPlanner:
         T_now = self.robot.tcp_pose(obs.q, obs.gripper)
         T = np.eye(4)
         yaw_pred, confidence, point = 0.0, 1.0, T_now[:3, 3].copy()
-        fit_yaw = None  # a yaw the hand must take to fit where it goes
         if table["offset_spread"] < 0.01:  # a move relative to the TCP (a lift)
             point = T_now[:3, 3] + np.asarray(table["offset"])
         else:
             point, yaw_pred, confidence = self._keypoint(obs, step)
             if primitive is Primitive.PLACE and INSIDE_WORDS & set(step.split()):
-                point, fit_yaw = self._inside(point, table.get("above_floor"))
-        if fit_yaw is not None:
-            T[:3, :3] = _rz(fit_yaw) @ DOWN
-        elif table["keep_rotation"]:
+                point = self._inside(point, table.get("above_floor"))
+        if table["keep_rotation"]:
             T[:3, :3] = T_now[:3, :3]
         elif table["rotation"] is not None:  # each new attempt at a step takes the next demonstrated rotation
             rotations = table.get("rotations") or [table["rotation"]]
@@ -196,7 +209,7 @@ class LearnedPlanner:
             confidence=float(confidence),
             roi=_roi(point),
         )
-        self._last, self._last_primitive = step, primitive
+        self._last, self._last_primitive, self._last_approach = step, primitive, intent.approach
         return intent
 
     def _keypoint(self, obs: Observation, step: str) -> tuple[np.ndarray, float, float]:
@@ -223,29 +236,25 @@ class LearnedPlanner:
         self.last_prediction = {"heatmaps": pred.heatmaps[0], "point": point, "views": views, "yaw": yaw}
         return point, yaw, confidence
 
-    def _inside(self, point: np.ndarray, above_floor: float | None) -> tuple[np.ndarray, float | None]:
+    def _inside(self, point: np.ndarray, above_floor: float | None) -> np.ndarray:
         """A place "in" something, kept inside the cavity nearest the keypoint (:mod:`clapmpc.geometry.cavity`).
 
         A keypoint without room around it inside the cavity (on a rim, a drawer's front wall)
         moves to the cavity's innermost spot, and the height is at least ``above_floor``
-        (measured on the demonstrations) over its floor. In an elongated cavity (an open drawer,
-        wider than it is out) the fingers open along its long axis, so the hand fits: the yaw
-        returned for that (None where the cavity sets none).
+        (measured on the demonstrations) over its floor.
         """
         views = self.last_prediction["views"]
         height, xs, ys = top_height_map(views.images[0], views.valid[0], views.workspace)
         cavity = find_cavity(height, xs, ys, point)
         if cavity is None:
-            return point, None
-        out, yaw = point.copy(), None
+            return point
+        out = point.copy()
         if not cavity.has_room_at(point):
             out[:2] = cavity.center[:2]
         if above_floor is not None:
             out[2] = max(out[2], cavity.center[2] + above_floor)
-        if cavity.elongation >= ELONGATED:
-            yaw = float(np.arctan2(cavity.axis[0], -cavity.axis[1]))  # TCP y (the finger axis) along it
         self.last_prediction["cavity"] = cavity
-        return out, yaw
+        return out
 
 
 def _roi(point: np.ndarray) -> tuple[tuple[float, float, float], tuple[float, float, float]]:

@@ -37,7 +37,6 @@ def test_a_point_on_a_bin_rim_finds_the_middle_of_its_floor() -> None:
     np.testing.assert_allclose(cavity.center, [0.48, -0.02, 0.008], atol=0.006)
     assert cavity.area == pytest.approx(0.14 * 0.14, rel=0.05)
     assert cavity.has_room_at(np.array([0.48, -0.02])) and not cavity.has_room_at(np.array([0.405, -0.02]))
-    assert cavity.elongation < 1.1
 
 
 def test_a_table_among_blocks_and_a_bin_open_on_one_side_are_not_cavities() -> None:
@@ -59,7 +58,7 @@ def test_a_hollow_too_narrow_to_hold_an_object_is_not_a_container() -> None:
     assert find_cavity(h, XS, YS, np.array([0.5, 0.0]), min_width=0.02) is not None
 
 
-def test_an_open_drawer_seen_over_the_table_keeps_its_raised_floor_and_long_axis() -> None:
+def test_an_open_drawer_seen_over_the_table_keeps_its_raised_floor() -> None:
     h = _table()
     _box(h, (0.6, 0.8), (-0.15, 0.15), 0.26)  # walls
     _box(h, (0.61, 0.79), (-0.14, 0.14), 0.19)  # a floor 14 cm out and 28 cm wide
@@ -69,7 +68,6 @@ def test_an_open_drawer_seen_over_the_table_keeps_its_raised_floor_and_long_axis
     assert cavity is not None
     assert cavity.center[2] == pytest.approx(0.19)
     np.testing.assert_allclose(cavity.center[:2], [0.7, 0.0], atol=0.011)
-    assert cavity.elongation > 1.5 and abs(cavity.axis[1]) > 0.99  # long across the cabinet (y)
 
 
 def test_nothing_within_reach_and_unknown_cells() -> None:

@@ -10,7 +10,7 @@ import pytest
 
 from clapmpc.geometry.pointcloud import PointCloud
 from clapmpc.geometry.views import DEFAULT_WORKSPACE, render_views
-from clapmpc.intent import Primitive
+from clapmpc.intent import Intent, Primitive
 from clapmpc.observation import Observation
 from clapmpc.policy.learned import LearnedPlanner, _rz
 from clapmpc.robot.model import RobotModel
@@ -49,13 +49,21 @@ def planner(panda: RobotModel, table: dict[str, dict[str, Any]]) -> LearnedPlann
 def test_each_new_attempt_at_a_sideways_step_takes_the_next_demonstrated_rotation(panda: RobotModel) -> None:
     lp = planner(panda, pull_table())
     obs = Observation(panda.home, np.zeros(panda.dof), 0.08, "open the drawer")
-    first, again, third = lp.plan(obs), lp.replan(obs), lp.replan(obs)
-    for intent, rotation in zip((first, again, third), (TURNS[0], TURNS[1], TURNS[0]), strict=True):
-        assert intent is not None and intent.primitive == Primitive.PULL
+    attempts = [lp.plan(obs)]
+    for _ in range(3):  # the first two failures let go and go home before the step is tried again
+        again = lp.replan(obs)
+        if isinstance(again, list):
+            assert [i.primitive for i in again] == [Primitive.RELEASE, Primitive.REACH]
+            assert again[0].approach == (1.0, 0.0, 0.0) and again[1].step_text == "move back"
+            again = lp.plan(obs)  # home again: the same step, as its next attempt
+        attempts.append(again)
+    for intent, rotation in zip(attempts, (TURNS[0], TURNS[1], TURNS[0], TURNS[1]), strict=True):
+        assert isinstance(intent, Intent) and intent.primitive == Primitive.PULL
         assert np.allclose(intent.T_world_tcp[:3, :3], rotation) and np.allclose(intent.T_world_tcp[:3, 3], HANDLE)
         assert intent.direction == (-1.0, 0.0, 0.0) and intent.distance == 0.15 and intent.approach == (1.0, 0.0, 0.0)
+    assert lp.memory == []
     retract = lp.plan(obs)  # the pull was carried out: back home, then done
-    assert retract is not None and retract.step_text == "move back"
+    assert isinstance(retract, Intent) and retract.step_text == "move back"
     assert lp.plan(obs) is None and lp.memory == ["pull the drawer handle"]
 
 
@@ -75,7 +83,10 @@ def test_a_table_of_one_rotation_still_works(panda: RobotModel) -> None:
     del table["pull"]["rotations"]
     lp = planner(panda, table)
     obs = Observation(panda.home, np.zeros(panda.dof), 0.08, "open the drawer")
-    assert all(np.allclose(i.T_world_tcp[:3, :3], TURNS[0]) for i in (lp.plan(obs), lp.replan(obs)) if i is not None)
+    first = lp.plan(obs)
+    lp.replan(obs)
+    again = lp.plan(obs)
+    assert all(isinstance(i, Intent) and np.allclose(i.T_world_tcp[:3, :3], TURNS[0]) for i in (first, again))
 
 
 class Steps:
@@ -99,7 +110,7 @@ def drawer_views() -> Any:
     return render_views(cloud, DEFAULT_WORKSPACE, 96)
 
 
-def test_a_place_in_a_drawer_goes_inside_it_with_the_fingers_along_it(panda: RobotModel) -> None:
+def test_a_place_in_a_drawer_goes_inside_it(panda: RobotModel) -> None:
     front_wall = np.array([0.6, 0.03, 0.21])
     row = {"primitive": "place", "offset": [0.2, 0.0, 0.0], "offset_spread": 0.2, "rotation": None, "rotations": [],
            "keep_rotation": True, "top_down": True, "gripper_width": None, "approach": [0.0, 0.0, -1.0],
@@ -118,9 +129,8 @@ def test_a_place_in_a_drawer_goes_inside_it_with_the_fingers_along_it(panda: Rob
     inside = lp.plan(obs)
     assert inside is not None and inside.primitive == Primitive.PLACE
     np.testing.assert_allclose(inside.T_world_tcp[:3, 3], [0.7, 0.0, 0.24], atol=0.011)
-    fingers = inside.T_world_tcp[:3, 1]  # TCP y: the axis the fingers open along
-    assert abs(fingers[1]) > 0.99 and inside.T_world_tcp[2, 2] < -0.99
-    on = lp.plan(obs)  # not "in": the keypoint and the hand's rotation stay as they are
+    np.testing.assert_allclose(inside.T_world_tcp[:3, :3], panda.tcp_pose(obs.q, obs.gripper)[:3, :3])
+    on = lp.plan(obs)  # not "in": the keypoint stays as it is
     assert on is not None
     np.testing.assert_allclose(on.T_world_tcp[:3, 3], front_wall)
     np.testing.assert_allclose(on.T_world_tcp[:3, :3], panda.tcp_pose(obs.q, obs.gripper)[:3, :3])
