@@ -426,7 +426,8 @@ def train_score_cmd(
     from clapmpc.coarse.train import demo_files
 
     metrics = score_checkpoint(checkpoint, demo_files(data), checkpoint / "cache")
-    columns = ["step_acc", "plan_acc", "keypoint_cm_mean", "keypoint_cm_median", "mask_iou", "token_acc"]
+    columns = ["step_acc", "plan_acc", "ordered_plan_acc", "keypoint_cm_mean", "keypoint_cm_median", "mask_iou",
+               "token_acc"]  # fmt: skip
     shown = [c for c in columns if any(c in m for m in metrics.values())]
     table = Table("level", *shown, title=f"coarse metrics of {checkpoint}")
     for level, m in sorted(metrics.items()):

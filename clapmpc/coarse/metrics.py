@@ -37,8 +37,22 @@ def score_checkpoint(checkpoint: Path, files: Sequence[Path], cache: Path | None
         from clapmpc.coarse.step_planner import evaluate_step_planner, step_examples
 
         planner: Any = load_model(checkpoint, "planner")[0]
-        for level, m in evaluate_step_planner(planner, step_examples(files)).items():
-            out[level].update({"step_acc": m["step_acc"], "plan_acc": m["plan_acc"], "plans": m["plans"]})
+        order = None
+        if (checkpoint / "keypoint.json").is_file():  # the plan as the learned planner carries it out
+            from clapmpc.coarse.plan_order import support_first
+            from clapmpc.coarse.train import template_row
+
+            templates = load_model(checkpoint, "keypoint")[1].get("templates") or {}
+
+            def primitive_of(step: str) -> str | None:
+                row = template_row(templates, step)
+                return None if row is None else str(row["primitive"])
+
+            def order(plan: list[str]) -> list[str]:
+                return support_first(plan, primitive_of)
+
+        for level, m in evaluate_step_planner(planner, step_examples(files), order).items():
+            out[level].update({k: v for k, v in m.items() if k != "steps"})
     vision = [n for n in ("keypoint", "mask", "tokens") if (checkpoint / f"{n}.json").is_file()]
     if not vision:
         return dict(out)

@@ -533,11 +533,22 @@ class StepPlanner(nn.Module):
 # ---------------------------------------------------------------- training and evaluation
 
 
-def evaluate_step_planner(model: StepPlanner, examples: Sequence[StepExample]) -> dict[str, Any]:
+def evaluate_step_planner(
+    model: StepPlanner,
+    examples: Sequence[StepExample],
+    order: Callable[[list[str]], list[str]] | None = None,
+) -> dict[str, Any]:
     """Next-step accuracy (true memory) and whole-plan exact match (own predictions as memory), per level.
 
+    Args:
+        model: the step planner.
+        examples: the demonstrations' step examples.
+        order: how the plan written is carried out (the learned planner's support order); with
+            it, ``ordered_plan_acc`` is the whole-plan match of the plan as carried out.
+
     Returns:
-        ``{level: {"step_acc", "steps", "plan_acc", "plans"}}`` plus ``"all"`` over every example.
+        ``{level: {"step_acc", "steps", "plan_acc", "plans"[, "ordered_plan_acc"]}}`` plus ``"all"``
+        over every example.
     """
     groups: dict[str, list[StepExample]] = {}
     for e in examples:
@@ -550,14 +561,18 @@ def evaluate_step_planner(model: StepPlanner, examples: Sequence[StepExample]) -
             (p is None and e.target is None) or (p is not None and e.target is not None and p == normalize(e.target))
             for p, e in zip(preds, exs, strict=True)
         ]
-        plans = demo_plans(exs)
-        plan_ok = [model.rollout(e.instruction, len(plan) + 3) == [normalize(s) for s in plan] for e, plan in plans]
+        plans = [
+            (model.rollout(e.instruction, len(plan) + 3), [normalize(s) for s in plan]) for e, plan in demo_plans(exs)
+        ]
+        plan_ok = [written == wanted for written, wanted in plans]
         out[level] = {
             "step_acc": sum(step_ok) / max(len(step_ok), 1),
             "steps": len(step_ok),
             "plan_acc": sum(plan_ok) / max(len(plan_ok), 1),
             "plans": len(plan_ok),
         }
+        if order is not None:
+            out[level]["ordered_plan_acc"] = sum(order(w) == t for w, t in plans) / max(len(plans), 1)
     return out
 
 

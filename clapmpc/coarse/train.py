@@ -251,6 +251,15 @@ def _unit(v: Any) -> list[float]:
     return (np.asarray(v) / n).tolist() if n > 1e-6 else [0.0, 0.0, 0.0]
 
 
+def template_row(templates: dict[str, dict[str, Any]], step: str) -> dict[str, Any] | None:
+    """A step's row of the step-template table, or None (a verb never seen in training takes a known one's)."""
+    row = templates.get(template_key(step))
+    if row is None and step.split():
+        first = step.split()[0]
+        row = next((t for k, t in templates.items() if k.split()[0] == first), None)
+    return row
+
+
 def template_key(step_text: str) -> str:
     """A step text's verb phrase: its words up to the first article (``grasp the red block`` → ``grasp``)."""
     words = step_text.split()

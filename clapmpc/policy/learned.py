@@ -2,7 +2,7 @@
 
 From the instruction and the memory of the steps before, the step planner writes each step
 instruction ("grasp the red block") until it says done; the plan is carried out in support
-order, so nothing is stacked on an object that is moved later (:mod:`clapmpc.policy.plan_order`).
+order, so nothing is stacked on an object that is moved later (:mod:`clapmpc.coarse.plan_order`).
 The keypoint model turns a step and the canonical views of the fused cameras into per-view
 heatmaps, lifted to a 3D point; when a mask model is in the checkpoint, the best planar grasp
 inside the referred object's mask gives the yaw and width of top-down grasps. How a step
@@ -23,7 +23,8 @@ import numpy as np
 import torch
 
 from clapmpc.coarse.checkpoint import load_model
-from clapmpc.coarse.train import template_key
+from clapmpc.coarse.plan_order import support_first
+from clapmpc.coarse.train import template_row
 from clapmpc.errors import CheckpointError, ClapmpcError
 from clapmpc.geometry.cavity import find_cavity, top_height_map
 from clapmpc.geometry.lifting import lift_heatmaps, roi_box, zoom_workspace
@@ -31,7 +32,6 @@ from clapmpc.geometry.pointcloud import fuse_cameras
 from clapmpc.geometry.views import DEFAULT_WORKSPACE, render_views
 from clapmpc.intent import Intent, Primitive
 from clapmpc.observation import Observation
-from clapmpc.policy.plan_order import support_first
 from clapmpc.robot.model import RobotModel
 
 DOWN = np.array([[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]])  # TCP z down
@@ -148,7 +148,7 @@ class LearnedPlanner:
         """The step after the memory in the instruction's written plan, or None when it is done.
 
         The step planner reads only text, so its whole plan is written once per instruction
-        (each step from the ones before it) and put in support order (:mod:`clapmpc.policy.plan_order`).
+        (each step from the ones before it) and put in support order (:mod:`clapmpc.coarse.plan_order`).
         """
         if self._written is None or self._written[0] != instruction:
             steps: list[str] = []
@@ -159,12 +159,7 @@ class LearnedPlanner:
         return plan[k] if k < len(plan) else None
 
     def _template(self, step: str) -> dict[str, Any] | None:
-        """The step-template table's row for a step (a verb never seen in training: a known one with its first word)."""
-        table = self.templates.get(template_key(step))
-        if table is None and step.split():
-            first = step.split()[0]
-            table = next((t for k, t in self.templates.items() if k.split()[0] == first), None)
-        return table
+        return template_row(self.templates, step)
 
     def _primitive_of(self, step: str) -> str | None:
         table = self._template(step)

@@ -5,12 +5,14 @@ from __future__ import annotations
 import json
 from collections.abc import Iterable, Iterator
 from pathlib import Path
+from typing import Any
 
 import h5py
 import pytest
 import torch
 import torch._dynamo  # before any test renders: importing triton (optimizers do) after Mesa's EGL crashes
 
+from clapmpc.coarse.plan_order import support_first
 from clapmpc.coarse.step_planner import (
     DONE,
     StepExample,
@@ -276,3 +278,29 @@ def test_training_on_l1_per_level(l1: list[StepExample], panda: RobotModel) -> N
     # L4 phrasings ("put A and B in the bin", "stack A on B and B on C") are not compositions the
     # L1 data shows; measured whole-plan accuracy is low (see the report), so only steps are checked
     assert val["L4"]["step_acc"] > 0.4
+
+
+def test_whole_plans_are_also_scored_as_carried_out() -> None:
+    """A tower spoken top down is written in that order; in support order it is built as demonstrated."""
+    spoken = ["grasp the red block", "stack it on the green block",
+              "grasp the green block", "stack it on the blue block"]  # fmt: skip
+    built = [*spoken[2:], *spoken[:2]]
+    instruction = "stack the red block on the green block and the green block on the blue block"
+
+    class Spoken:
+        def predict_batch(self, instructions: list[str], memories: list[tuple[str, ...]]) -> list[str | None]:
+            return [spoken[len(m)] if len(m) < len(spoken) else None for m in memories]
+
+        def rollout(self, instruction: str, max_steps: int) -> list[str]:
+            return list(spoken)
+
+    done = StepExample(instruction, tuple(built), None, "stack_three", "L4", "f:demo_0")
+    primitive = {"grasp": "grasp", "stack": "place"}
+    model: Any = Spoken()
+
+    def order(plan: list[str]) -> list[str]:
+        return support_first(plan, lambda s: primitive.get(s.split()[0]))
+
+    scores = evaluate_step_planner(model, [done], order)
+    assert scores["L4"]["plan_acc"] == 0.0 and scores["L4"]["ordered_plan_acc"] == 1.0
+    assert "ordered_plan_acc" not in evaluate_step_planner(model, [done])["L4"]

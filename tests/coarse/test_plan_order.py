@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from clapmpc.policy.plan_order import support_first
+from clapmpc.coarse.plan_order import support_first
 
 
 def primitive_of(step: str) -> str | None:
