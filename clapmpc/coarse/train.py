@@ -154,9 +154,10 @@ def template_table(data: Any) -> dict[str, dict[str, Any]]:
     the key frame (``offset``, [m]) and its spread, the rotation (``rotation``: the label's when it
     never varies; when it varies and is not top-down, ``rotations`` holds the distinct ones the
     demonstrations used, most frequent first, and ``rotation`` the first of them; top-down ones
-    take the predicted yaw), whether the rotation keeps the TCP's, the gripper command, and, for
-    places, how high above a cavity's floor they let go where the label lies in one
-    (``above_floor`` [m], None where no label does; see :mod:`clapmpc.geometry.cavity`).
+    take the predicted yaw), whether the rotation keeps the TCP's, the gripper command, the
+    approach, the push/pull direction and travel, and, for places, how high above a cavity's
+    floor they let go where the label lies in one (``above_floor`` [m], None where no label
+    does; see :mod:`clapmpc.geometry.cavity`).
     """
     import numpy as np
 

@@ -83,8 +83,8 @@ class PolicyConfig:
             names) may touch the obstacles within ``contact_radius`` [m] of its target, the parts
             of the same articulated body (a drawer's panels with its handle), and, when placing
             or reaching with closed fingers (a lift), the obstacle within ``held_radius`` [m] of
-            the TCP (the object it holds). Large
-            supports (the table: any side over 0.4 m) are never allowed.
+            the TCP (the object it holds). Large supports (the table: any side over 0.4 m) are
+            never allowed.
     """
 
     fine: FineConfig = field(default_factory=FineConfig)
