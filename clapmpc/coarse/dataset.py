@@ -35,7 +35,7 @@ TENSOR_KEYS = (K.VIEWS, K.VALID, K.HEATMAPS, K.TARGET_PIXELS, K.YAW_BIN, K.WIDTH
                K.GRASP, K.GRASP_WEIGHT, TARGET)  # fmt: skip
 HALF = (K.VIEWS, K.HEATMAPS, K.GRASP, K.GRASP_WEIGHT)  # stored as float16 (they are the bulk)
 INTENT_KEYS = ("T_world_tcp", "gripper_width", "approach", "direction", "distance")  # the label intent
-ACTION_ITEM_KEYS = ("T_world_tcp", "gripper_width", "approach", "direction", "distance", "primitive", "referred")
+ACTION_ITEM_KEYS = (*INTENT_KEYS, "primitive", "referred")  # what a step's acting key frame lends its first
 TEXT_KEYS = ("step_text", "instruction", "primitive", "task", "level", "demo", "referred")
 ZOOM_SCALE = 0.25  # the zoom stage's box: a quarter of the workspace's extent (0.24 m at 96 px: 2.5 mm a pixel)
 ZOOM_JITTER = 0.03  # [m] training boxes are centred this far (uniform, per axis) around the target

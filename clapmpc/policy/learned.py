@@ -151,18 +151,13 @@ class LearnedPlanner:
         (each step from the ones before it) and put in support order (:mod:`clapmpc.coarse.plan_order`).
         """
         if self._written is None or self._written[0] != instruction:
-            steps: list[str] = []
-            while len(steps) < MAX_PLAN and (step := self.planner.predict(instruction, steps)) is not None:
-                steps.append(step)
-            self._written = (instruction, support_first(steps, self._primitive_of))
+            written = self.planner.rollout(instruction, MAX_PLAN)
+            self._written = (instruction, support_first(written, self._primitive_of))
         plan, k = self._written[1], len(self.memory)
         return plan[k] if k < len(plan) else None
 
-    def _template(self, step: str) -> dict[str, Any] | None:
-        return template_row(self.templates, step)
-
     def _primitive_of(self, step: str) -> str | None:
-        table = self._template(step)
+        table = template_row(self.templates, step)
         return None if table is None else str(table["primitive"])
 
     @torch.no_grad()
@@ -170,7 +165,7 @@ class LearnedPlanner:
         step = self._next_step(obs.instruction or self.instruction)
         if step is None:
             return None
-        table = self._template(step)
+        table = template_row(self.templates, step)
         if table is None:  # not "done": say what went wrong instead of ending the task
             raise ClapmpcError(f"the step planner wrote {step!r}, which matches no trained step template")
         primitive = Primitive(table["primitive"])

@@ -23,8 +23,8 @@ HANDLE = np.array([0.7, 0.05, 0.22])
 class OneStep:
     """A step planner that writes one step, then done."""
 
-    def predict(self, instruction: str, memory: list[str]) -> str | None:
-        return None if memory else "pull the drawer handle"
+    def rollout(self, instruction: str, max_steps: int) -> list[str]:
+        return ["pull the drawer handle"][:max_steps]
 
 
 def pull_table(**changes: Any) -> dict[str, dict[str, Any]]:
@@ -90,13 +90,13 @@ def test_a_table_of_one_rotation_still_works(panda: RobotModel) -> None:
 
 
 class Steps:
-    """A step planner that writes the given steps in turn, then done."""
+    """A step planner whose plan is the given steps."""
 
     def __init__(self, *steps: str):
         self.steps = steps
 
-    def predict(self, instruction: str, memory: list[str]) -> str | None:
-        return self.steps[len(memory)] if len(memory) < len(self.steps) else None
+    def rollout(self, instruction: str, max_steps: int) -> list[str]:
+        return list(self.steps[:max_steps])
 
 
 def drawer_views() -> Any:
