@@ -22,12 +22,12 @@ import numpy as np
 import torch
 from safetensors.torch import load_file, save_file
 
-from clapmpc.coarse import batch as K
 from clapmpc.coarse.step_planner import is_retract
 from clapmpc.data.labels import TARGET, LabelMaker, keyframe_tokens
 from clapmpc.data.reader import KeyframeDataset
 from clapmpc.errors import DatasetError
 from clapmpc.geometry.views import DEFAULT_SIZE, DEFAULT_WORKSPACE
+from clapmpc.schema import batch as K
 from clapmpc.tokens import MacroTokenCodec
 
 CACHE_VERSION = 5
@@ -64,7 +64,7 @@ class PreparedKeyframes:
     """All coarse decisions of some demonstration files, as stacked tensors and texts.
 
     Attributes:
-        tensors: batch-key name → (N, …) tensor (see :mod:`clapmpc.coarse.batch`), plus ``T_world_tcp``
+        tensors: batch-key name → (N, …) tensor (see :mod:`clapmpc.schema.batch`), plus ``T_world_tcp``
             (N, 4, 4) the label pose, ``T_now`` (N, 4, 4) the TCP pose at the key frame,
             ``gripper_width`` (N,) the commanded width (NaN: keep), ``approach``, ``direction`` (N, 3),
             ``distance`` (N,) of the label intent, and ``proprio`` (N, 4).

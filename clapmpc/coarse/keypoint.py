@@ -21,7 +21,6 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from clapmpc.coarse import batch as K
 from clapmpc.coarse.layers import (
     VIEWS,
     Grounded,
@@ -38,6 +37,7 @@ from clapmpc.coarse.layers import (
 )
 from clapmpc.coarse.losses import heatmap_kl, info_nce, masked_cross_entropy, masked_mean, normalized_entropy
 from clapmpc.errors import DatasetError
+from clapmpc.schema import batch as K
 
 
 @dataclass(frozen=True)
@@ -152,7 +152,7 @@ class KeypointModel(nn.Module):
         return self._align(self._run(views, valid, list(texts)), pixels.to(torch.float32))
 
     def forward(self, batch: dict[str, Any]) -> tuple[torch.Tensor, dict[str, float]]:
-        """Training loss and metrics of one batch (keys in :mod:`clapmpc.coarse.batch`)."""
+        """Training loss and metrics of one batch (keys in :mod:`clapmpc.schema.batch`)."""
         require_keys(batch, self.input_keys + self.target_keys, self.name)
         cfg = self.config
         texts = list(batch[K.TEXT])

@@ -7,7 +7,7 @@ import math
 import torch
 import torch.nn.functional as F
 
-from clapmpc.coarse.batch import IGNORE_INDEX
+from clapmpc.schema.batch import IGNORE_INDEX
 
 
 def heatmap_kl(logits: torch.Tensor, target: torch.Tensor) -> torch.Tensor:

@@ -18,7 +18,6 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from clapmpc.coarse import batch as K
 from clapmpc.coarse.layers import (
     VIEWS,
     TextInputs,
@@ -31,6 +30,7 @@ from clapmpc.coarse.layers import (
 )
 from clapmpc.coarse.losses import masked_cross_entropy
 from clapmpc.errors import ConfigError
+from clapmpc.schema import batch as K
 
 
 @dataclass(frozen=True)
@@ -141,7 +141,7 @@ class MacroTokenModel(nn.Module):
         return self.head(self.norm(out)).reshape(b, cfg.horizon, cfg.action_dims, cfg.bins)
 
     def forward(self, batch: dict[str, Any]) -> tuple[torch.Tensor, dict[str, float]]:
-        """Training loss and metrics of one batch (keys in :mod:`clapmpc.coarse.batch`)."""
+        """Training loss and metrics of one batch (keys in :mod:`clapmpc.schema.batch`)."""
         require_keys(batch, self.input_keys + self.target_keys, self.name)
         logits = self._logits(batch[K.VIEWS], batch[K.VALID], list(batch[K.TEXT]), batch[K.PROPRIO])
         target = batch[K.TOKENS].long()

@@ -21,7 +21,6 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from clapmpc.coarse import batch as K
 from clapmpc.coarse.layers import (
     ConvBlock,
     FiLM,
@@ -35,6 +34,7 @@ from clapmpc.coarse.layers import (
     require_keys,
 )
 from clapmpc.errors import ConfigError
+from clapmpc.schema import batch as K
 
 MAPS = 5  # mask, quality, cos 2θ, sin 2θ, width
 UPSAMPLE = 4  # S/4 features → S maps
@@ -142,7 +142,7 @@ class MaskGraspModel(nn.Module):
         return bce + self.config.grasp_weight * grasp_loss, bce, grasp_loss
 
     def forward(self, batch: dict[str, Any]) -> tuple[torch.Tensor, dict[str, float]]:
-        """Training loss (both stages) and metrics of one batch (keys in :mod:`clapmpc.coarse.batch`)."""
+        """Training loss (both stages) and metrics of one batch (keys in :mod:`clapmpc.schema.batch`)."""
         require_keys(batch, self.input_keys + self.target_keys, self.name)
         coarse, refined = self._run(batch[K.VIEWS], batch[K.VALID], list(batch[K.TEXT]))
         mask = batch[K.MASK].to(coarse.dtype)

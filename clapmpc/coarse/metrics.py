@@ -17,13 +17,13 @@ from typing import Any
 import numpy as np
 import torch
 
-from clapmpc.coarse import batch as K
 from clapmpc.coarse.checkpoint import load_model
 from clapmpc.coarse.dataset import PreparedKeyframes, TokenSettings
 from clapmpc.data.labels import TARGET
 from clapmpc.errors import CheckpointError
 from clapmpc.geometry.lifting import lift_heatmaps
 from clapmpc.geometry.views import DEFAULT_WORKSPACE
+from clapmpc.schema import batch as K
 
 BATCH = 32
 

@@ -7,13 +7,12 @@ frozen config dataclass that has ``to_dict``/``from_dict`` (found as ``config_cl
 
 from __future__ import annotations
 
-import importlib
 import typing
-from typing import Any
 
 from torch import nn
 
 from clapmpc.errors import ClapmpcError, UnknownNameError
+from clapmpc.registry import import_target
 
 MODELS: dict[str, str] = {
     "planner": "clapmpc.coarse.step_planner:StepPlanner",
@@ -22,25 +21,6 @@ MODELS: dict[str, str] = {
     "mask": "clapmpc.coarse.mask_grasp:MaskGraspModel",
     "tokens": "clapmpc.coarse.macro_tokens:MacroTokenModel",
 }
-
-
-def import_target(target: str) -> Any:
-    """Import ``"package.module:Attr"``.
-
-    Raises:
-        ClapmpcError: the string is malformed, or the module or attribute does not exist.
-    """
-    module_name, sep, attr = target.partition(":")
-    if not sep or not module_name or not attr:
-        raise ClapmpcError(f"model target {target!r}: expected 'package.module:Class'")
-    try:
-        module = importlib.import_module(module_name)
-    except ImportError as e:
-        raise ClapmpcError(f"model target {target!r}: cannot import {module_name} ({e})") from None
-    try:
-        return getattr(module, attr)
-    except AttributeError:
-        raise ClapmpcError(f"model target {target!r}: {module_name} has no attribute {attr!r}") from None
 
 
 def model_class(name: str, registry: typing.Mapping[str, str] | None = None) -> type[nn.Module]:

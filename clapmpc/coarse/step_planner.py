@@ -35,9 +35,9 @@ from torch.nn import functional as F
 
 from clapmpc.coarse.plan_augment import Task, compose_tasks, coordinate, find_phrase, pseudo_word, replace_phrase
 from clapmpc.coarse.text import TextConfig, build_text_encoder, tokenize
-from clapmpc.data import schema as S
 from clapmpc.data.reader import demo_names, open_demos
 from clapmpc.errors import ConfigError, DatasetError
+from clapmpc.schema import demo as S
 
 DONE = "<done>"
 SLOT = "{}"

@@ -205,9 +205,9 @@ def _above_floor(data: Any, idx: list[int], targets: Any) -> float | None:
     """Median height [m] of the label points above the floor of the cavity each lies in (None: none does)."""
     import numpy as np
 
-    from clapmpc.coarse import batch as K
     from clapmpc.geometry.cavity import find_cavity, top_height_map
     from clapmpc.geometry.views import DEFAULT_WORKSPACE
+    from clapmpc.schema import batch as K
 
     if K.VIEWS not in data.tensors or any(data.texts["primitive"][i] != "place" for i in idx):
         return None

@@ -1,7 +1,7 @@
 """Coarse training labels derived from recorded demonstrations (no simulator needed).
 
 For a key frame (a :class:`~clapmpc.data.reader.KeyframeDataset` item) :class:`LabelMaker` fuses the
-cameras, renders the canonical views and derives, under the batch keys of :mod:`clapmpc.coarse.batch`:
+cameras, renders the canonical views and derives, under the batch keys of :mod:`clapmpc.schema.batch`:
 
 * keypoints (CLAP): a Gaussian heatmap per view around the projection of the intent's target point
   (the TCP position of ``T_world_tcp``), the target's pixels, the grasp yaw bin, the object's width
@@ -32,8 +32,6 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from clapmpc.coarse import batch as K
-from clapmpc.data import schema as S
 from clapmpc.data.reader import demo_names, open_demos
 from clapmpc.errors import DatasetError, PerceptionError
 from clapmpc.geometry.pointcloud import PointCloud, fuse
@@ -47,6 +45,8 @@ from clapmpc.geometry.views import (
     render_views,
     world_to_pixel,
 )
+from clapmpc.schema import batch as K
+from clapmpc.schema import demo as S
 from clapmpc.tokens import MacroTokenCodec
 
 GRASP_CHANNELS = ("quality", "cos2", "sin2", "width")
@@ -94,7 +94,7 @@ def target_heatmaps(
 
 
 def target_pixels(target: Any, workspace: Workspace = DEFAULT_WORKSPACE, size: int = DEFAULT_SIZE) -> Tensor:
-    """(B, 3, 2) continuous (row, col) [px] of target points in every view (``coarse.batch.TARGET_PIXELS``)."""
+    """(B, 3, 2) continuous (row, col) [px] of target points in every view (``schema.batch.TARGET_PIXELS``)."""
     p = torch.as_tensor(np.asarray(target, dtype=np.float32) if not isinstance(target, Tensor) else target)
     uv, _ = world_to_pixel(p.float().reshape(-1, 3), workspace, size)
     return uv.flip(-1)
@@ -346,7 +346,7 @@ class LabelMaker:
         """Labels of one item, without a batch dimension.
 
         Returns:
-            ``coarse.batch`` keys: VIEWS (3, 7, S, S) normalized, VALID (3, S, S), HEATMAPS (3, S, S),
+            ``schema.batch`` keys: VIEWS (3, 7, S, S) normalized, VALID (3, S, S), HEATMAPS (3, S, S),
             TARGET_PIXELS (3, 2), YAW_BIN (), WIDTH (), GRIPPER_CLOSED (), MASK (S, S), GRASP (4, S, S),
             GRASP_WEIGHT (S, S); and :data:`TARGET` (3,) [m], :data:`CAMERA_MASKS` (V, H, W).
         """
@@ -532,7 +532,7 @@ def fit_token_codec(
 
 
 def token_labels(values: np.ndarray, valid: np.ndarray, codec: MacroTokenCodec) -> np.ndarray:
-    """Token ids (M, H, A) of displacements, ``coarse.batch.IGNORE_INDEX`` where not valid."""
+    """Token ids (M, H, A) of displacements, ``schema.batch.IGNORE_INDEX`` where not valid."""
     out = np.full(values.shape, K.IGNORE_INDEX, dtype=np.int64)
     if valid.any():
         out[valid] = codec.encode(values[valid])

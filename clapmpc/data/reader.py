@@ -11,8 +11,8 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
-from clapmpc.data import schema as S
 from clapmpc.errors import DatasetError
+from clapmpc.schema import demo as S
 
 
 def open_demos(path: str | Path) -> h5py.File:

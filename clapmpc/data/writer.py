@@ -12,8 +12,8 @@ from typing import TYPE_CHECKING
 import h5py
 import numpy as np
 
-from clapmpc.data import schema as S
 from clapmpc.errors import DatasetError
+from clapmpc.schema import demo as S
 from clapmpc.sim.env import KeyFrame
 
 if TYPE_CHECKING:

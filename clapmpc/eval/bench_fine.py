@@ -25,13 +25,13 @@ import pinocchio as pin
 from clapmpc.fine.backends import IKConfig, IKTarget, make_backend
 from clapmpc.fine.collision import CollisionModel
 from clapmpc.fine.obstacles import Obstacle
+from clapmpc.geometry.se3 import TCP_DOWN
 from clapmpc.robot.model import RobotModel
 
 DT = 0.001  # [s]
 TICKS = 3000
 SAFETY = 0.002  # [m] the same for every backend
 INFLUENCE = 0.05  # [m]
-DOWN = np.array([[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]])  # TCP z pointing down
 
 
 @dataclass
@@ -64,7 +64,7 @@ def obstacles(scenario: str) -> list[Obstacle]:
 def target(scenario: str, t: float) -> tuple[np.ndarray, np.ndarray]:
     """Target pose and twist [v; ω] at time ``t``."""
     T = np.eye(4)
-    T[:3, :3] = DOWN
+    T[:3, :3] = TCP_DOWN
     w = 2.0  # [rad/s]
     if scenario == "free":
         r, c = 0.10, np.array([0.45, 0.0, 0.45])

@@ -22,6 +22,7 @@ from clapmpc.fine.collision import CollisionModel
 from clapmpc.fine.obstacles import Obstacle, add_to_mjspec
 from clapmpc.fine.reference import JointReference
 from clapmpc.fine.stage import FineStage, RobotState, Status
+from clapmpc.geometry.se3 import TCP_DOWN
 from clapmpc.intent import Intent, Primitive
 from clapmpc.robot.check import MujocoRobot, results_json, run_checks
 from clapmpc.robot.model import RobotModel
@@ -30,7 +31,6 @@ from clapmpc.sim.robot_scene import OVERVIEW_CAMERA, robot_on_floor
 
 VIDEO_FPS = 25
 CUBE = 0.04  # [m] edge of the cube
-DOWN = np.array([[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]])
 
 
 @dataclass(frozen=True)
@@ -158,7 +158,7 @@ def run_pick_and_place(robot: RobotModel, video: str | Path | None = None) -> Pi
     g = robot.spec.gripper
     closed = max(min(g.closed_width, g.open_width), 0.0)
     T_pick, T_place = np.eye(4), np.eye(4)
-    T_pick[:3, :3] = T_place[:3, :3] = DOWN
+    T_pick[:3, :3] = T_place[:3, :3] = TCP_DOWN
     T_pick[:3, 3], T_place[:3, 3] = pick, place + np.array([0.0, 0.0, 0.005])
     intents = [
         Intent(Primitive.GRASP, T_pick, gripper_width=closed, allowed_contacts=("cube",), step_text="grasp the cube"),

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from clapmpc.geometry.se3 import Array, rotation_angle
+from clapmpc.geometry.se3 import Array, rotation_angle, rz
 from clapmpc.intent import Intent, Primitive
 
 PRE_GRASP = 0.10  # [m] pre-grasp offset along the approach axis
@@ -46,15 +46,10 @@ class Waypoint:
     tolerance: float = 0.002  # [m] position tolerance to count as reached (the rotation's: see FineConfig)
 
 
-def _rz(angle: float) -> Array:
-    c, s = np.cos(angle), np.sin(angle)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-
-
 def closest_symmetric(T_target: Array, R_current: Array) -> Array:
     """Of the target and the target turned by π about its tool axis (z), the one nearer ``R_current``."""
     flipped = T_target.copy()
-    flipped[:3, :3] = T_target[:3, :3] @ _rz(np.pi)
+    flipped[:3, :3] = T_target[:3, :3] @ rz(np.pi)
     a = rotation_angle(R_current.T @ T_target[:3, :3])
     b = rotation_angle(R_current.T @ flipped[:3, :3])
     return flipped if b < a else T_target

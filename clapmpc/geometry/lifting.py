@@ -56,7 +56,7 @@ __all__ = [
     "zoom_workspace",
 ]
 
-ROI_HALF_EXTENT = 0.08  # [m] half side of the ROI box (the oracle's intents use the same)
+ROI_HALF_EXTENT = 0.08  # [m] half side of the ROI box around a keypoint (every planner's intents)
 Reduce = Literal["log", "sum"]
 
 

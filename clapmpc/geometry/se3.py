@@ -14,6 +14,15 @@ from numpy.typing import NDArray
 
 Array = NDArray[np.float64]
 
+TCP_DOWN: Array = np.array([[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]])
+"""The top-down tool rotation: TCP z pointing down, the fingers closing along world y."""
+
+
+def rz(angle: float) -> Array:
+    """Rotation by ``angle`` [rad] about z."""
+    c, s = np.cos(angle), np.sin(angle)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
 
 def rpy_to_matrix(rpy: Sequence[float]) -> Array:
     """Rotation matrix from URDF roll-pitch-yaw [rad]."""

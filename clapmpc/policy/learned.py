@@ -29,22 +29,17 @@ from clapmpc.errors import CheckpointError, ClapmpcError
 from clapmpc.geometry.cavity import find_cavity, top_height_map
 from clapmpc.geometry.lifting import lift_heatmaps, roi_box, zoom_workspace
 from clapmpc.geometry.pointcloud import fuse_cameras
+from clapmpc.geometry.se3 import TCP_DOWN, rz
 from clapmpc.geometry.views import DEFAULT_WORKSPACE, render_views
 from clapmpc.intent import Intent, Primitive
 from clapmpc.observation import Observation
 from clapmpc.robot.model import RobotModel
 
-DOWN = np.array([[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]])  # TCP z down
 RETRACT_AFTER = (Primitive.PUSH, Primitive.PULL)  # sideways handle work: back home before the next step
 STEP_TIMEOUT = 10.0  # [s]
 LOOK_AGAIN = 2  # failed attempts at a sideways step that go back home before the next
 MAX_PLAN = 16  # steps: a step planner that never says "done" stops here
 INSIDE_WORDS = frozenset({"in", "into", "inside"})  # a place with one of these puts the object into a cavity
-
-
-def _rz(yaw: float) -> np.ndarray:
-    c, s = np.cos(yaw), np.sin(yaw)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
 class LearnedPlanner:
@@ -184,7 +179,7 @@ class LearnedPlanner:
             rotations = table.get("rotations") or [table["rotation"]]
             T[:3, :3] = np.asarray(rotations[self._attempt % len(rotations)])
         else:
-            T[:3, :3] = _rz(yaw_pred) @ DOWN
+            T[:3, :3] = rz(yaw_pred) @ TCP_DOWN
         T[:3, 3] = point
         width = table["gripper_width"]
         intent = Intent(
@@ -275,7 +270,7 @@ class TokenPlanner:
     @classmethod
     def load(cls, directory: str | Path, robot: RobotModel) -> TokenPlanner:
         from clapmpc.coarse.dataset import PROPRIO_DIM
-        from clapmpc.data.schema import PROPRIO_HZ
+        from clapmpc.schema.demo import PROPRIO_HZ
         from clapmpc.tokens import MacroTokenCodec
 
         loaded = load_model(Path(directory), "tokens")

@@ -14,6 +14,8 @@ import mujoco
 import numpy as np
 
 from clapmpc.fine.alignment import ABOVE, BEHIND, CARRY_BELOW, PRE_GRASP
+from clapmpc.geometry.lifting import ROI_HALF_EXTENT
+from clapmpc.geometry.se3 import TCP_DOWN, rz
 from clapmpc.intent import Intent, Primitive
 from clapmpc.robot.model import RobotModel
 from clapmpc.robot.mujoco_model import TCP_SITE
@@ -21,12 +23,10 @@ from clapmpc.sim.env import ENTITY_PREFIXES, Observation, TaskEnv
 from clapmpc.sim.ik import PostureFinder
 from clapmpc.sim.scene import HANDLE_RADIUS
 
-DOWN = np.array([[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]])  # TCP z down, fingers along world y
 FORWARD = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])  # TCP z along +x, fingers vertical
 LIFT_HEIGHT = 0.15  # [m]
 MIN_TCP_HEIGHT = 0.022  # [m] keeps the fingertips off the table
 PLACE_CLEARANCE = 0.012  # [m] released this far above the support
-ROI_HALF = 0.08  # [m]
 CLEAR_ENOUGH = 0.04  # [m] grasp yaws with this much free room around the hand count as equally good
 DOOR_CHORD = 0.35  # [rad] a door is swung open in equal chords of at most this angle, re-grasping in between
 MAX_SKEW = 0.6  # [rad] the most the hand faces a handle off square
@@ -35,11 +35,6 @@ MIN_DOOR_CHORD = 0.1  # [rad] a door this close to its goal angle is left as it 
 MAX_DOOR_CHORDS = 8
 BACK_AWAY = 0.10  # [m] a retract whose joint-space path is not clear first backs the hand away this far
 FollowUp = Callable[[], Intent | None]  # the next intent of the step in progress; None: the step is done
-
-
-def _rz(yaw: float) -> np.ndarray:
-    c, s = np.cos(yaw), np.sin(yaw)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
 class OraclePlanner:
@@ -121,7 +116,7 @@ class OraclePlanner:
         return self.env.robot.tcp_pose(self.env.sim.q_arm, self.env.gripper_width())
 
     def _roi(self, center: np.ndarray) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
-        lo, hi = center - ROI_HALF, center + ROI_HALF
+        lo, hi = center - ROI_HALF_EXTENT, center + ROI_HALF_EXTENT
         return (float(lo[0]), float(lo[1]), float(lo[2])), (float(hi[0]), float(hi[1]), float(hi[2]))
 
     def _grasp(self, name: str, text: str) -> Intent:
@@ -139,7 +134,7 @@ class OraclePlanner:
             candidates = [yaw + k * np.pi / 6 for k in range(6)]
         yaw = self._clearest_yaw(T_obj[:3, 3], candidates, f"obj/{name}")
         T = np.eye(4)
-        T[:3, :3] = _rz(yaw) @ DOWN
+        T[:3, :3] = rz(yaw) @ TCP_DOWN
         T[:3, 3] = T_obj[:3, 3]
         T[2, 3] = max(T_obj[2, 3], MIN_TCP_HEIGHT)
         return Intent(
@@ -231,8 +226,8 @@ class OraclePlanner:
             fingers = T_now[:3, 1]
             turn = np.arctan2(finger_axis[1], finger_axis[0]) - np.arctan2(fingers[1], fingers[0])
             turn = (turn + np.pi / 2) % np.pi - np.pi / 2  # fingers either way along the axis
-            T[:3, :3] = _rz(turn) @ T_now[:3, :3]
-            offset = _rz(turn) @ offset
+            T[:3, :3] = rz(turn) @ T_now[:3, :3]
+            offset = rz(turn) @ offset
         T[:3, 3] = target_center - offset
         if T[2, 3] + ABOVE - T_now[2, 3] > CARRY_BELOW:
             carry = T_now.copy()
@@ -313,7 +308,7 @@ class OraclePlanner:
 
         def facing(skew: float) -> tuple[Intent, np.ndarray, tuple[np.ndarray, ...]]:
             T = np.eye(4)
-            T[:3, :3] = _rz(skew) @ FORWARD  # fingers stay vertical: they pinch the bar whatever the yaw
+            T[:3, :3] = rz(skew) @ FORWARD  # fingers stay vertical: they pinch the bar whatever the yaw
             T[:3, 3] = handle
             approach = T[:3, 2]
             intent = Intent(
@@ -456,7 +451,7 @@ class OraclePlanner:
         cap = env.model.body(f"button/{button}").id
         top = float(env.sim.data.xpos[cap][2]) + 0.008
         T = np.eye(4)
-        T[:3, :3] = DOWN
+        T[:3, :3] = TCP_DOWN
         T[:3, 3] = [b.position[0], b.position[1], top - b.travel - 0.004 + self._tip]  # to its stop
         return Intent(
             Primitive.PRESS,
@@ -474,7 +469,7 @@ def _given(intent: Intent) -> FollowUp:
 
 def _door_grasp(handle: np.ndarray, yaw: float) -> np.ndarray:
     """TCP pose on a vertical bar handle, approaching horizontally at ``yaw`` [rad], fingers closing across it."""
-    approach = _rz(yaw)[:, 0]
+    approach = rz(yaw)[:, 0]
     fingers = np.cross([0.0, 0.0, 1.0], approach)  # horizontal
     T = np.eye(4)
     T[:3, :3] = np.column_stack([np.cross(fingers, approach), fingers, approach])
@@ -500,13 +495,13 @@ Rect = tuple[np.ndarray, float, tuple[float, float]]  # centre (x, y), yaw [rad]
 
 def _corners(rect: Rect) -> np.ndarray:
     c, yaw, (hx, hy) = rect
-    R = _rz(yaw)[:2, :2]
+    R = rz(yaw)[:2, :2]
     return np.asarray(c) + np.array([[sx * hx, sy * hy] for sx in (-1, 1) for sy in (-1, 1)]) @ R.T
 
 
 def _point_rect_distance(points: np.ndarray, rect: Rect) -> np.ndarray:
     c, yaw, (hx, hy) = rect
-    local = (points - np.asarray(c)) @ _rz(yaw)[:2, :2]
+    local = (points - np.asarray(c)) @ rz(yaw)[:2, :2]
     out = np.maximum(np.abs(local) - np.array([hx, hy]), 0.0)
     return np.linalg.norm(out, axis=1)
 
@@ -516,7 +511,7 @@ def _rect_gap(a: Rect, b: Rect) -> float:
     ca, cb = _corners(a), _corners(b)
     depth = -np.inf
     for yaw in (a[1], b[1]):
-        for axis in (_rz(yaw)[:2, 0], _rz(yaw)[:2, 1]):
+        for axis in (rz(yaw)[:2, 0], rz(yaw)[:2, 1]):
             pa, pb = ca @ axis, cb @ axis
             depth = max(depth, float(max(pb.min() - pa.max(), pa.min() - pb.max())))
     if depth < 0.0:

@@ -15,7 +15,7 @@ import mujoco
 import numpy as np
 
 from clapmpc.errors import TaskSpecError
-from clapmpc.geometry.se3 import matrix_to_quat
+from clapmpc.geometry.se3 import matrix_to_quat, rz
 from clapmpc.robot.model import RobotModel
 from clapmpc.robot.urdf import read_srdf, spec_srdf_path
 
@@ -260,7 +260,7 @@ class SceneBuilder:
         body = self.spec.worldbody.add_body(
             name=f"obj/{obj.name}",
             pos=[obj.position[0], obj.position[1], obj.height / 2 + 1e-4],
-            quat=matrix_to_quat(_rz(obj.yaw)),
+            quat=matrix_to_quat(rz(obj.yaw)),
         )
         body.add_freejoint(name=f"obj/{obj.name}")
         kw = dict(
@@ -486,8 +486,3 @@ class SceneBuilder:
             cameras,
             dict(self._initial_qpos),
         )
-
-
-def _rz(yaw: float) -> np.ndarray:
-    c, s = np.cos(yaw), np.sin(yaw)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])

@@ -17,8 +17,8 @@ from typing import Any
 
 import torch
 
-from clapmpc.coarse import batch as K
 from clapmpc.coarse.registry import model_class
+from clapmpc.schema import batch as K
 
 VIEW_MODELS = ("keypoint", "mask", "tokens")
 

@@ -15,8 +15,8 @@ from collections.abc import Iterator
 import pytest
 import torch
 
-from clapmpc.coarse import batch as K
 from clapmpc.coarse.text import TextConfig
+from clapmpc.schema import batch as K
 
 COLOURS = {"red": (0.9, 0.1, 0.1), "green": (0.1, 0.8, 0.1), "blue": (0.1, 0.2, 0.9), "yellow": (0.9, 0.9, 0.1)}
 HALF = 3  # block half side [px]

@@ -10,12 +10,12 @@ import pytest
 import torch
 from torch import nn
 
-from clapmpc.coarse import batch as K
 from clapmpc.coarse.checkpoint import FORMAT_VERSION, load_model, read_manifest, save_model
 from clapmpc.coarse.keypoint import KeypointModel
 from clapmpc.coarse.macro_tokens import MacroTokenModel
 from clapmpc.coarse.mask_grasp import MaskGraspModel
 from clapmpc.errors import CheckpointError
+from clapmpc.schema import batch as K
 from tests.coarse import test_keypoint, test_macro_tokens, test_mask_grasp
 from tests.coarse.synthetic_views import (
     scenes,

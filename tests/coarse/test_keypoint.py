@@ -7,10 +7,10 @@ import math
 import pytest
 import torch
 
-from clapmpc.coarse import batch as K
 from clapmpc.coarse.keypoint import KeypointConfig, KeypointModel
 from clapmpc.coarse.losses import info_nce
 from clapmpc.errors import ConfigError, DatasetError, UnknownNameError
+from clapmpc.schema import batch as K
 from tests.coarse.synthetic_views import (
     TINY,
     scenes,

@@ -5,9 +5,9 @@ from __future__ import annotations
 import pytest
 import torch
 
-from clapmpc.coarse import batch as K
 from clapmpc.coarse.macro_tokens import MacroTokenConfig, MacroTokenModel
 from clapmpc.errors import ConfigError, DatasetError
+from clapmpc.schema import batch as K
 from tests.coarse.synthetic_views import (
     TINY,
     scenes,

@@ -7,9 +7,9 @@ import math
 import pytest
 import torch
 
-from clapmpc.coarse import batch as K
 from clapmpc.coarse.mask_grasp import MaskGraspConfig, MaskGraspModel
 from clapmpc.errors import ConfigError, DatasetError
+from clapmpc.schema import batch as K
 from tests.coarse.synthetic_views import (
     TINY,
     scenes,

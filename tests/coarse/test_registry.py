@@ -80,7 +80,7 @@ def test_lazy_targets_are_checked() -> None:
         model_class("x", {"x": "clapmpc.coarse.no_such_module:X"})
     with pytest.raises(ClapmpcError, match="has no attribute"):
         model_class("x", {"x": "clapmpc.coarse.keypoint:NoSuchClass"})
-    with pytest.raises(ClapmpcError, match=r"expected 'package\.module:Class'"):
+    with pytest.raises(ClapmpcError, match=r"expected 'package\.module:Attr'"):
         model_class("x", {"x": "clapmpc.coarse.keypoint.KeypointModel"})
     with pytest.raises(ClapmpcError, match=r"not a torch\.nn\.Module"):
         model_class("x", {"x": "clapmpc.coarse.keypoint:KeypointConfig"})

@@ -29,9 +29,9 @@ from clapmpc.coarse.step_planner import (
     substitute,
 )
 from clapmpc.coarse.text import TextConfig, tokenize
-from clapmpc.data import schema as S
 from clapmpc.errors import ConfigError, DatasetError
 from clapmpc.robot.model import RobotModel
+from clapmpc.schema import demo as S
 
 # ---------------------------------------------------------------- test data from task specs
 

@@ -10,10 +10,10 @@ import h5py
 import numpy as np
 import pytest
 
-from clapmpc.data import schema as S
 from clapmpc.data.reader import KeyframeDataset, _action_of, open_demos
 from clapmpc.data.writer import collect
 from clapmpc.errors import DatasetError
+from clapmpc.schema import demo as S
 
 
 @pytest.fixture(scope="module")

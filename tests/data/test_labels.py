@@ -13,13 +13,13 @@ import numpy as np
 import pytest
 import torch
 
-from clapmpc.coarse import batch as K
 from clapmpc.data import labels as L
-from clapmpc.data import schema as S
 from clapmpc.data.reader import KeyframeDataset, open_demos
 from clapmpc.data.writer import collect
 from clapmpc.errors import DatasetError, PerceptionError
 from clapmpc.geometry.views import DEFAULT_WORKSPACE, pixel_centers, pixel_to_world, render_views
+from clapmpc.schema import batch as K
+from clapmpc.schema import demo as S
 
 
 @pytest.fixture(autouse=True)

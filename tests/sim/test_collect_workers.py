@@ -7,10 +7,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from clapmpc.data import schema as S
 from clapmpc.data.reader import open_demos
 from clapmpc.data.writer import collect
 from clapmpc.errors import DatasetError
+from clapmpc.schema import demo as S
 
 
 def _episodes(path: Path) -> dict[str, tuple[int, int, int, np.ndarray]]:
