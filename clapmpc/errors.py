@@ -80,3 +80,15 @@ class MissingExtraError(ClapmpcError):
 
 class PerceptionError(ClapmpcError):
     """Perception input is unusable: non-finite or negative depth, mismatched shapes, an empty cloud, an empty box."""
+
+
+class ObservationError(ClapmpcError):
+    """An observation lacks what its consumer needs (camera views on a planning tick, say)."""
+
+
+class PlannerError(ClapmpcError):
+    """A planner produced something the policy cannot carry out (a step it has no template for, too many intents)."""
+
+
+class UsageError(ClapmpcError):
+    """An API was called out of order or with arguments that do not fit (``step`` before ``reset``)."""

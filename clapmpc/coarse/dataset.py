@@ -16,19 +16,26 @@ import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
 from safetensors.torch import load_file, save_file
 
-from clapmpc.coarse.step_planner import is_retract
-from clapmpc.data.labels import TARGET, LabelMaker, keyframe_tokens
+from clapmpc.coarse.contract import Progress, TrainingData
+from clapmpc.coarse.proprio import tcp_proprio
+from clapmpc.coarse.step_examples import is_retract
+from clapmpc.data.labels import TARGET, LabelMaker
 from clapmpc.data.reader import KeyframeDataset
+from clapmpc.data.token_labels import keyframe_tokens
 from clapmpc.errors import DatasetError
-from clapmpc.geometry.views import DEFAULT_SIZE, DEFAULT_WORKSPACE
+from clapmpc.geometry.projection import DEFAULT_SIZE
+from clapmpc.geometry.workspace import DEFAULT_WORKSPACE
 from clapmpc.schema import batch as K
 from clapmpc.tokens import MacroTokenCodec
+
+if TYPE_CHECKING:
+    from clapmpc.coarse.train import TrainSettings
 
 CACHE_VERSION = 5
 TENSOR_KEYS = (K.VIEWS, K.VALID, K.HEATMAPS, K.TARGET_PIXELS, K.YAW_BIN, K.WIDTH, K.GRIPPER_CLOSED, K.MASK,
@@ -41,7 +48,6 @@ ZOOM_SCALE = 0.25  # the zoom stage's box: a quarter of the workspace's extent (
 ZOOM_JITTER = 0.03  # [m] training boxes are centred this far (uniform, per axis) around the target
 ZOOM_SPLAT = 1  # the cloud is sparser than the zoomed pixels: splat each point over its neighbours
 ZOOM_KEYS = {"zoom_views": K.VIEWS, "zoom_valid": K.VALID, "zoom_heatmaps": K.HEATMAPS, "zoom_pixels": K.TARGET_PIXELS}
-PROPRIO_DIM = 4  # TCP x, y, z normalized to the workspace and the gripper width / 0.08 m
 
 
 @dataclass(frozen=True)
@@ -51,13 +57,6 @@ class TokenSettings:
     bins: int = 32
     chunk: int = 10
     horizon: int = 8
-
-
-def tcp_proprio(T_world_tcp: np.ndarray, gripper: float) -> np.ndarray:
-    """Robot-agnostic proprioception: the TCP position normalized to the workspace box, the opening."""
-    lo, hi = DEFAULT_WORKSPACE.lo.numpy(), DEFAULT_WORKSPACE.hi.numpy()
-    p = 2.0 * (np.asarray(T_world_tcp)[:3, 3] - lo) / (hi - lo) - 1.0
-    return np.array([*p, gripper / 0.08], dtype=np.float32)
 
 
 class PreparedKeyframes:
@@ -127,7 +126,7 @@ class PreparedKeyframes:
         }
         texts: dict[str, list[str]] = {k: [] for k in TEXT_KEYS}
         if tokens is not None and codec is None:
-            from clapmpc.data.labels import fit_token_codec
+            from clapmpc.data.token_labels import fit_token_codec
 
             codec = fit_token_codec(files, tokens.bins, tokens.chunk, tokens.horizon)
         datasets = [KeyframeDataset(f) for f in files]
@@ -228,9 +227,75 @@ class PreparedKeyframes:
         return out
 
 
+@dataclass
+class KeyframeTraining:
+    """Prepared key frames split for training one vision model, and the checkpoint extra they imply.
+
+    Attributes:
+        data: the prepared key frames (cached under ``<out>/cache``).
+        train, val: indices of the training and validation key frames (split by demonstration).
+        text: the texts fed as :data:`~clapmpc.schema.batch.TEXT` (``step_text`` or ``instruction``).
+        zoom: batches hold the zoom stage's views.
+        extra: the step-template table (:func:`~clapmpc.coarse.templates.template_table`).
+    """
+
+    data: PreparedKeyframes
+    train: list[int]
+    val: list[int]
+    text: str
+    zoom: bool
+    extra: dict[str, Any]
+
+    @classmethod
+    def build(
+        cls,
+        model: str,
+        files: Sequence[Path],
+        out: Path,
+        settings: TrainSettings,
+        progress: Progress | None = None,
+        *,
+        text: str = "step_text",
+        zoom: bool = False,
+        keep: Callable[[PreparedKeyframes], torch.Tensor] | None = None,
+        tokens: TokenSettings = TokenSettings(),
+    ) -> KeyframeTraining:
+        """Prepare the key frames of ``files`` for ``model`` (cached under ``out/cache``) and split them.
+
+        ``keep(data)`` (N,) bool, if given, picks the key frames the model trains and validates on.
+
+        Raises:
+            DatasetError: no key frame is left to train on.
+        """
+        from clapmpc.coarse.templates import template_table
+
+        data = PreparedKeyframes.build(files, out / "cache", settings.image_size, tokens, progress)
+        train, val = data.split(settings.val_fraction, settings.seed)
+        if keep is not None:
+            kept = keep(data)
+            train = [i for i in train if kept[i]]
+            val = [i for i in val if kept[i]]
+        if not train:
+            raise DatasetError(f"{', '.join(map(str, files))}: no key frames to train the {model} model on")
+        return cls(data, train, val, text, zoom, {"templates": template_table(data)})
+
+    def batch(self, indices: Sequence[int]) -> dict[str, Any]:
+        """A training batch of these key frames (see :meth:`PreparedKeyframes.batch`)."""
+        return self.data.batch(indices, self.text, self.zoom)
+
+    def with_model(self, model: torch.nn.Module, **extra: Any) -> TrainingData:
+        """The training data of ``model`` on these key frames; ``extra`` adds to the checkpoint's."""
+        return TrainingData(model, self.train, self.val, self.batch, {**self.extra, **extra})
+
+
+def seen_from_top(data: PreparedKeyframes) -> torch.Tensor:
+    """(N,) bool: the key frames whose referred entity is seen in the top view (has a mask pixel)."""
+    return data.tensors[K.MASK].flatten(1).amax(1) > 0
+
+
 def _zoom_sample(labels: LabelMaker, item: dict[str, Any], target: torch.Tensor, size: int, k: int) -> dict[str, Any]:
     """The zoom stage's training views: a small box around the target, jittered, with its heatmaps."""
-    from clapmpc.data.labels import target_heatmaps, target_pixels
+    from clapmpc.data.keypoint_labels import target_heatmaps, target_pixels
     from clapmpc.geometry.lifting import zoom_workspace
     from clapmpc.geometry.views import render_views
 

@@ -1,6 +1,6 @@
 """CLAP-style language-aligned keypoint head: three canonical views + step text → per-view heatmaps.
 
-    views (B, 3, 7, S, S) + step text ─► GroundedViews (clapmpc.coarse.layers): shared ViewEncoder,
+    views (B, 3, 7, S, S) + step text ─► GroundedViews (clapmpc.coarse.grounding): shared ViewEncoder,
         multi-view self-attention (pooled ×2) ─► visual tokens ─► (InfoNCE with the sentence)
         ─► FiLM(sentence) ─► BiCrossAttention(words ↔ tokens) ─► ViewDecoder ─► heatmap logits (B, 3, S, S)
     features at the keypoint (3 views) + sentence ─► MLP ─► yaw bin, width, gripper closed
@@ -15,29 +15,24 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any, ClassVar
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, ClassVar
 
 import torch
 import torch.nn.functional as F
 from torch import nn
 
-from clapmpc.coarse.layers import (
-    VIEWS,
-    Grounded,
-    GroundedViews,
-    GroundingConfig,
-    argmax_pixels,
-    check_classes,
-    check_nonnegative,
-    check_positive_int,
-    check_positive_real,
-    check_views,
-    require_keys,
-    sample_at,
-)
+from clapmpc.coarse.checks import check_classes, check_views, require_keys
+from clapmpc.coarse.config import VIEWS, GroundingConfig, check_nonnegative, check_positive_int, check_positive_real
+from clapmpc.coarse.contract import Progress, TrainDefaults, TrainingData
+from clapmpc.coarse.grounding import Grounded, GroundedViews
+from clapmpc.coarse.layers import argmax_pixels, sample_at
 from clapmpc.coarse.losses import heatmap_kl, info_nce, masked_cross_entropy, masked_mean, normalized_entropy
 from clapmpc.errors import DatasetError
 from clapmpc.schema import batch as K
+
+if TYPE_CHECKING:
+    from clapmpc.coarse.train import TrainSettings
 
 
 @dataclass(frozen=True)
@@ -107,6 +102,7 @@ class KeypointModel(nn.Module):
     config_class: ClassVar[type[KeypointConfig]] = KeypointConfig
     input_keys: ClassVar[tuple[str, ...]] = (K.VIEWS, K.VALID, K.TEXT)
     target_keys: ClassVar[tuple[str, ...]] = (K.HEATMAPS, K.YAW_BIN, K.WIDTH, K.GRIPPER_CLOSED)
+    train_defaults: ClassVar[TrainDefaults] = TrainDefaults(steps=1500, lr=1e-3, batch_size=16)
 
     def __init__(self, config: KeypointConfig | None = None):
         super().__init__()
@@ -118,6 +114,16 @@ class KeypointModel(nn.Module):
         self.aux = nn.Sequential(
             nn.Linear(VIEWS * (config.stem + d) + d, 2 * d), nn.GELU(), nn.Linear(2 * d, config.yaw_bins + 2)
         )
+
+    @classmethod
+    def training_data(
+        cls, files: list[Path], out: Path, settings: TrainSettings, progress: Progress | None = None
+    ) -> TrainingData:
+        """A model of ``settings.image_size`` on the key frames of ``files``, fed their step texts."""
+        from clapmpc.coarse.dataset import KeyframeTraining
+
+        frames = KeyframeTraining.build(cls.name, files, out, settings, progress)
+        return frames.with_model(cls(KeypointConfig(image_size=settings.image_size)))
 
     def _run(self, views: torch.Tensor, valid: torch.Tensor, texts: list[str]) -> Grounded:
         check_views(self.name, views, valid, self.config.image_size)
@@ -241,3 +247,14 @@ class ZoomKeypointModel(KeypointModel):
     first stage's estimate, trained on boxes re-centred on jittered targets."""
 
     name: ClassVar[str] = "keypoint_zoom"
+
+    @classmethod
+    def training_data(
+        cls, files: list[Path], out: Path, settings: TrainSettings, progress: Progress | None = None
+    ) -> TrainingData:
+        """As the first stage, on the zoomed views; the checkpoint keeps the zoom box (``extra["zoom"]``)."""
+        from clapmpc.coarse.dataset import ZOOM_SCALE, ZOOM_SPLAT, KeyframeTraining
+
+        frames = KeyframeTraining.build(cls.name, files, out, settings, progress, zoom=True)
+        model = cls(KeypointConfig(image_size=settings.image_size))
+        return frames.with_model(model, zoom={"scale": ZOOM_SCALE, "splat": ZOOM_SPLAT})

@@ -12,25 +12,24 @@ N-bin token ids (``-1`` entries are ignored, e.g. steps past the end of an episo
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, ClassVar
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, ClassVar
 
 import torch
 import torch.nn.functional as F
 from torch import nn
 
-from clapmpc.coarse.layers import (
-    VIEWS,
-    TextInputs,
-    ViewEncoder,
-    ViewHeadConfig,
-    check_classes,
-    check_positive_int,
-    check_views,
-    require_keys,
-)
+from clapmpc.coarse.checks import check_classes, check_views, require_keys
+from clapmpc.coarse.config import VIEWS, ViewHeadConfig, check_positive_int
+from clapmpc.coarse.contract import Progress, TrainDefaults, TrainingData
+from clapmpc.coarse.grounding import TextInputs
+from clapmpc.coarse.layers import ViewEncoder
 from clapmpc.coarse.losses import masked_cross_entropy
 from clapmpc.errors import ConfigError
 from clapmpc.schema import batch as K
+
+if TYPE_CHECKING:
+    from clapmpc.coarse.train import TrainSettings
 
 
 @dataclass(frozen=True)
@@ -98,6 +97,7 @@ class MacroTokenModel(nn.Module):
     config_class: ClassVar[type[MacroTokenConfig]] = MacroTokenConfig
     input_keys: ClassVar[tuple[str, ...]] = (K.VIEWS, K.VALID, K.TEXT, K.PROPRIO)
     target_keys: ClassVar[tuple[str, ...]] = (K.TOKENS,)
+    train_defaults: ClassVar[TrainDefaults] = TrainDefaults(steps=600, lr=1e-3, batch_size=16)
 
     def __init__(self, config: MacroTokenConfig | None = None):
         super().__init__()
@@ -115,6 +115,30 @@ class MacroTokenModel(nn.Module):
         self.decoder = nn.TransformerDecoder(layer, config.decoder_layers)
         self.norm = nn.LayerNorm(d)
         self.head = nn.Linear(d, config.bins)
+
+    @classmethod
+    def training_data(
+        cls, files: list[Path], out: Path, settings: TrainSettings, progress: Progress | None = None
+    ) -> TrainingData:
+        """A model for the token codec fitted on ``files``, fed their instructions and TCP proprioception.
+
+        The checkpoint keeps the codec and the chunk length (``extra["codec"]``, ``extra["chunk"]``).
+        """
+        from clapmpc.coarse.dataset import KeyframeTraining, TokenSettings
+        from clapmpc.coarse.proprio import PROPRIO_DIM
+
+        tokens = TokenSettings()
+        frames = KeyframeTraining.build(cls.name, files, out, settings, progress, text="instruction", tokens=tokens)
+        codec = frames.data.codec
+        assert codec is not None  # fitted whenever token settings are given
+        config = MacroTokenConfig(
+            image_size=settings.image_size,
+            horizon=tokens.horizon,
+            action_dims=codec.dims,
+            bins=tokens.bins,
+            proprio_dim=PROPRIO_DIM,
+        )
+        return frames.with_model(cls(config), codec=codec.to_dict(), chunk=tokens.chunk)
 
     def _logits(
         self, views: torch.Tensor, valid: torch.Tensor, texts: list[str], proprio: torch.Tensor

@@ -1,6 +1,6 @@
 """LGGD-style mask-then-grasp head: the top canonical view + instruction → object mask and grasp maps.
 
-    top view (B, 7, S, S) + instruction ─► GroundedViews (clapmpc.coarse.layers): ViewEncoder,
+    top view (B, 7, S, S) + instruction ─► GroundedViews (clapmpc.coarse.grounding): ViewEncoder,
         self-attention, FiLM(sentence), BiCrossAttention(words ↔ pixels), ViewDecoder (FiLM'd skip)
         ─► coarse maps (B, 5, S, S): mask logit, quality, cos 2θ, sin 2θ, width (pre-activation)
     features at S/4 + coarse maps (4×4 cells → S/4) ─► conv block, FiLM ─► residual ─► refined maps
@@ -15,26 +15,22 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any, ClassVar
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, ClassVar
 
 import torch
 import torch.nn.functional as F
 from torch import nn
 
-from clapmpc.coarse.layers import (
-    ConvBlock,
-    FiLM,
-    GroundedViews,
-    GroundingConfig,
-    SubPixel,
-    argmax_pixels,
-    check_nonnegative,
-    check_positive_real,
-    check_views,
-    require_keys,
-)
-from clapmpc.errors import ConfigError
+from clapmpc.coarse.checks import check_views, require_keys
+from clapmpc.coarse.config import GroundingConfig, check_nonnegative, check_positive_real, check_probability
+from clapmpc.coarse.contract import Progress, TrainDefaults, TrainingData
+from clapmpc.coarse.grounding import GroundedViews
+from clapmpc.coarse.layers import ConvBlock, FiLM, SubPixel, argmax_pixels
 from clapmpc.schema import batch as K
+
+if TYPE_CHECKING:
+    from clapmpc.coarse.train import TrainSettings
 
 MAPS = 5  # mask, quality, cos 2θ, sin 2θ, width
 UPSAMPLE = 4  # S/4 features → S maps
@@ -66,8 +62,7 @@ class MaskGraspConfig(GroundingConfig):
         check_nonnegative(owner, coarse_weight=self.coarse_weight, grasp_weight=self.grasp_weight)
         if self.mask_pos_weight is not None:
             check_nonnegative(owner, mask_pos_weight=self.mask_pos_weight)
-        if not isinstance(self.mask_threshold, int | float) or not 0 < self.mask_threshold < 1:
-            raise ConfigError(f"{owner}.mask_threshold: expected a probability in (0, 1), got {self.mask_threshold!r}")
+        check_probability(owner, open_low=True, open_high=True, mask_threshold=self.mask_threshold)
 
 
 @dataclass
@@ -105,6 +100,7 @@ class MaskGraspModel(nn.Module):
     config_class: ClassVar[type[MaskGraspConfig]] = MaskGraspConfig
     input_keys: ClassVar[tuple[str, ...]] = (K.VIEWS, K.VALID, K.TEXT)
     target_keys: ClassVar[tuple[str, ...]] = (K.MASK, K.GRASP, K.GRASP_WEIGHT)
+    train_defaults: ClassVar[TrainDefaults] = TrainDefaults(steps=800, lr=1e-3, batch_size=16)
 
     def __init__(self, config: MaskGraspConfig | None = None):
         super().__init__()
@@ -117,6 +113,16 @@ class MaskGraspModel(nn.Module):
         self.refine_out = SubPixel(c, MAPS, UPSAMPLE)
         nn.init.zeros_(self.refine_out.proj.weight)  # starts at zero: refined = coarse
         nn.init.zeros_(self.refine_out.proj.bias)
+
+    @classmethod
+    def training_data(
+        cls, files: list[Path], out: Path, settings: TrainSettings, progress: Progress | None = None
+    ) -> TrainingData:
+        """A model of ``settings.image_size`` on the key frames of ``files`` whose referred entity the top view sees."""
+        from clapmpc.coarse.dataset import KeyframeTraining, seen_from_top
+
+        frames = KeyframeTraining.build(cls.name, files, out, settings, progress, keep=seen_from_top)
+        return frames.with_model(cls(MaskGraspConfig(image_size=settings.image_size)))
 
     def _run(self, views: torch.Tensor, valid: torch.Tensor, texts: list[str]) -> tuple[torch.Tensor, torch.Tensor]:
         """Coarse and refined pre-activation maps, each (B, 5, S, S)."""

@@ -1,7 +1,7 @@
 """Offline metrics of a learned planner's models on demonstration files, per level.
 
 * planner: next-step accuracy (given the true memory) and whole-plan accuracy (rolled out on
-  its own predictions);
+  its own predictions), :func:`evaluate_step_planner`;
 * keypoint: error of the lifted 3D keypoint against the label target [cm] (mean, median);
 * mask: IoU of the predicted top-view mask (probability ≥ 0.5) with the referred entity's;
 * tokens: accuracy of the macro tokens that have a label.
@@ -10,20 +10,25 @@
 from __future__ import annotations
 
 from collections import defaultdict
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
 
 from clapmpc.coarse.checkpoint import load_model
 from clapmpc.coarse.dataset import PreparedKeyframes, TokenSettings
+from clapmpc.coarse.step_examples import StepExample, demo_plans
+from clapmpc.coarse.text import normalize
 from clapmpc.data.labels import TARGET
 from clapmpc.errors import CheckpointError
 from clapmpc.geometry.lifting import lift_heatmaps
-from clapmpc.geometry.views import DEFAULT_WORKSPACE
+from clapmpc.geometry.workspace import DEFAULT_WORKSPACE
 from clapmpc.schema import batch as K
+
+if TYPE_CHECKING:
+    from clapmpc.coarse.step_planner import StepPlanner
 
 BATCH = 32
 
@@ -34,13 +39,13 @@ def score_checkpoint(checkpoint: Path, files: Sequence[Path], cache: Path | None
         raise CheckpointError(f"{checkpoint}: no such checkpoint folder")
     out: dict[str, dict[str, Any]] = defaultdict(dict)
     if (checkpoint / "planner.json").is_file():
-        from clapmpc.coarse.step_planner import evaluate_step_planner, step_examples
+        from clapmpc.coarse.step_examples import step_examples
 
         planner: Any = load_model(checkpoint, "planner")[0]
         order = None
         if (checkpoint / "keypoint.json").is_file():  # the plan as the learned planner carries it out
             from clapmpc.coarse.plan_order import support_first
-            from clapmpc.coarse.train import template_row
+            from clapmpc.coarse.templates import template_row
 
             templates = load_model(checkpoint, "keypoint")[1].get("templates") or {}
 
@@ -74,6 +79,49 @@ def score_checkpoint(checkpoint: Path, files: Sequence[Path], cache: Path | None
             keep = np.ones(len(levels), bool) if level == "all" else levels == level
             out[level].update(_aggregate(name, per_frame, keep))
     return dict(out)
+
+
+def evaluate_step_planner(
+    model: StepPlanner,
+    examples: Sequence[StepExample],
+    order: Callable[[list[str]], list[str]] | None = None,
+) -> dict[str, Any]:
+    """Next-step accuracy (true memory) and whole-plan exact match (own predictions as memory), per level.
+
+    Args:
+        model: the step planner.
+        examples: the demonstrations' step examples.
+        order: how the plan written is carried out (the learned planner's support order); with
+            it, ``ordered_plan_acc`` is the whole-plan match of the plan as carried out.
+
+    Returns:
+        ``{level: {"step_acc", "steps", "plan_acc", "plans"[, "ordered_plan_acc"]}}`` plus ``"all"``
+        over every example.
+    """
+    groups: dict[str, list[StepExample]] = {}
+    for e in examples:
+        groups.setdefault(e.level or "?", []).append(e)
+    groups["all"] = list(examples)
+    out: dict[str, Any] = {}
+    for level, exs in sorted(groups.items()):
+        preds = model.predict_batch([e.instruction for e in exs], [e.memory for e in exs]) if exs else []
+        step_ok = [
+            (p is None and e.target is None) or (p is not None and e.target is not None and p == normalize(e.target))
+            for p, e in zip(preds, exs, strict=True)
+        ]
+        plans = [
+            (model.rollout(e.instruction, len(plan) + 3), [normalize(s) for s in plan]) for e, plan in demo_plans(exs)
+        ]
+        plan_ok = [written == wanted for written, wanted in plans]
+        out[level] = {
+            "step_acc": sum(step_ok) / max(len(step_ok), 1),
+            "steps": len(step_ok),
+            "plan_acc": sum(plan_ok) / max(len(plan_ok), 1),
+            "plans": len(plan_ok),
+        }
+        if order is not None:
+            out[level]["ordered_plan_acc"] = sum(order(w) == t for w, t in plans) / max(len(plans), 1)
+    return out
 
 
 @torch.no_grad()

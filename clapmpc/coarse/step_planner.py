@@ -1,10 +1,8 @@
 """Step planner: CLAP-style task decomposition with short-term memory.
 
 From the task instruction and the memory of completed step instructions the planner predicts the
-next step instruction, or that the task is done. A step is a *template* from a vocabulary induced
-from the training plans (``"grasp the {}"``, ``"put it in {}"``, ``"pull {} handle"`` …, and DONE)
-plus a *pointer*: a start/end span over the instruction's words that fills the slot. Rendering is
-``template`` with the span's words, so the planner can name objects it never saw in training.
+next step instruction, or that the task is done, as a step template plus a pointer into the
+instruction (:mod:`clapmpc.coarse.step_templates`).
 
 Model: one text encoder (:mod:`clapmpc.coarse.text`) encodes the instruction and the joined memory;
 a fusion transformer runs over ``[CLS; instruction words; memory words]`` with segment embeddings
@@ -12,219 +10,44 @@ a fusion transformer runs over ``[CLS; instruction words; memory words]`` with s
 other side, as in reading-comprehension readers). The CLS state classifies the template; the
 template's embedding queries the instruction words for the span's start and end.
 
-Labels come from the data only: :func:`induce_templates` splits every step text of the training
-plans at every span that also occurs in its instruction and keeps, per step, the split shared by
-the most training steps. No rule looks at instructions at prediction time.
+Training examples are read by :mod:`clapmpc.coarse.step_examples` and augmented in training mode
+(:meth:`StepPlanner.augment`); the planner trains through the one loop of :mod:`clapmpc.coarse.train`.
 """
 
 from __future__ import annotations
 
-import json
 import math
 import random
-import time
-from collections import Counter
-from collections.abc import Callable, Iterable, Sequence
-from dataclasses import dataclass, field, fields
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar
 
 import torch
 from torch import nn
 from torch.nn import functional as F
 
-from clapmpc.coarse.plan_augment import Task, compose_tasks, coordinate, find_phrase, pseudo_word, replace_phrase
-from clapmpc.coarse.text import TextConfig, build_text_encoder, tokenize
-from clapmpc.data.reader import demo_names, open_demos
+from clapmpc.coarse.config import ModelConfig, check_positive_int, check_probability
+from clapmpc.coarse.contract import Progress, TrainDefaults, TrainingData
+from clapmpc.coarse.plan_augment import Task, compose_tasks, coordinate, pseudo_word
+from clapmpc.coarse.step_augment import decision, substitute
+from clapmpc.coarse.step_examples import RETRACT_TEXT, StepExample
+from clapmpc.coarse.step_templates import DONE, IGNORE, induce_templates, label_step, render
+from clapmpc.coarse.text import TextConfig, build_text_encoder, normalize, tokenize
 from clapmpc.errors import ConfigError, DatasetError
-from clapmpc.schema import demo as S
 
-DONE = "<done>"
-SLOT = "{}"
-RETRACT_TEXT = "move back"
+if TYPE_CHECKING:
+    from clapmpc.coarse.train import TrainSettings
+
 MEMORY_SEPARATOR = " ; "
-IGNORE = -100
-CONJUNCTION = " and "
 
 
 @dataclass(frozen=True)
-class StepExample:
-    """One supervised decision of the planner.
-
-    Attributes:
-        instruction: the task instruction.
-        memory: completed plan steps, oldest first (retracts excluded).
-        target: the next step text, or None when the task is done.
-        task: task family of the demonstration ("" when unknown).
-        level: level of the demonstration ("L1" …).
-        demo: ``"<file>:<demo>"`` it came from.
-        plan: the demonstration's whole plan (used by the training augmentations).
-    """
-
-    instruction: str
-    memory: tuple[str, ...]
-    target: str | None
-    task: str = ""
-    level: str = ""
-    demo: str = ""
-    plan: tuple[str, ...] = ()
-
-
-def normalize(text: str) -> str:
-    """Text as the planner writes it: lower-case words joined by single spaces."""
-    return " ".join(tokenize(text))
-
-
-def is_retract(step_text: str, referred: str) -> bool:
-    """Whether a key frame is a retract inserted by the runtime rather than a plan step."""
-    return normalize(step_text) == RETRACT_TEXT or referred == ""
-
-
-def step_examples(paths: Iterable[str | Path], successes_only: bool = True) -> list[StepExample]:
-    """Planner examples of demonstration files, read from attributes only (no images).
-
-    Every plan step gives (instruction, memory) → step text (consecutive key frames of one step, as
-    the arcs of a door pull, count once); each successful demonstration also gives
-    (instruction, full plan) → done.
-
-    Raises:
-        DatasetError: a file is missing, not of the schema, or a key frame lacks intent attributes.
-    """
-    out: list[StepExample] = []
-    for path in paths:
-        with open_demos(path) as f:
-            for name in demo_names(f):
-                demo = f[S.DATA][name]
-                success = bool(demo.attrs.get("success", False))
-                if successes_only and not success:
-                    continue
-                try:
-                    instruction = str(demo.attrs["instruction"])
-                    task, level = str(demo.attrs.get("task", "")), str(demo.attrs.get("level", ""))
-                    steps: list[tuple[tuple[str, ...], str]] = []
-                    for k in sorted(demo[S.KEYFRAMES], key=int):
-                        attrs = demo[S.KEYFRAMES][k][S.INTENT].attrs
-                        text, referred = str(attrs["step_text"]), str(attrs["referred"])
-                        if is_retract(text, referred):
-                            continue
-                        memory = tuple(m for m in json.loads(attrs["memory"]) if normalize(m) != RETRACT_TEXT)
-                        if not steps or steps[-1] != (memory, text):  # one step may span several key frames
-                            steps.append((memory, text))
-                except (KeyError, ValueError) as exc:
-                    raise DatasetError(f"{path}: {name} lacks planner attributes ({exc})") from None
-                plan = (*steps[-1][0], steps[-1][1]) if steps else ()
-                where = f"{path}:{name}"
-                out.extend(StepExample(instruction, m, t, task, level, where, plan) for m, t in steps)
-                if success:
-                    out.append(StepExample(instruction, plan, None, task, level, where, plan))
-    return out
-
-
-def demo_plans(examples: Iterable[StepExample]) -> list[tuple[StepExample, tuple[str, ...]]]:
-    """The whole plan of each demonstration: its done example and the plan (= its memory)."""
-    return [(e, e.memory) for e in examples if e.target is None]
-
-
-# ---------------------------------------------------------------- templates and spans
-
-
-def _splits(step: list[str], instruction: list[str]) -> list[tuple[str, int, int]]:
-    """Every (template, start, end) that renders ``step`` from a span of ``instruction`` (end inclusive)."""
-    out = [(" ".join(step), IGNORE, IGNORE)]  # no slot
-    for i in range(len(step)):
-        for j in range(i + 1, len(step) + 1):
-            if j - i == len(step):
-                continue  # a template needs at least one literal word
-            start = find_phrase(instruction, step[i:j])
-            if start >= 0:
-                out.append((" ".join([*step[:i], SLOT, *step[j:]]), start, start + j - i - 1))
-    return out
-
-
-def induce_templates(examples: Iterable[StepExample], max_tokens: int = 64) -> tuple[str, ...]:
-    """Template vocabulary of the training plans, DONE first, then by how many steps each explains.
-
-    For each step, every split into (template, instruction span) is a candidate; a template's
-    score is the number of training steps it explains. Each step is labelled by its best
-    candidate (most steps, then fewest literal words, then alphabetical) and only the templates
-    some step uses are kept, in that order (the order is how :func:`label_step` breaks ties).
-    """
-    cands: list[list[str]] = []
-    counts: Counter[str] = Counter()
-    for e in examples:
-        if e.target is None:
-            continue
-        temps = sorted({t for t, _, _ in _splits(tokenize(e.target), tokenize(e.instruction)[:max_tokens])})
-        cands.append(temps)
-        counts.update(temps)
-
-    def key(t: str) -> tuple[int, int, str]:
-        return (-counts[t], len(t.split(" ")) - (SLOT in t.split(" ")), t)
-
-    used = {min(c, key=key) for c in cands}
-    return (DONE, *sorted(used, key=key))
-
-
-def label_step(target: str | None, instruction: list[str], templates: Sequence[str]) -> tuple[int, int, int] | None:
-    """(template index, span start, span end) of a target under a vocabulary; None if it has none.
-
-    ``start``/``end`` are word indices into ``instruction`` (end inclusive), ``IGNORE`` without slot.
-    """
-    if target is None:
-        return (templates.index(DONE), IGNORE, IGNORE)
-    found = {t: (s, e) for t, s, e in reversed(_splits(tokenize(target), instruction))}
-    for i, t in enumerate(templates):
-        if t in found:
-            return (i, *found[t])
-    return None
-
-
-def render(template: str, words: Sequence[str]) -> str:
-    """Fill a template's slot with words."""
-    return " ".join(" ".join(words) if w == SLOT else w for w in template.split(" "))
-
-
-# ---------------------------------------------------------------- training augmentations
-
-
-def decision(task: Task, k: int, like: StepExample) -> StepExample:
-    """The ``k``-th decision of a task (instruction, plan): memory ``plan[:k]``, target ``plan[k]`` or done."""
-    instruction, plan = task
-    return StepExample(instruction, plan[:k], plan[k] if k < len(plan) else None, like.task, like.level, "", plan)
-
-
-def compose(a: StepExample, b: StepExample, k: int) -> StepExample:
-    """Two demonstrations as one task (``"<a> and <b>"``, plan of a then plan of b); its ``k``-th decision."""
-    both = StepExample("", (), None, f"{a.task}+{b.task}", a.level)
-    return decision((f"{a.instruction}{CONJUNCTION}{b.instruction}", (*a.plan, *b.plan)), k, both)
-
-
-def substitute(e: StepExample, word: str, new: str) -> StepExample:
-    """The example with every occurrence of the word ``word`` replaced by ``new`` (texts normalized)."""
-
-    def sub(text: str) -> str:
-        return replace_phrase(text, [word], [new])
-
-    return StepExample(
-        sub(e.instruction),
-        tuple(sub(m) for m in e.memory),
-        None if e.target is None else sub(e.target),
-        e.task,
-        e.level,
-        e.demo,
-        tuple(sub(m) for m in e.plan),
-    )
-
-
-# ---------------------------------------------------------------- model
-
-
-@dataclass(frozen=True)
-class StepPlannerConfig:
+class StepPlannerConfig(ModelConfig):
     """Configuration of the step planner; with the weights it is the whole checkpoint.
 
     Attributes:
-        templates: step templates (DONE first), from :func:`induce_templates`.
+        templates: step templates (DONE first), from :func:`~clapmpc.coarse.step_templates.induce_templates`.
         text: text encoder (instruction and memory share it); its ``max_tokens`` cuts both.
         layers: fusion transformer layers.
         heads: fusion attention heads.
@@ -238,7 +61,8 @@ class StepPlannerConfig:
             referred phrase, mentioned the second time as "it" or "inside".
         substitute_prob: in training, chance that a word shared by the instruction and the plan
             (not a template word) is replaced by a random letter string everywhere, so the pointer
-            learns to copy by context rather than by word identity (:func:`substitute`).
+            learns to copy by context rather than by word identity
+            (:func:`~clapmpc.coarse.step_augment.substitute`).
     """
 
     templates: tuple[str, ...]
@@ -254,48 +78,24 @@ class StepPlannerConfig:
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "templates", tuple(self.templates))
+        owner = type(self).__name__
         if not self.templates or self.templates[0] != DONE:
-            raise ConfigError(f"StepPlannerConfig.templates: expected {DONE!r} first, got {self.templates[:1]}")
+            raise ConfigError(f"{owner}.templates: expected {DONE!r} first, got {self.templates[:1]}")
         if len(set(self.templates)) != len(self.templates):
-            raise ConfigError("StepPlannerConfig.templates: duplicate templates")
-        for name in ("layers", "heads", "max_span"):
-            if int(getattr(self, name)) < 1:
-                raise ConfigError(f"StepPlannerConfig.{name}: expected a positive integer, got {getattr(self, name)}")
+            raise ConfigError(f"{owner}.templates: duplicate templates")
+        if not isinstance(self.text, TextConfig):
+            raise ConfigError(f"{owner}.text: expected a TextConfig, got {type(self.text).__name__}")
+        check_positive_int(owner, layers=self.layers, heads=self.heads, max_span=self.max_span)
         if self.text.dim % self.heads:
-            raise ConfigError(f"StepPlannerConfig.heads: {self.heads} does not divide text.dim={self.text.dim}")
-        for name in ("dropout", "compose_prob", "substitute_prob", "coordinate_prob", "bind_prob"):
-            if not 0.0 <= float(getattr(self, name)) <= 1.0 or (name == "dropout" and self.dropout == 1.0):
-                raise ConfigError(f"StepPlannerConfig.{name}: expected a probability, got {getattr(self, name)}")
-
-    def to_dict(self) -> dict[str, Any]:
-        """Plain JSON-safe dict."""
-        return {
-            "templates": list(self.templates),
-            "text": self.text.to_dict(),
-            "layers": self.layers,
-            "heads": self.heads,
-            "max_span": self.max_span,
-            "dropout": self.dropout,
-            "compose_prob": self.compose_prob,
-            "substitute_prob": self.substitute_prob,
-            "coordinate_prob": self.coordinate_prob,
-            "bind_prob": self.bind_prob,
-        }
-
-    @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> StepPlannerConfig:
-        """Inverse of :meth:`to_dict`; unknown keys raise :class:`ConfigError`."""
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(d) - known)
-        if unknown:
-            raise ConfigError(f"StepPlannerConfig: unknown keys {unknown}; expected some of {sorted(known)}")
-        if "templates" not in d:
-            raise ConfigError("StepPlannerConfig: missing key 'templates'")
-        kw = dict(d)
-        kw["templates"] = tuple(kw["templates"])
-        if "text" in kw:
-            kw["text"] = TextConfig.from_dict(kw["text"])
-        return cls(**kw)
+            raise ConfigError(f"{owner}.heads: {self.heads} does not divide text.dim={self.text.dim}")
+        check_probability(owner, open_high=True, dropout=self.dropout)
+        check_probability(
+            owner,
+            compose_prob=self.compose_prob,
+            substitute_prob=self.substitute_prob,
+            coordinate_prob=self.coordinate_prob,
+            bind_prob=self.bind_prob,
+        )
 
     @classmethod
     def from_examples(cls, examples: Iterable[StepExample], **kw: Any) -> StepPlannerConfig:
@@ -309,6 +109,7 @@ class StepPlanner(nn.Module):
 
     name: ClassVar[str] = "planner"
     config_class: ClassVar[type] = StepPlannerConfig
+    train_defaults: ClassVar[TrainDefaults] = TrainDefaults(steps=1500, lr=2e-3, batch_size=64)
 
     def __init__(self, config: StepPlannerConfig):
         super().__init__()
@@ -335,6 +136,30 @@ class StepPlanner(nn.Module):
     def device(self) -> torch.device:
         """Device of the weights."""
         return self.cls.device
+
+    @classmethod
+    def training_data(
+        cls, files: list[Path], out: Path, settings: TrainSettings, progress: Progress | None = None
+    ) -> TrainingData:
+        """A planner with the templates of the training plans, on the step examples of ``files``.
+
+        A ``settings.val_fraction`` share of the demonstrations (drawn with ``settings.seed``) is held out.
+
+        Raises:
+            DatasetError: the files hold no step examples to train on.
+        """
+        from clapmpc.coarse.step_examples import step_examples
+
+        examples = step_examples(files)
+        demos = sorted({e.demo for e in examples})
+        gen = torch.Generator().manual_seed(settings.seed)
+        held = {demos[i] for i in torch.randperm(len(demos), generator=gen)[: int(settings.val_fraction * len(demos))]}
+        train = [i for i, e in enumerate(examples) if e.demo not in held]
+        val = [i for i, e in enumerate(examples) if e.demo in held]
+        if not train:
+            raise DatasetError(f"{', '.join(map(str, files))}: no planner examples to train on")
+        model = cls(StepPlannerConfig.from_examples([examples[i] for i in train]))
+        return examples_training_data(model, examples, train, val)
 
     # ------------------------------------------------------------ batches
 
@@ -530,143 +355,12 @@ class StepPlanner(nn.Module):
         return plan
 
 
-# ---------------------------------------------------------------- training and evaluation
+def examples_training_data(
+    model: StepPlanner, examples: Sequence[StepExample], train: Iterable[int], val: Iterable[int] = ()
+) -> TrainingData:
+    """Training data of a planner on given examples (indices into ``examples``); its checkpoint needs no extra."""
 
+    def batch(indices: Sequence[int]) -> dict[str, Any]:
+        return model.make_batch([examples[i] for i in indices])
 
-def evaluate_step_planner(
-    model: StepPlanner,
-    examples: Sequence[StepExample],
-    order: Callable[[list[str]], list[str]] | None = None,
-) -> dict[str, Any]:
-    """Next-step accuracy (true memory) and whole-plan exact match (own predictions as memory), per level.
-
-    Args:
-        model: the step planner.
-        examples: the demonstrations' step examples.
-        order: how the plan written is carried out (the learned planner's support order); with
-            it, ``ordered_plan_acc`` is the whole-plan match of the plan as carried out.
-
-    Returns:
-        ``{level: {"step_acc", "steps", "plan_acc", "plans"[, "ordered_plan_acc"]}}`` plus ``"all"``
-        over every example.
-    """
-    groups: dict[str, list[StepExample]] = {}
-    for e in examples:
-        groups.setdefault(e.level or "?", []).append(e)
-    groups["all"] = list(examples)
-    out: dict[str, Any] = {}
-    for level, exs in sorted(groups.items()):
-        preds = model.predict_batch([e.instruction for e in exs], [e.memory for e in exs]) if exs else []
-        step_ok = [
-            (p is None and e.target is None) or (p is not None and e.target is not None and p == normalize(e.target))
-            for p, e in zip(preds, exs, strict=True)
-        ]
-        plans = [
-            (model.rollout(e.instruction, len(plan) + 3), [normalize(s) for s in plan]) for e, plan in demo_plans(exs)
-        ]
-        plan_ok = [written == wanted for written, wanted in plans]
-        out[level] = {
-            "step_acc": sum(step_ok) / max(len(step_ok), 1),
-            "steps": len(step_ok),
-            "plan_acc": sum(plan_ok) / max(len(plan_ok), 1),
-            "plans": len(plan_ok),
-        }
-        if order is not None:
-            out[level]["ordered_plan_acc"] = sum(order(w) == t for w, t in plans) / max(len(plans), 1)
-    return out
-
-
-def fit_step_planner(
-    train: Sequence[StepExample],
-    val: Sequence[StepExample],
-    steps: int,
-    seed: int,
-    progress: Callable[[int, dict[str, float]], None] | None = None,
-    batch_size: int = 64,
-    lr: float = 2e-3,
-    config: StepPlannerConfig | None = None,
-) -> tuple[StepPlanner, dict[str, Any]]:
-    """Train a planner on ``train`` (templates induced from it) with AdamW and a cosine schedule.
-
-    Returns:
-        The model (eval mode) and ``{"train_s", "final": last batch metrics, "val": evaluation}``.
-    """
-    if not train:
-        raise DatasetError("fit_step_planner: no training examples")
-    torch.manual_seed(seed)
-    cfg = config or StepPlannerConfig.from_examples(train)
-    model = StepPlanner(cfg)
-    opt = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=0.01)
-    sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=lr, total_steps=max(steps, 1), pct_start=0.1)
-    gen = torch.Generator().manual_seed(seed)
-    t0 = time.perf_counter()
-    metrics: dict[str, float] = {}
-    model.train()
-    for step in range(steps):
-        idx = torch.randint(len(train), (min(batch_size, len(train)),), generator=gen).tolist()
-        loss, metrics = model(model.make_batch([train[i] for i in idx]))
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        nn.utils.clip_grad_norm_(model.parameters(), 1.0)
-        opt.step()
-        sched.step()
-        if progress is not None:
-            progress(step, metrics)
-    train_s = time.perf_counter() - t0
-    model.eval()
-    return model, {"train_s": train_s, "final": metrics, "val": evaluate_step_planner(model, val) if val else {}}
-
-
-def main(argv: Sequence[str] | None = None) -> None:
-    """Train on demonstration files and print per-level step and plan accuracy (JSON)."""
-    import argparse
-
-    p = argparse.ArgumentParser(prog="python -m clapmpc.coarse.step_planner", description=main.__doc__)
-    p.add_argument("--train", nargs="+", required=True, help="L1 demonstration files (.h5)")
-    p.add_argument("--test", nargs="*", default=[], help="held-out demonstration files (.h5)")
-    p.add_argument("--steps", type=int, default=1000)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--dim", type=int, default=64)
-    p.add_argument("--layers", type=int, default=1)
-    p.add_argument("--batch-size", type=int, default=32)
-    p.add_argument("--compose-prob", type=float, default=0.5)
-    p.add_argument("--substitute-prob", type=float, default=0.3)
-    p.add_argument("--coordinate-prob", type=float, default=0.3)
-    p.add_argument("--bind-prob", type=float, default=0.5)
-    p.add_argument("--holdout", type=float, default=0.25, help="fraction of each training file's demos held out")
-    p.add_argument("--show", action="store_true", help="print each held-out plan and its rollout")
-    a = p.parse_args(argv)
-    train: list[StepExample] = []
-    test: list[StepExample] = []
-    for path in a.train:
-        exs = step_examples([path])
-        demos = sorted({e.demo for e in exs}, key=lambda d: int(d.rsplit("_", 1)[-1]))
-        held = set(demos[len(demos) - round(a.holdout * len(demos)) :])
-        train += [e for e in exs if e.demo not in held]
-        test += [e for e in exs if e.demo in held]
-    test += step_examples(a.test)
-    text = TextConfig(dim=a.dim, layers=a.layers, max_tokens=64)
-    cfg = StepPlannerConfig.from_examples(
-        train,
-        text=text,
-        layers=a.layers,
-        compose_prob=a.compose_prob,
-        substitute_prob=a.substitute_prob,
-        coordinate_prob=a.coordinate_prob,
-        bind_prob=a.bind_prob,
-    )
-    model, info = fit_step_planner(train, test, a.steps, a.seed, batch_size=a.batch_size, config=cfg)
-    if a.show:
-        for e, plan in demo_plans(test):
-            got = model.rollout(e.instruction, len(plan) + 3)
-            print("ok " if got == [normalize(s) for s in plan] else "BAD", e.level, e.task, repr(e.instruction), got)
-    info["val"]["L1-train"] = evaluate_step_planner(model, train)["all"]
-    info["val"]["by_task"] = {
-        task: evaluate_step_planner(model, [e for e in test if e.task == task])["all"]
-        for task in sorted({e.task for e in test})
-    }
-    print(json.dumps({"templates": cfg.templates, "train_examples": len(train), **info}, indent=1))
-
-
-if __name__ == "__main__":
-    main()
+    return TrainingData(model, list(train), list(val), batch, {})

@@ -51,6 +51,11 @@ def tokenize(text: str) -> list[str]:
     return _WORD_RE.findall(text.lower())
 
 
+def normalize(text: str) -> str:
+    """Text as the step planner writes it: lower-case words joined by single spaces."""
+    return " ".join(tokenize(text))
+
+
 @lru_cache(maxsize=65536)
 def word_pieces(word: str, buckets: int) -> tuple[int, ...]:
     """Hashed sub-word ids of one word: the whole word, then its character n-grams.

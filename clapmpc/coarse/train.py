@@ -6,6 +6,10 @@ While training, ``<out>/train/<name>/`` holds the resumable state (weights, the 
 moments and the step, as safetensors + JSON: no pickle), ``metrics.jsonl`` and TensorBoard
 scalars. Batches are drawn from a generator seeded by (seed, step), so a resumed run takes the
 very batches the uninterrupted one would have.
+
+Every registered model trains through the one loop, :func:`train_model`: the model class builds
+itself and its data (``training_data``) and names its defaults (``train_defaults``), see
+:mod:`clapmpc.coarse.contract`.
 """
 
 from __future__ import annotations
@@ -14,7 +18,7 @@ import json
 import math
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -23,17 +27,22 @@ from safetensors.torch import load_file, save_file
 from torch import nn
 
 from clapmpc.coarse.checkpoint import save_model
-from clapmpc.errors import CheckpointError, ClapmpcError, UnknownNameError
+from clapmpc.coarse.config import check_nonnegative, check_positive_int, check_probability
+from clapmpc.coarse.contract import TrainDefaults, TrainingData
+from clapmpc.coarse.registry import MODELS, model_class
+from clapmpc.errors import CheckpointError, ConfigError, DatasetError, UnknownNameError
 
-TRAINABLE = ("planner", "keypoint", "keypoint_zoom", "mask", "tokens")
-DEFAULT_STEPS = {"planner": 1500, "keypoint": 1500, "keypoint_zoom": 1500, "mask": 800, "tokens": 600}
-DEFAULT_LR = {"planner": 2e-3, "keypoint": 1e-3, "keypoint_zoom": 1e-3, "mask": 1e-3, "tokens": 1e-3}
-DEFAULT_BATCH = {"planner": 64, "keypoint": 16, "keypoint_zoom": 16, "mask": 16, "tokens": 16}
+ProgressFn = Callable[[str, int, int, dict[str, float]], None]
+"""``progress(phase, done, total, metrics)``: ``"prepare"`` while data are prepared, ``"train"`` every step."""
 
 
 @dataclass(frozen=True)
 class TrainSettings:
-    """Optimization settings; ``None`` picks the model's default (see ``DEFAULT_*``)."""
+    """Optimization settings; ``None`` (or 0) picks the model's default (its ``train_defaults``).
+
+    Raises:
+        ConfigError: a value out of range (the message names the field).
+    """
 
     steps: int | None = None
     batch_size: int | None = None
@@ -47,24 +56,58 @@ class TrainSettings:
     image_size: int = 96
     threads: int = 1  # two threads are many times slower than one on this 2-core machine when it is busy
 
-    def resolved(self, model: str) -> TrainSettings:
-        return TrainSettings(
-            self.steps if self.steps is not None else DEFAULT_STEPS[model],
-            self.batch_size or DEFAULT_BATCH[model],
-            self.lr or DEFAULT_LR[model],
-            self.weight_decay,
-            self.warmup,
-            self.seed,
-            self.val_fraction,
-            self.eval_every,
-            self.save_every,
-            self.image_size,
-            self.threads,
-        )
+    def __post_init__(self) -> None:
+        owner = type(self).__name__
+        for name in ("steps", "batch_size", "warmup"):
+            value = getattr(self, name)
+            if value is not None and (not isinstance(value, int) or isinstance(value, bool) or value < 0):
+                raise ConfigError(f"{owner}.{name}: expected an integer ≥ 0, got {value!r}")
+        if self.lr is not None:
+            check_nonnegative(owner, lr=self.lr)
+        check_nonnegative(owner, weight_decay=self.weight_decay)
+        check_probability(owner, open_high=True, val_fraction=self.val_fraction)
+        check_positive_int(owner, eval_every=self.eval_every, save_every=self.save_every, threads=self.threads)
+        check_positive_int(owner, image_size=self.image_size)
+        if not isinstance(self.seed, int) or isinstance(self.seed, bool):
+            raise ConfigError(f"{owner}.seed: expected an integer, got {self.seed!r}")
+
+    def resolved(self, model: str | type[nn.Module]) -> TrainSettings:
+        """These settings with the unset ones taken from ``model``'s defaults (a registered name or a class)."""
+        d = _defaults(model_class(model) if isinstance(model, str) else model)
+        steps = self.steps if self.steps is not None else d.steps
+        return replace(self, steps=steps, batch_size=self.batch_size or d.batch_size, lr=self.lr or d.lr)
+
+
+def _defaults(cls: type[nn.Module]) -> TrainDefaults:
+    defaults = getattr(cls, "train_defaults", None)
+    if not isinstance(defaults, TrainDefaults):
+        raise ConfigError(f"{cls.__name__}: no train_defaults (a TrainDefaults); it cannot be trained")
+    return defaults
+
+
+@dataclass
+class TrainRun:
+    """What :func:`train_model` did.
+
+    Attributes:
+        step: the step reached (``settings.steps`` when finished).
+        finished: all steps are done (else it was stopped and can resume).
+        metrics: those of the last step (with the validation ones where it validated).
+        seconds: wall time of this call's steps [s].
+    """
+
+    step: int
+    finished: bool
+    metrics: dict[str, float] = field(default_factory=dict)
+    seconds: float = 0.0
 
 
 def demo_files(data: str | Path | Sequence[str | Path]) -> list[Path]:
-    """Demonstration files: one file, a folder of ``*.h5``, or a comma-separated list of either."""
+    """Demonstration files: one file, a folder of ``*.h5``, or a comma-separated list of either.
+
+    Raises:
+        DatasetError: an item does not exist, or no file was found.
+    """
     items = data.split(",") if isinstance(data, str) else [data] if isinstance(data, Path) else list(data)
     files: list[Path] = []
     for item in items:
@@ -74,200 +117,10 @@ def demo_files(data: str | Path | Sequence[str | Path]) -> list[Path]:
         elif p.is_file():
             files.append(p)
         else:
-            raise ClapmpcError(f"{p}: no such demonstration file or folder")
+            raise DatasetError(f"{p}: no such demonstration file or folder")
     if not files:
-        raise ClapmpcError(f"{data}: no demonstration files (*.h5) found")
+        raise DatasetError(f"{data}: no demonstration files (*.h5) found")
     return files
-
-
-class _Task:
-    """One model's data and batches (the step planner reads texts; the others prepared key frames)."""
-
-    def __init__(self, name: str, files: list[Path], out: Path, s: TrainSettings, progress: Callable[..., None] | None):
-        self.name = name
-        if name == "planner":
-            from clapmpc.coarse.step_planner import StepPlanner, StepPlannerConfig, step_examples
-
-            examples = step_examples(files)
-            demos = sorted({e.demo for e in examples})
-            gen = torch.Generator().manual_seed(s.seed)
-            held = {demos[i] for i in torch.randperm(len(demos), generator=gen)[: int(s.val_fraction * len(demos))]}
-            self.examples = examples
-            self.train = [i for i, e in enumerate(examples) if e.demo not in held]
-            self.val = [i for i, e in enumerate(examples) if e.demo in held]
-            if not self.train:
-                raise ClapmpcError(f"{files}: no planner examples to train on")
-            self.model: nn.Module = StepPlanner(StepPlannerConfig.from_examples([examples[i] for i in self.train]))
-            self.extra: dict[str, Any] = {}
-            return
-        from clapmpc.coarse.dataset import PROPRIO_DIM, PreparedKeyframes, TokenSettings
-
-        tokens = TokenSettings()
-        self.data = PreparedKeyframes.build(files, out / "cache", s.image_size, tokens, progress)
-        self.train, self.val = self.data.split(s.val_fraction, s.seed)
-        self.text = "instruction" if name == "tokens" else "step_text"
-        self.zoom = name == "keypoint_zoom"
-        if name == "mask":  # only key frames whose referred entity is seen from the top
-            seen = self.data.tensors["mask"].flatten(1).amax(1) > 0
-            self.train = [i for i in self.train if seen[i]]
-            self.val = [i for i in self.val if seen[i]]
-        if not self.train:
-            raise ClapmpcError(f"{files}: no key frames to train the {name} model on")
-        self.extra = {"templates": template_table(self.data)}
-        if name in ("keypoint", "keypoint_zoom"):
-            from clapmpc.coarse.dataset import ZOOM_SCALE, ZOOM_SPLAT
-            from clapmpc.coarse.keypoint import KeypointConfig, KeypointModel, ZoomKeypointModel
-
-            cls = ZoomKeypointModel if self.zoom else KeypointModel
-            self.model = cls(KeypointConfig(image_size=s.image_size))
-            if self.zoom:
-                self.extra["zoom"] = {"scale": ZOOM_SCALE, "splat": ZOOM_SPLAT}
-        elif name == "mask":
-            from clapmpc.coarse.mask_grasp import MaskGraspConfig, MaskGraspModel
-
-            self.model = MaskGraspModel(MaskGraspConfig(image_size=s.image_size))
-        else:
-            from clapmpc.coarse.macro_tokens import MacroTokenConfig, MacroTokenModel
-
-            assert self.data.codec is not None
-            cfg = MacroTokenConfig(
-                image_size=s.image_size,
-                horizon=tokens.horizon,
-                action_dims=self.data.codec.dims,
-                bins=tokens.bins,
-                proprio_dim=PROPRIO_DIM,
-            )
-            self.model = MacroTokenModel(cfg)
-            self.extra["codec"] = self.data.codec.to_dict()
-            self.extra["chunk"] = tokens.chunk
-
-    def batch(self, indices: Sequence[int]) -> dict[str, Any]:
-        if self.name == "planner":
-            return self.model.make_batch([self.examples[i] for i in indices])  # type: ignore[operator]
-        return self.data.batch(indices, self.text, self.zoom)
-
-
-def template_table(data: Any) -> dict[str, dict[str, Any]]:
-    """What every step template does, from the training labels (the learned planner's decoder).
-
-    For each primitive seen after a step-text prefix, the mean label pose relative to the TCP at
-    the key frame (``offset``, [m]) and its spread, the rotation (``rotation``: the label's when it
-    never varies; when it varies and is not top-down, ``rotations`` holds the distinct ones the
-    demonstrations used, most frequent first, and ``rotation`` the first of them; top-down ones
-    take the predicted yaw), whether the rotation keeps the TCP's, the gripper command, the
-    approach, the push/pull direction and travel, and, for places, how high above a cavity's
-    floor they let go where the label lies in one (``above_floor`` [m], None where no label
-    does; see :mod:`clapmpc.geometry.cavity`).
-    """
-    import numpy as np
-
-    from clapmpc.coarse.step_planner import normalize
-
-    out: dict[str, dict[str, Any]] = {}
-    T = data.tensors["T_world_tcp"].double().numpy()
-    T_now = data.tensors["T_now"].double().numpy()
-    widths = data.tensors["gripper_width"].double().numpy()
-    approach = data.tensors["approach"].double().numpy()
-    direction = data.tensors["direction"].double().numpy()
-    distance = data.tensors["distance"].double().numpy()
-    groups: dict[str, list[int]] = {}
-    for i, text in enumerate(data.texts["step_text"]):
-        groups.setdefault(template_key(normalize(text)), []).append(i)
-    for key, idx in groups.items():
-        offsets = T[idx, :3, 3] - T_now[idx, :3, 3]
-        R = T[idx, :3, :3]
-        same_as_now = float(np.mean([np.allclose(R[k], T_now[i, :3, :3], atol=0.02) for k, i in enumerate(idx)]))
-        spread = float(np.linalg.norm(offsets.std(0)))
-        rot_spread = float(np.abs(R - R.mean(0)).max())
-        w = widths[idx]
-        top_down = bool(np.all(R[:, 2, 2] < -0.95))
-        rotations = [R[0].tolist()] if rot_spread < 0.02 else [] if top_down else _turn_modes(R)
-        out[key] = {
-            "primitive": max(set(data.texts["primitive"][i] for i in idx), key=[data.texts["primitive"][i]
-                                                                             for i in idx].count),
-            "offset": offsets.mean(0).tolist(),
-            "offset_spread": spread,
-            "rotation": rotations[0] if rotations else None,
-            "rotations": rotations,
-            "keep_rotation": same_as_now > 0.9,
-            "top_down": top_down,
-            "gripper_width": None if np.all(np.isnan(w)) else float(np.nanmedian(w)),
-            "approach": _unit(approach[idx].mean(0)),
-            "direction": _unit(direction[idx].mean(0)),
-            "distance": float(np.median(distance[idx])),
-            "above_floor": _above_floor(data, idx, T[idx, :3, 3]),
-            "samples": len(idx),
-        }  # fmt: skip
-    return out
-
-
-def _above_floor(data: Any, idx: list[int], targets: Any) -> float | None:
-    """Median height [m] of the label points above the floor of the cavity each lies in (None: none does)."""
-    import numpy as np
-
-    from clapmpc.geometry.cavity import find_cavity, top_height_map
-    from clapmpc.geometry.views import DEFAULT_WORKSPACE
-    from clapmpc.schema import batch as K
-
-    if K.VIEWS not in data.tensors or any(data.texts["primitive"][i] != "place" for i in idx):
-        return None
-    above = []
-    for i, target in zip(idx, targets, strict=True):
-        views, valid = data.tensors[K.VIEWS][i].float(), data.tensors[K.VALID][i]
-        height, xs, ys = top_height_map(views, valid, DEFAULT_WORKSPACE, normalized=True)
-        cavity = find_cavity(height, xs, ys, target, reach=0.01)  # the cell under the label
-        if cavity is not None:
-            above.append(float(target[2] - cavity.center[2]))
-    return float(np.median(above)) if above else None
-
-
-def _mean_rotation(R: Any) -> Any:
-    """The chordal mean of rotations (N, 3, 3): their sum projected onto SO(3)."""
-    import numpy as np
-
-    U, _, Vt = np.linalg.svd(np.asarray(R).sum(0))
-    return U @ np.diag([1.0, 1.0, float(np.linalg.det(U @ Vt))]) @ Vt
-
-
-def _turn_modes(R: Any, resolution: float = 0.05) -> list[list[list[float]]]:
-    """Distinct rotations among (N, 3, 3) that differ by turns about the vertical, most frequent first.
-
-    Turns from their chordal mean are binned at ``resolution`` [rad]; each bin's chordal mean
-    stands for it.
-    """
-    import numpy as np
-
-    R = np.asarray(R)
-    rel = R @ _mean_rotation(R).T  # world-frame turn from the mean
-    bins = np.round(np.arctan2(rel[:, 1, 0], rel[:, 0, 0]) / resolution).astype(int)
-    labels, counts = np.unique(bins, return_counts=True)
-    order = sorted(range(len(labels)), key=lambda k: (-counts[k], abs(int(labels[k]))))
-    return [_mean_rotation(R[bins == labels[k]]).tolist() for k in order]
-
-
-def _unit(v: Any) -> list[float]:
-    import numpy as np
-
-    n = float(np.linalg.norm(v))
-    return (np.asarray(v) / n).tolist() if n > 1e-6 else [0.0, 0.0, 0.0]
-
-
-def template_row(templates: dict[str, dict[str, Any]], step: str) -> dict[str, Any] | None:
-    """A step's row of the step-template table, or None (a verb never seen in training takes a known one's)."""
-    row = templates.get(template_key(step))
-    if row is None and step.split():
-        first = step.split()[0]
-        row = next((t for k, t in templates.items() if k.split()[0] == first), None)
-    return row
-
-
-def template_key(step_text: str) -> str:
-    """A step text's verb phrase: its words up to the first article (``grasp the red block`` → ``grasp``)."""
-    words = step_text.split()
-    for k, w in enumerate(words):
-        if w in ("the", "a", "an", "it"):
-            return " ".join(words[: k + (1 if w == "it" else 0)]) or step_text
-    return step_text
 
 
 def _lr(step: int, s: TrainSettings) -> float:
@@ -320,50 +173,57 @@ def _load_state(folder: Path, model: nn.Module, opt: torch.optim.Optimizer, sett
 
 
 @torch.no_grad()
-def _validate(task: _Task, batch_size: int) -> dict[str, float]:
-    task.model.eval()
+def _validate(data: TrainingData, batch_size: int) -> dict[str, float]:
+    data.model.eval()
     sums: dict[str, float] = {}
     count = 0
-    for k in range(0, len(task.val), batch_size):
-        idx = task.val[k : k + batch_size]
-        loss, metrics = task.model(task.batch(idx))
+    for k in range(0, len(data.val), batch_size):
+        idx = data.val[k : k + batch_size]
+        loss, metrics = data.model(data.batch(idx))
         for name, value in {"loss": float(loss), **metrics}.items():
             sums[name] = sums.get(name, 0.0) + value * len(idx)
         count += len(idx)
-    task.model.train()
+    data.model.train()
     return {f"val/{k}": v / count for k, v in sums.items()} if count else {}
 
 
-def train_coarse(
-    data: str | Path | Sequence[str | Path],
-    model: str,
-    out: Path,
-    settings: TrainSettings | None = None,
-    progress: Callable[[str, int, int, dict[str, float]], None] | None = None,
+def train_model(
+    data: TrainingData,
+    settings: TrainSettings,
+    folder: Path | None = None,
+    progress: ProgressFn | None = None,
     stop_after: int | None = None,
-) -> dict[str, Any]:
-    """Train (or resume training) ``model`` on the demonstrations and save it into ``out``.
+    record: dict[str, Any] | None = None,
+) -> TrainRun:
+    """The one training loop: AdamW, a linear warmup then a cosine decay, seeded batches, validation.
 
-    ``progress(phase, done, total, metrics)`` is called while preparing data and every step.
-    ``stop_after`` ends the run after that many steps of this call (to test resuming).
+    Step ``k`` trains on the batch drawn by a generator seeded with (seed, k), under torch's seed
+    (seed, k) for dropout and augmentations, so the run does not depend on where it was resumed.
+
+    Args:
+        data: the model, built outside, and its data; the model is left in eval mode once finished.
+        settings: the optimization settings; unset ones are the model's defaults.
+        folder: where the resumable state, ``metrics.jsonl`` and TensorBoard scalars go (and a
+            state there is resumed); None: nothing is written.
+        progress: called every step with ``("train", done, steps, metrics)``.
+        stop_after: end after that many steps of this call (the state is kept to resume from).
+        record: what identifies the run beside the settings (the data files); a state saved with
+            another record or other settings is not resumed.
+
+    Raises:
+        CheckpointError: the folder's state is unreadable or from other settings.
+        ConfigError: the loss is not finite (the learning rate is too high).
     """
-    if model not in TRAINABLE:
-        raise UnknownNameError("model", model, list(TRAINABLE))
-    s = (settings or TrainSettings()).resolved(model)
+    net = data.model
+    s = settings.resolved(type(net))
     assert s.steps is not None and s.batch_size is not None
-    torch.set_num_threads(s.threads)
-    torch.manual_seed(s.seed)
-    files = demo_files(data)
-    prep = (lambda d, n: progress("prepare", d, n, {})) if progress else None
-    task = _Task(model, files, out, s, prep)
-    net = task.model
+    if not data.train:
+        raise DatasetError(f"{type(net).__name__}: no training samples")
     opt = torch.optim.AdamW(net.parameters(), lr=s.lr or 1e-3, weight_decay=s.weight_decay)
-    folder = out / "train" / model
-    settings_json = asdict(s) | {"files": [str(f) for f in files]}
-    start = _load_state(folder, net, opt, settings_json)
-    writer = _tensorboard(folder / "tb")
-    folder.mkdir(parents=True, exist_ok=True)
-    log = (folder / "metrics.jsonl").open("a")
+    state = asdict(s) | (record or {})
+    start = _load_state(folder, net, opt, state) if folder is not None else 0
+    writer = _tensorboard(folder / "tb") if folder is not None else None
+    log = _open_log(folder)
     net.train()
     t0 = time.perf_counter()
     metrics: dict[str, float] = {}
@@ -372,41 +232,95 @@ def train_coarse(
         for step in range(start, s.steps):
             if stop_after is not None and step - start >= stop_after:
                 break
-            for group in opt.param_groups:
-                group["lr"] = _lr(step, s)
-            gen = torch.Generator().manual_seed(s.seed * 1_000_003 + step)
-            pick = torch.randint(len(task.train), (min(s.batch_size, len(task.train)),), generator=gen)
-            torch.manual_seed(s.seed * 7_919 + step)  # dropout and augmentation draws
-            loss, metrics = net(task.batch([task.train[i] for i in pick.tolist()]))
-            if not torch.isfinite(loss):
-                raise ClapmpcError(f"{model}: the loss became {float(loss)} at step {step}; lower --lr")
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            nn.utils.clip_grad_norm_(net.parameters(), 1.0)
-            opt.step()
-            metrics = {"loss": float(loss.detach()), **metrics, "lr": opt.param_groups[0]["lr"]}
+            metrics = _step(data, opt, s, step)
             if (step + 1) % s.eval_every == 0 or step + 1 == s.steps:
-                metrics |= _validate(task, s.batch_size)
+                metrics |= _validate(data, s.batch_size)
             _log(writer, log, step + 1, metrics)
-            if (step + 1) % s.save_every == 0:
-                _save_state(folder, net, opt, step + 1, {"settings": settings_json})
+            if folder is not None and (step + 1) % s.save_every == 0:
+                _save_state(folder, net, opt, step + 1, {"settings": state})
             if progress:
                 progress("train", step + 1, s.steps, metrics)
         else:
             step = s.steps
     finally:
-        log.close()
+        if log is not None:
+            log.close()
         if writer is not None:
             writer.close()
-    if step < s.steps:  # stopped early: keep the state to resume from
-        _save_state(folder, net, opt, step, {"settings": settings_json})
-        return {"model": model, "step": step, "finished": False, "metrics": metrics}
-    _save_state(folder, net, opt, s.steps, {"settings": settings_json})
-    net.eval()
-    extra = dict(task.extra, trained_steps=s.steps, train_seconds=round(time.perf_counter() - t0, 1))
-    extra["data"] = [str(f) for f in files]
-    save_model(net, out, extra)
-    return {"model": model, "step": s.steps, "finished": True, "metrics": metrics, "seconds": extra["train_seconds"]}
+    if folder is not None:
+        _save_state(folder, net, opt, step, {"settings": state})
+    finished = step >= s.steps
+    if finished:
+        net.eval()
+    return TrainRun(step, finished, metrics, round(time.perf_counter() - t0, 1))
+
+
+def _step(data: TrainingData, opt: torch.optim.Optimizer, s: TrainSettings, step: int) -> dict[str, float]:
+    """One optimizer step on step ``step``'s batch; its metrics (loss, the model's, lr)."""
+    assert s.batch_size is not None
+    net = data.model
+    for group in opt.param_groups:
+        group["lr"] = _lr(step, s)
+    gen = torch.Generator().manual_seed(s.seed * 1_000_003 + step)
+    pick = torch.randint(len(data.train), (min(s.batch_size, len(data.train)),), generator=gen)
+    torch.manual_seed(s.seed * 7_919 + step)  # dropout and augmentation draws
+    loss, metrics = net(data.batch([data.train[i] for i in pick.tolist()]))
+    if not torch.isfinite(loss):
+        raise ConfigError(
+            f"{getattr(net, 'name', type(net).__name__)}: the loss became {float(loss)} at step {step}; lower --lr"
+        )
+    opt.zero_grad(set_to_none=True)
+    loss.backward()
+    nn.utils.clip_grad_norm_(net.parameters(), 1.0)
+    opt.step()
+    return {"loss": float(loss.detach()), **metrics, "lr": opt.param_groups[0]["lr"]}
+
+
+def train_coarse(
+    data: str | Path | Sequence[str | Path],
+    model: str,
+    out: Path,
+    settings: TrainSettings | None = None,
+    progress: ProgressFn | None = None,
+    stop_after: int | None = None,
+) -> dict[str, Any]:
+    """Train (or resume training) ``model`` on the demonstrations and save it into ``out``.
+
+    ``progress(phase, done, total, metrics)`` is called while preparing data and every step.
+    ``stop_after`` ends the run after that many steps of this call (to test resuming).
+
+    Raises:
+        UnknownNameError: ``model`` is not registered.
+        DatasetError: no demonstration files, or nothing in them to train ``model`` on.
+        CheckpointError: ``out`` holds a training state of other settings, or an unreadable one.
+    """
+    if model not in MODELS:
+        raise UnknownNameError("model", model, list(MODELS))
+    cls = model_class(model)
+    s = (settings or TrainSettings()).resolved(cls)
+    torch.set_num_threads(s.threads)
+    torch.manual_seed(s.seed)
+    files = demo_files(data)
+    prep = (lambda d, n: progress("prepare", d, n, {})) if progress else None
+    hook = getattr(cls, "training_data", None)
+    if hook is None:
+        raise ConfigError(f"{cls.__name__}: no training_data hook; it cannot be trained")
+    task: TrainingData = hook(files, out, s, prep)
+    record = {"files": [str(f) for f in files]}
+    run = train_model(task, s, out / "train" / model, progress, stop_after, record)
+    if not run.finished:  # stopped early: the state is kept to resume from
+        return {"model": model, "step": run.step, "finished": False, "metrics": run.metrics}
+    extra = dict(task.extra, trained_steps=s.steps, train_seconds=run.seconds)
+    extra["data"] = record["files"]
+    save_model(task.model, out, extra)
+    return {"model": model, "step": run.step, "finished": True, "metrics": run.metrics, "seconds": run.seconds}
+
+
+def _open_log(folder: Path | None) -> Any:
+    if folder is None:
+        return None
+    folder.mkdir(parents=True, exist_ok=True)
+    return (folder / "metrics.jsonl").open("a")
 
 
 def _tensorboard(folder: Path) -> Any:
@@ -421,4 +335,5 @@ def _log(writer: Any, log: Any, step: int, metrics: dict[str, float]) -> None:
     if writer is not None:
         for k, v in metrics.items():
             writer.add_scalar(k, v, step)
-    log.write(json.dumps({"step": step, **metrics}) + "\n")
+    if log is not None:
+        log.write(json.dumps({"step": step, **metrics}) + "\n")

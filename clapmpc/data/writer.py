@@ -1,23 +1,16 @@
-"""Record demonstrations: the oracle's intents as labels, observations at every key frame."""
+"""Write demonstrations to HDF5: episodes atomic and resumable (the layout: :mod:`clapmpc.schema.demo`)."""
 
 from __future__ import annotations
 
 import json
-import multiprocessing
-from collections.abc import Callable
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import h5py
 import numpy as np
 
+from clapmpc.data.keyframe import KeyFrame
 from clapmpc.errors import DatasetError
 from clapmpc.schema import demo as S
-from clapmpc.sim.env import KeyFrame
-
-if TYPE_CHECKING:
-    from clapmpc.robot.model import RobotModel
 
 
 def _write_keyframe(group: h5py.Group, kf: KeyFrame) -> None:
@@ -84,94 +77,3 @@ class DemoWriter:
 
     def close(self) -> None:
         self.file.close()
-
-
-def _record(family_name: str, robot_name: str, level: str, variation: int, seed: int) -> _Recorded:
-    """One oracle episode with its key frames and proprioception (run in the parent or a worker)."""
-    from clapmpc.robot.model import RobotModel
-    from clapmpc.sim.episode import run_episode
-    from clapmpc.sim.task_spec import find_family
-
-    if robot_name not in _robots:
-        _robots[robot_name] = RobotModel.from_name(robot_name)
-    family = find_family(family_name)
-    keyframes: list[KeyFrame] = []
-    result = run_episode(family, _robots[robot_name], variation, seed, keyframes=keyframes, proprio_hz=S.PROPRIO_HZ)
-    attrs = {
-        "task": family.family,
-        "variation": variation,
-        "level": level,
-        "seed": seed,
-        "instruction": result.instruction,
-        "success": result.success,
-        "segments": json.dumps(result.segments or {}),
-    }
-    return attrs, keyframes, result.proprio or {}
-
-
-_Recorded = tuple[dict[str, object], list[KeyFrame], dict[str, np.ndarray]]
-_robots: dict[str, RobotModel] = {}  # built robots, per process
-
-
-def collect(
-    family_name: str,
-    robot_name: str,
-    level: str,
-    episodes: int,
-    out: str | Path,
-    progress: Callable[[int, int, bool], None] | None = None,
-    stop_after: int | None = None,
-    workers: int = 1,
-) -> dict[str, int]:
-    """Record ``episodes`` oracle demonstrations of a family's level; resumes an existing file.
-
-    Episode ``i`` is variation ``i mod V`` with seed ``i div V``, so a resumed collection repeats
-    nothing and skips nothing. ``stop_after`` stops after that many new episodes (for tests).
-    With ``workers`` > 1 the episodes run in that many processes; only this process writes,
-    one whole episode at a time as each arrives, so the file stays atomic per episode and an
-    interrupted collection resumes the same way.
-    """
-    from clapmpc.robot.spec import find_spec
-    from clapmpc.sim.task_spec import find_family
-
-    if workers < 1:
-        raise DatasetError(f"workers must be at least 1, got {workers}")
-    family = find_family(family_name)
-    variations = family.variations_at(level)
-    find_spec(robot_name)  # an unknown robot fails here, before any work
-    writer = DemoWriter(out, robot_name)
-    done = writer.done()
-    todo = [i for i in range(episodes) if i not in done]
-    if stop_after is not None:
-        todo = todo[:stop_after]
-    jobs = {i: (family_name, robot_name, level, variations[i % len(variations)], i // len(variations)) for i in todo}
-    new = successes = 0
-
-    def keep(i: int, recorded: _Recorded) -> None:
-        nonlocal new, successes
-        attrs, keyframes, proprio = recorded
-        writer.write(i, attrs, keyframes, proprio)
-        new += 1
-        successes += bool(attrs["success"])
-        if progress:
-            progress(i + 1, episodes, bool(attrs["success"]))
-
-    try:
-        if workers == 1:
-            for i, job in jobs.items():
-                keep(i, _record(*job))
-        else:
-            # spawn, not fork: a forked child would inherit this process's offscreen GL state
-            context = multiprocessing.get_context("spawn")
-            with ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
-                futures = {pool.submit(_record, *job): i for i, job in jobs.items()}
-                try:
-                    for future in as_completed(futures):
-                        keep(futures[future], future.result())
-                except BaseException:
-                    for future in futures:
-                        future.cancel()
-                    raise
-    finally:
-        writer.close()
-    return {"written": new, "successes": successes, "already": len(done)}

@@ -1,46 +1,39 @@
 """``clapmpc bench oracle``: oracle + fine stage success per task family and level.
 
-Every variation of every level runs with seeds ``0 … seeds−1`` in worker processes; the table
-and the JSON give the success rate per (task, level) and the failures seen.
+Every variation of every level runs with seeds ``0 … seeds−1`` through the one episode loop, on
+the parallel seam; the table and the JSON give the success rate per (task, level) and the
+failures seen (an error inside an episode is a failed episode, named ``error: <type>``).
 """
 
 from __future__ import annotations
 
 from collections import defaultdict
 from collections.abc import Callable
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass
 from typing import Any
 
-from clapmpc.errors import ClapmpcError
-from clapmpc.robot.model import RobotModel
-from clapmpc.sim.episode import run_episode
+from clapmpc.eval.episode import run_guarded
+from clapmpc.eval.parallel import run_jobs
+from clapmpc.eval.planners import init_worker, worker
 from clapmpc.sim.task_spec import available_families, find_family
 
-_robots: dict[str, RobotModel] = {}
+BENCH_PLANNER = "oracle"
 
 
-def _episode(robot: str, task: str, variation: int, seed: int) -> dict[str, Any]:
-    """One episode's record; an exception inside it (a solver failing, say) is a failed episode, not a dead bench."""
-    if robot not in _robots:
-        _robots[robot] = RobotModel.from_name(robot)
-    family = find_family(task)
-    try:
-        return run_episode(family, _robots[robot], variation, seed).record()
-    except ClapmpcError:
-        raise  # a bad spec or robot: every episode would fail the same way
-    except Exception as exc:  # reported in the table, with its type
-        return {
-            "task": task,
-            "variation": variation,
-            "level": family.variations[variation].level,
-            "seed": seed,
-            "success": False,
-            "sim_seconds": 0.0,
-            "wall_seconds": 0.0,
-            "instruction": "",
-            "failure": f"error: {type(exc).__name__}",
-            "steps": [],
-        }
+@dataclass(frozen=True)
+class OracleJob:
+    task: str
+    variation: int
+    seed: int
+
+
+def _episode(job: OracleJob) -> dict[str, Any]:
+    w = worker()
+    rec = run_guarded(find_family(job.task), w["robot"], job.variation, job.seed, w["planner"], w["planner_name"])
+    out = rec.to_json()
+    if rec.error:  # the table names the error's type
+        out["failure"] = f"error: {rec.error.split(':', 1)[0]}"
+    return out
 
 
 def run_oracle_bench(
@@ -49,6 +42,7 @@ def run_oracle_bench(
     tasks: list[str] | None = None,
     workers: int = 2,
     progress: Callable[[int, int], None] | None = None,
+    backend: str = "process",
 ) -> dict[str, Any]:
     """Success rates of the oracle on every (task, level); the episodes are in ``records``."""
     names = tasks or sorted(available_families())
@@ -57,14 +51,12 @@ def run_oracle_bench(
         family = find_family(task)
         for level in family.levels():
             for variation in family.variations_of(level):
-                jobs += [(robot, task, variation, seed) for seed in range(seeds)]
+                jobs += [OracleJob(task, variation, seed) for seed in range(seeds)]
     records: list[dict[str, Any]] = []
-    with ProcessPoolExecutor(max_workers=workers) as pool:
-        futures = [pool.submit(_episode, *job) for job in jobs]
-        for k, future in enumerate(as_completed(futures)):
-            records.append(future.result())
-            if progress:
-                progress(k + 1, len(jobs))
+    for _, record in run_jobs(_episode, jobs, init_worker, (robot, BENCH_PLANNER), workers, backend):
+        records.append(record)
+        if progress:
+            progress(len(records), len(jobs))
     table: dict[tuple[str, str], list[dict[str, Any]]] = defaultdict(list)
     for r in records:
         table[(str(r["task"]), str(r["level"]))].append(r)

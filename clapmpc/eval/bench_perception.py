@@ -21,11 +21,12 @@ from typing import Any
 import numpy as np
 import torch
 
-from clapmpc.data.labels import target_heatmaps
+from clapmpc.data.keypoint_labels import target_heatmaps
 from clapmpc.errors import ConfigError
 from clapmpc.geometry.lifting import lift_heatmaps
 from clapmpc.geometry.pointcloud import fuse_cameras
-from clapmpc.geometry.views import DEFAULT_WORKSPACE, render_views
+from clapmpc.geometry.views import render_views
+from clapmpc.geometry.workspace import DEFAULT_WORKSPACE
 
 TARGET_MS = 15.0  # fuse + views, median [ms]
 SIZE = 96
@@ -52,9 +53,6 @@ def run_bench(json_path: Path | None = None, repeats: int = 50) -> dict[str, Any
         (``*_cpu_ms_median``), the 90th percentiles, ``target_ms``, ``meets_target``, and the setting
         (points, views, threads, machine, load average).
     """
-    from rich.console import Console
-    from rich.table import Table
-
     from clapmpc.robot.model import RobotModel
     from clapmpc.sim.env import TaskEnv
     from clapmpc.sim.task_spec import find_family
@@ -64,32 +62,11 @@ def run_bench(json_path: Path | None = None, repeats: int = 50) -> dict[str, Any
     env = TaskEnv(find_family("put_on"), RobotModel.from_name("panda"), 0, 0)
     cameras = env.observe(cameras=True).cameras
     target = torch.as_tensor(env.object_pose("item")[:3, 3], dtype=torch.float32)
-    ws = DEFAULT_WORKSPACE
-    heat = target_heatmaps(target, ws, SIZE)
+    heat = target_heatmaps(target, DEFAULT_WORKSPACE, SIZE)
     threads = torch.get_num_threads()
     torch.set_num_threads(THREADS)
     try:
-        cloud = fuse_cameras(cameras, ws)
-        views = render_views(cloud, ws, SIZE)
-
-        def pipeline() -> None:
-            render_views(fuse_cameras(cameras, ws), ws, SIZE)
-
-        def everything() -> None:
-            render_views(fuse_cameras(cameras, ws), ws, SIZE)
-            lift_heatmaps(heat, ws)
-
-        stages: dict[str, Callable[[], Any]] = {
-            "fuse": lambda: fuse_cameras(cameras, ws),
-            "views": lambda: render_views(cloud, ws, SIZE),
-            "lift": lambda: lift_heatmaps(heat, ws),
-            "fuse_views": pipeline,
-            "total": everything,
-        }
-        for fn in stages.values():
-            _time(fn, WARMUP)
-        timings = {name: _time(fn, repeats) for name, fn in stages.items()}
-        lifted = lift_heatmaps(heat, ws)
+        timings, setting = _time_stages(cameras, target, heat, repeats)
     finally:
         torch.set_num_threads(threads)
     result: dict[str, Any] = {}
@@ -103,17 +80,67 @@ def run_bench(json_path: Path | None = None, repeats: int = 50) -> dict[str, Any
             "meets_target": result["fuse_views_ms_median"] <= TARGET_MS,
             "repeats": repeats,
             "cameras": {n: list(c.depth.shape) for n, c in sorted(cameras.items())},
-            "points": cloud.num_points,
-            "points_in_workspace": int(cloud.counts().item()),
-            "view_size": SIZE,
-            "views_valid_fraction": [round(float(v), 4) for v in views.valid[0].float().mean(dim=(1, 2))],
-            "lift_error_m": round(float((lifted.point[0] - target).norm()), 5),
+            **setting,
             "torch_threads": THREADS,
             "torch": torch.__version__,
             "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} CPUs",
             "load_average": [round(x, 2) for x in os.getloadavg()],
         }
     )
+    _print_report(result, list(timings), repeats)
+    if json_path is not None:
+        path = Path(json_path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(result, indent=2) + "\n")
+    return result
+
+
+def _time_stages(
+    cameras: dict[str, Any], target: torch.Tensor, heat: torch.Tensor, repeats: int
+) -> tuple[dict[str, tuple[list[float], list[float]]], dict[str, Any]]:
+    """Wall and CPU times [ms] of each stage (after a warm-up), and what the stages produced.
+
+    Returns:
+        ``stage → (wall, cpu)`` in the order the table lists them, and ``points``,
+        ``points_in_workspace``, ``view_size``, ``views_valid_fraction`` and ``lift_error_m``.
+    """
+    ws = DEFAULT_WORKSPACE
+    cloud = fuse_cameras(cameras, ws)
+    views = render_views(cloud, ws, SIZE)
+
+    def pipeline() -> None:
+        render_views(fuse_cameras(cameras, ws), ws, SIZE)
+
+    def everything() -> None:
+        render_views(fuse_cameras(cameras, ws), ws, SIZE)
+        lift_heatmaps(heat, ws)
+
+    stages: dict[str, Callable[[], Any]] = {
+        "fuse": lambda: fuse_cameras(cameras, ws),
+        "views": lambda: render_views(cloud, ws, SIZE),
+        "lift": lambda: lift_heatmaps(heat, ws),
+        "fuse_views": pipeline,
+        "total": everything,
+    }
+    for fn in stages.values():
+        _time(fn, WARMUP)
+    timings = {name: _time(fn, repeats) for name, fn in stages.items()}
+    lifted = lift_heatmaps(heat, ws)
+    setting = {
+        "points": cloud.num_points,
+        "points_in_workspace": int(cloud.counts().item()),
+        "view_size": SIZE,
+        "views_valid_fraction": [round(float(v), 4) for v in views.valid[0].float().mean(dim=(1, 2))],
+        "lift_error_m": round(float((lifted.point[0] - target).norm()), 5),
+    }
+    return timings, setting
+
+
+def _print_report(result: dict[str, Any], stages: list[str], repeats: int) -> None:
+    """The table of medians, 90th percentiles and CPU medians, and the verdict on the target."""
+    from rich.console import Console
+    from rich.table import Table
+
     table = Table(title=f"bench perception [ms]: 3 cameras 128² → 3 views {SIZE}², {repeats} runs")
     for col in ("stage", "median", "p90", "CPU median"):
         table.add_column(col, justify="left" if col == "stage" else "right")
@@ -131,8 +158,3 @@ def run_bench(json_path: Path | None = None, repeats: int = 50) -> dict[str, Any
         f"fuse + views {result['fuse_views_ms_median']:.2f} ms median: {verdict} the {TARGET_MS:.0f} ms target "
         f"(load average {result['load_average'][0]:.2f}, {THREADS} torch thread)"
     )
-    if json_path is not None:
-        path = Path(json_path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(json.dumps(result, indent=2) + "\n")
-    return result

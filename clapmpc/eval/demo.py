@@ -14,9 +14,7 @@ the whole pipeline in a few minutes; its numbers mean little.
 from __future__ import annotations
 
 import json
-import multiprocessing
 import time
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -26,6 +24,7 @@ from rich.table import Table
 
 from clapmpc.coarse.train import TrainSettings, train_coarse
 from clapmpc.eval.harness import LEVELS, EvalConfig, run_eval
+from clapmpc.eval.parallel import run_jobs
 from clapmpc.eval.report import success_table_markdown, write_report
 
 
@@ -58,9 +57,11 @@ QUICK = DemoPlan(
 )
 
 
-def _collect(task: str, robot: str, episodes: int, path: str) -> dict[str, int]:
-    from clapmpc.data.writer import collect
+def _collect(job: tuple[str, str, int, str]) -> dict[str, int]:
+    """One family's L1 demonstrations into its own file (a job of the parallel seam)."""
+    from clapmpc.eval.collect import collect
 
+    task, robot, episodes, path = job
     return collect(task, robot, "L1", episodes, path)
 
 
@@ -80,10 +81,9 @@ def run_demo(
     data.mkdir(exist_ok=True)
     jobs = {t: plan.demos_per_variation * len(find_family(t).variations_of("L1")) for t in plan.train_tasks}
     console.print(f"[bold]1/4 collecting[/bold] L1 demonstrations: {jobs}")
-    spawn = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(min(workers, len(jobs)), spawn) as pool:
-        stats = dict(zip(jobs, pool.map(_collect, jobs, [robot] * len(jobs), jobs.values(),
-                                        [str(data / f"{t}.h5") for t in jobs]), strict=True))  # fmt: skip
+    families = [(t, robot, n, str(data / f"{t}.h5")) for t, n in jobs.items()]
+    stats = {job[0]: result for job, result in run_jobs(_collect, families, workers=workers)}
+    stats = {t: stats[t] for t in jobs}  # in the plan's order
     timings["collect_s"] = time.perf_counter() - t0
     console.print(f"   {stats} ({timings['collect_s']:.0f} s)")
 

@@ -1,4 +1,4 @@
-"""``clapmpc eval``: a planner + the fine stage on many tasks, levels and seeds, in worker processes.
+"""``clapmpc eval``: a planner + the fine stage on many tasks, levels and seeds, on the parallel seam.
 
 Every episode is a job ``(task, level, seed, index)``: variation ``index mod V`` of the level,
 simulation seed ``1000·(seed + 1) + index``. Demonstrations use seeds from 0 up (``clapmpc
@@ -12,11 +12,9 @@ the very same episodes.
 from __future__ import annotations
 
 import json
-import multiprocessing
 import os
 from collections import defaultdict
 from collections.abc import Callable
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -24,12 +22,14 @@ from typing import Any
 import numpy as np
 
 from clapmpc.errors import ClapmpcError, UnknownNameError
+from clapmpc.eval.parallel import BACKENDS, run_jobs
+from clapmpc.eval.planners import check_planner, init_worker, worker
 
 EPISODES_FILE = "episodes.jsonl"
 SUMMARY_FILE = "summary.json"
 LEVELS = ("L1", "L2", "L3", "L4")
-PLANNERS = ("oracle", "learned", "tokens")
 REFINERS = ("qp",)
+UNCOMPARED = ("workers", "videos", "backend")  # settings a run may resume with other values of
 SEED_STRIDE = 1000
 
 
@@ -47,17 +47,17 @@ class EvalConfig:
     seeds: int = 1
     workers: int = 2
     videos: int = 1  # episodes filmed per level (the first of seed 0)
+    backend: str = "process"  # the parallel seam's backend (see clapmpc.eval.parallel)
 
     def __post_init__(self) -> None:
-        if self.planner not in PLANNERS:
-            raise UnknownNameError("planner", self.planner, list(PLANNERS))
+        check_planner(self.planner, self.checkpoint)
+        if self.backend not in BACKENDS:
+            raise UnknownNameError("parallel backend", self.backend, BACKENDS)
         if self.refiner not in REFINERS:
             raise UnknownNameError("refiner", self.refiner, list(REFINERS))
         for level in self.levels:
             if level not in LEVELS:
                 raise UnknownNameError("level", level, list(LEVELS))
-        if self.planner != "oracle" and not self.checkpoint:
-            raise ClapmpcError(f"--planner {self.planner} needs --checkpoint DIR (written by `clapmpc train coarse`)")
         if self.episodes < 1 or self.seeds < 1 or self.workers < 1:
             raise ClapmpcError("episodes, seeds and workers must each be at least 1")
 
@@ -102,37 +102,23 @@ def plan_jobs(config: EvalConfig, out: Path) -> list[Job]:
 
 
 # -- worker side ----------------------------------------------------------------------------
-_worker: dict[str, Any] = {}
-
-
 def _init_worker(config: EvalConfig) -> None:
-    import torch
-
-    from clapmpc.eval.planners import planner_factory
-    from clapmpc.robot.model import RobotModel
-
-    torch.set_num_threads(1)  # one episode per process: threads would only fight each other
-    robot = RobotModel.from_name(config.robot)
-    _worker.update(config=config, robot=robot, factory=planner_factory(config.planner, config.checkpoint, robot))
+    init_worker(config.robot, config.planner, config.checkpoint)
+    worker()["config"] = config
 
 
 def _run_job(job: Job) -> dict[str, Any]:
-    from clapmpc.eval.rollout import EpisodeRecord, run_policy_episode
+    from clapmpc.eval.episode import run_guarded
     from clapmpc.sim.task_spec import find_family
 
-    config: EvalConfig = _worker["config"]
+    w = worker()
     if job.video:
         Path(job.video).parent.mkdir(parents=True, exist_ok=True)
     seed = SEED_STRIDE * (job.seed + 1) + job.index
     family = find_family(job.task)
-    try:
-        rec = run_policy_episode(family, _worker["robot"], job.variation, seed, _worker["factory"], video=job.video)
-    except Exception as exc:  # a planner or solver error ends this episode, not the evaluation
-        message = f"{type(exc).__name__}: {' '.join(str(exc).split())}"
-        rec = EpisodeRecord(job.task, job.variation, job.level, seed, config.robot, config.planner, "",
-                            failure="error", error=message)  # fmt: skip
+    rec = run_guarded(family, w["robot"], job.variation, seed, w["planner"], w["planner_name"], video=job.video)
     out = rec.to_json()
-    out.update(level=job.level, eval_seed=job.seed, index=job.index, refiner=config.refiner)
+    out.update(level=job.level, eval_seed=job.seed, index=job.index, refiner=w["config"].refiner)
     return out
 
 
@@ -155,24 +141,16 @@ def run_eval(
     config: EvalConfig, out: Path, progress: Callable[[int, int, dict[str, Any]], None] | None = None
 ) -> dict[str, Any]:
     """Run (or resume) an evaluation into ``out``; returns the summary (also written as JSON)."""
+    jobs = plan_jobs(config, out)  # an unknown task fails here, before anything is written
     out.mkdir(parents=True, exist_ok=True)
     _check_same_config(config, out)
-    jobs = plan_jobs(config, out)
     done = {(r["task"], r["level"], r["eval_seed"], r["index"]) for r in read_records(out)}
     todo = [j for j in jobs if j.key not in done]
     _rewrite_clean(out)
     with (out / EPISODES_FILE).open("a") as sink:
-        if config.workers == 1 or len(todo) <= 1:
-            _init_worker(config)
-            for k, job in enumerate(todo):
-                _emit(sink, _run_job(job), progress, len(jobs) - len(todo) + k + 1, len(jobs))
-        elif todo:
-            # spawned, not forked: a fork of a process that has rendered (EGL) crashes in the GL driver
-            spawn = multiprocessing.get_context("spawn")
-            with ProcessPoolExecutor(config.workers, spawn, initializer=_init_worker, initargs=(config,)) as pool:
-                futures = [pool.submit(_run_job, job) for job in todo]
-                for k, future in enumerate(as_completed(futures)):
-                    _emit(sink, future.result(), progress, len(jobs) - len(todo) + k + 1, len(jobs))
+        results = run_jobs(_run_job, todo, _init_worker, (config,), config.workers, config.backend)
+        for k, (_, record) in enumerate(results):
+            _emit(sink, record, progress, len(jobs) - len(todo) + k + 1, len(jobs))
     records = [
         r for r in read_records(out) if (r["task"], r["level"], r["eval_seed"], r["index"]) in {j.key for j in jobs}
     ]
@@ -205,9 +183,9 @@ def _check_same_config(config: EvalConfig, out: Path) -> None:
     """A run folder holds one configuration: resuming with another would mix their episodes."""
     path = out / "config.json"
     mine = asdict(config)
-    compared = {k: v for k, v in mine.items() if k not in ("workers", "videos")}
+    compared = {k: v for k, v in mine.items() if k not in UNCOMPARED}
     if path.is_file():
-        theirs = {k: v for k, v in json.loads(path.read_text()).items() if k not in ("workers", "videos")}
+        theirs = {k: v for k, v in json.loads(path.read_text()).items() if k not in UNCOMPARED}
         theirs = {k: list(v) if isinstance(v, list | tuple) else v for k, v in theirs.items()}
         ours = {k: list(v) if isinstance(v, list | tuple) else v for k, v in compared.items()}
         if theirs != ours:

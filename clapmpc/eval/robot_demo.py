@@ -24,8 +24,9 @@ from clapmpc.fine.reference import JointReference
 from clapmpc.fine.stage import FineStage, RobotState, Status
 from clapmpc.geometry.se3 import TCP_DOWN
 from clapmpc.intent import Intent, Primitive
-from clapmpc.robot.check import MujocoRobot, results_json, run_checks
+from clapmpc.robot.check import results_json, run_checks
 from clapmpc.robot.model import RobotModel
+from clapmpc.robot.mujoco_robot import MujocoRobot
 from clapmpc.sim.render import FrameRenderer, write_video
 from clapmpc.sim.robot_scene import OVERVIEW_CAMERA, robot_on_floor
 
@@ -208,20 +209,22 @@ def _wall_probe(robot: RobotModel, wall: Obstacle):  # type: ignore[no-untyped-d
 
 def _oracle_tasks(out: Path, robots: list[str], video: bool, console: Console) -> dict[str, Any]:
     """One oracle episode of every task family, per robot (a video of the first family)."""
-    from clapmpc.sim.episode import run_episode
+    from clapmpc.eval.episode import run_episode
+    from clapmpc.eval.planners import planner_factory
     from clapmpc.sim.task_spec import available_families, find_family
 
     table = Table("task", "level", *robots, title="oracle + fine stage, one episode per family and robot")
     results: dict[str, Any] = {}
     models = {name: RobotModel.from_name(name) for name in robots}
+    oracle = {name: planner_factory("oracle", "", model) for name, model in models.items()}
     for k, task in enumerate(sorted(available_families())):
         family = find_family(task)
         level = family.levels()[0]
         cells = []
         for name, model in models.items():
             clip = out / f"{name}_{task}.mp4" if video and k == 0 else None
-            res = run_episode(family, model, family.variations_of(level)[0], 0, video=clip)
-            results.setdefault(task, {})[name] = res.record()
+            res = run_episode(family, model, family.variations_of(level)[0], 0, oracle[name], video=clip)
+            results.setdefault(task, {})[name] = res.to_json()
             cells.append("success" if res.success else f"[red]{res.failure}[/red]")
         table.add_row(task, level, *cells)
     console.print(table)

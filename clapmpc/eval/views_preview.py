@@ -13,18 +13,12 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from clapmpc.data.labels import entity_ids, target_heatmaps, target_pixels, view_masks
+from clapmpc.data.grasp_labels import entity_ids, view_masks
+from clapmpc.data.keypoint_labels import target_heatmaps, target_pixels
 from clapmpc.geometry.pointcloud import fuse_cameras
-from clapmpc.geometry.views import (
-    DEFAULT_SIZE,
-    DEFAULT_WORKSPACE,
-    U_AXIS,
-    U_REVERSED,
-    V_AXIS,
-    V_REVERSED,
-    VIEWS,
-    render_views,
-)
+from clapmpc.geometry.projection import DEFAULT_SIZE, U_AXIS, U_REVERSED, V_AXIS, V_REVERSED, VIEWS
+from clapmpc.geometry.views import render_views
+from clapmpc.geometry.workspace import DEFAULT_WORKSPACE
 
 _AXES = "xyz"
 

@@ -19,7 +19,8 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from clapmpc.geometry.views import VIEWS, XYZ, Workspace, pixel_to_world
+from clapmpc.geometry.projection import VIEWS, XYZ, pixel_to_world
+from clapmpc.geometry.workspace import Workspace
 
 DEFAULT_REACH = 0.15  # [m] how far from the point a cavity may start
 DEFAULT_RIM = 0.2  # [m] how far beyond that its walls are looked for

@@ -1,6 +1,6 @@
 """From 2D predictions on the canonical views back to 3D: lifting, the zoom stage and the ROI gate.
 
-* :func:`world_to_pixel` / :func:`pixel_to_world` (from :mod:`clapmpc.geometry.views`): where a world
+* :func:`world_to_pixel` / :func:`pixel_to_world` (from :mod:`clapmpc.geometry.projection`): where a world
   point falls in each view, and the world point of a pixel at a depth.
 * :func:`lift_heatmaps`: per-view heatmaps (B, 3, S, S) → one 3D point, by scoring every point of a
   3D grid over the box with the heatmap values at its projections in all views (as RVT-2 does),
@@ -23,24 +23,20 @@ import torch.nn.functional as F
 from torch import Tensor
 
 from clapmpc.errors import PerceptionError
+from clapmpc.geometry import projection as P
 from clapmpc.geometry.pointcloud import PointCloud, crop
-from clapmpc.geometry.views import (
+from clapmpc.geometry.projection import (
     DEPTH,
-    DEPTH_AXIS,
     NUM_CHANNELS,
-    U_AXIS,
-    U_REVERSED,
-    V_AXIS,
-    V_REVERSED,
     VIEWS,
     XYZ,
-    Views,
-    Workspace,
     empty_images,
     pixel_centers,
     pixel_to_world,
     world_to_pixel,
 )
+from clapmpc.geometry.views import Views
+from clapmpc.geometry.workspace import Workspace
 
 __all__ = [
     "ROI_HALF_EXTENT",
@@ -108,14 +104,14 @@ def _view_maps(heatmaps: Tensor, g: tuple[int, int, int], reduce: Reduce, eps: f
     maps = []
     S = heatmaps.shape[-1]
     for k in range(len(VIEWS)):
-        a, b = U_AXIS[k], V_AXIS[k]
+        a, b = P.U_AXIS[k], P.V_AXIS[k]
         h = heatmaps[:, k : k + 1]
         if g[a] < S or g[b] < S:  # a coarser grid: each cell gets the mean over its footprint first
             h = F.adaptive_avg_pool2d(h, (min(S, g[b]), min(S, g[a])))
         su = (torch.arange(g[a], dtype=torch.float32, device=dev) + 0.5) / g[a]
         sv = (torch.arange(g[b], dtype=torch.float32, device=dev) + 0.5) / g[b]
-        au = 1.0 - su if U_REVERSED[k] else su
-        av = 1.0 - sv if V_REVERSED[k] else sv
+        au = 1.0 - su if P.U_REVERSED[k] else su
+        av = 1.0 - sv if P.V_REVERSED[k] else sv
         x, y = torch.meshgrid(2 * au - 1, 2 * av - 1, indexing="ij")
         sample_at = torch.stack([x, y], dim=-1).expand(B, g[a], g[b], 2)
         m = F.grid_sample(h, sample_at, mode="bilinear", padding_mode="border", align_corners=False)
@@ -128,7 +124,7 @@ def _volume(maps: list[Tensor]) -> Tensor:
     """(B, Gx, Gy, Gz) score of every grid point: the sum over views of its projections' values."""
     vol: Tensor | None = None
     for k, m in enumerate(maps):
-        a, b = U_AXIS[k], V_AXIS[k]
+        a, b = P.U_AXIS[k], P.V_AXIS[k]
         m = m if a < b else m.transpose(1, 2)  # indexed by (smaller axis, larger axis)
         m = m.unsqueeze(1 + (3 - a - b))  # the axis this view does not see
         vol = m if vol is None else vol + m
@@ -141,7 +137,7 @@ def _score_at(maps: list[Tensor], idx: Tensor) -> Tensor:
     bidx = torch.arange(idx.shape[0], device=idx.device)[:, None]
     total = torch.zeros(idx.shape[:2], device=idx.device)
     for k, m in enumerate(maps):
-        total = total + m[bidx, idx[..., U_AXIS[k]], idx[..., V_AXIS[k]]]
+        total = total + m[bidx, idx[..., P.U_AXIS[k]], idx[..., P.V_AXIS[k]]]
     return total
 
 
@@ -167,7 +163,7 @@ def lift_heatmaps(
     ∝ max(score, 0) for ``"sum"``.
 
     Args:
-        heatmaps: (B, 3, S, S) per view, in :data:`~clapmpc.geometry.views.VIEWS` order.
+        heatmaps: (B, 3, S, S) per view, in :data:`~clapmpc.geometry.projection.VIEWS` order.
         workspace: the box the views show.
         grid: cells per axis (one int or three); default S.
         reduce: ``"log"`` or ``"sum"`` (see above).
@@ -183,19 +179,7 @@ def lift_heatmaps(
     Raises:
         PerceptionError: a wrong shape, non-finite values, negative values with ``"log"``, bad options.
     """
-    h = heatmaps
-    if not isinstance(h, Tensor) or h.ndim != 4 or h.shape[1] != len(VIEWS) or h.shape[2] != h.shape[3]:
-        shape = tuple(h.shape) if isinstance(h, Tensor) else type(h).__name__
-        raise PerceptionError(f"heatmaps: expected a (B, 3, S, S) tensor, got {shape}")
-    if reduce not in ("log", "sum"):
-        raise PerceptionError(f"reduce: expected 'log' or 'sum', got {reduce!r}")
-    if window < 0 or not temperature > 0:
-        raise PerceptionError(f"window must be ≥ 0 and temperature > 0; got {window}, {temperature}")
-    h = h.float()
-    if not bool(torch.isfinite(h).all()):
-        raise PerceptionError("heatmaps: contain NaN or infinite values")
-    if reduce == "log" and bool((h < 0).any()):
-        raise PerceptionError("heatmaps: negative values with reduce='log' (pass probabilities, or use reduce='sum')")
+    h = _checked_heatmaps(heatmaps, reduce, window, temperature)
     B, _, S, _ = h.shape
     g = _grid_shape(grid, S)
     lo, hi = workspace.bounds(B, h.device)
@@ -210,26 +194,51 @@ def lift_heatmaps(
         cell = torch.stack([flat // (g[1] * g[2]), (flat // g[2]) % g[1], flat % g[2]], dim=1)
         gsize = torch.tensor(g, device=h.device)
         if refine and window > 0:
-            r = torch.arange(-window, window + 1, device=h.device)
-            offsets = torch.stack(torch.meshgrid(r, r, r, indexing="ij"), dim=-1).reshape(-1, 3)
-            idx = cell[:, None, :] + offsets
-            inside = ((idx >= 0) & (idx < gsize)).all(dim=-1)
-            idx = torch.minimum(idx.clamp_min(0), gsize - 1)
-            s = _score_at(maps, idx)
-            if reduce == "log":
-                w = torch.softmax(torch.where(inside, s / temperature, -torch.inf), dim=1)
-            else:
-                w = torch.where(inside, s.clamp_min(0), 0.0)
-                total = w.sum(dim=1, keepdim=True)
-                one_hot = (offsets == 0).all(dim=-1).float().expand_as(w)
-                w = torch.where(total > 0, w / total.clamp_min(1e-30), one_hot)
-            frac = (w[..., None] * (idx.float() + 0.5)).sum(dim=1) / gsize
+            frac = _refined(maps, cell, gsize, reduce, window, temperature)
         else:
             frac = (cell.float() + 0.5) / gsize
         points.append(lo[sl] + frac * (hi - lo)[sl])
         best_cells.append(cell)
         scores.append(score)
     return Lifted(torch.cat(points), torch.cat(best_cells), torch.cat(scores), g)
+
+
+def _checked_heatmaps(heatmaps: Tensor, reduce: Reduce, window: int, temperature: float) -> Tensor:
+    """The heatmaps as float32, after checking them and the lifting options (see :func:`lift_heatmaps`)."""
+    h = heatmaps
+    if not isinstance(h, Tensor) or h.ndim != 4 or h.shape[1] != len(VIEWS) or h.shape[2] != h.shape[3]:
+        shape = tuple(h.shape) if isinstance(h, Tensor) else type(h).__name__
+        raise PerceptionError(f"heatmaps: expected a (B, 3, S, S) tensor, got {shape}")
+    if reduce not in ("log", "sum"):
+        raise PerceptionError(f"reduce: expected 'log' or 'sum', got {reduce!r}")
+    if window < 0 or not temperature > 0:
+        raise PerceptionError(f"window must be ≥ 0 and temperature > 0; got {window}, {temperature}")
+    h = h.float()
+    if not bool(torch.isfinite(h).all()):
+        raise PerceptionError("heatmaps: contain NaN or infinite values")
+    if reduce == "log" and bool((h < 0).any()):
+        raise PerceptionError("heatmaps: negative values with reduce='log' (pass probabilities, or use reduce='sum')")
+    return h
+
+
+def _refined(
+    maps: list[Tensor], cell: Tensor, gsize: Tensor, reduce: Reduce, window: int, temperature: float
+) -> Tensor:
+    """(B, 3) box coordinates of the soft-argmax over the cells within ``window`` of the best ``cell``."""
+    r = torch.arange(-window, window + 1, device=cell.device)
+    offsets = torch.stack(torch.meshgrid(r, r, r, indexing="ij"), dim=-1).reshape(-1, 3)
+    idx = cell[:, None, :] + offsets
+    inside = ((idx >= 0) & (idx < gsize)).all(dim=-1)
+    idx = torch.minimum(idx.clamp_min(0), gsize - 1)
+    s = _score_at(maps, idx)
+    if reduce == "log":
+        w = torch.softmax(torch.where(inside, s / temperature, -torch.inf), dim=1)
+    else:
+        w = torch.where(inside, s.clamp_min(0), 0.0)
+        total = w.sum(dim=1, keepdim=True)
+        one_hot = (offsets == 0).all(dim=-1).float().expand_as(w)
+        w = torch.where(total > 0, w / total.clamp_min(1e-30), one_hot)
+    return (w[..., None] * (idx.float() + 0.5)).sum(dim=1) / gsize
 
 
 def zoom_workspace(workspace: Workspace, center: Any, scale: float | Sequence[float] = 0.25) -> Workspace:
@@ -306,7 +315,7 @@ def crop_views(views: Views, box: Workspace, size: int | None = None) -> Views:
     xyz = images[:, :, XYZ].movedim(2, -1)  # (B, 3, out, out, 3)
     s = box.normalize(xyz)
     for k in range(len(VIEWS)):
-        images[:, k, DEPTH] = 1.0 - s[:, k, ..., DEPTH_AXIS[k]]
+        images[:, k, DEPTH] = 1.0 - s[:, k, ..., P.DEPTH_AXIS[k]]
     keep = valid & box.contains(xyz)
     cropped = Views(images, valid, torch.stack(segs, dim=1), box)
     return _empty_like(cropped, keep, box)

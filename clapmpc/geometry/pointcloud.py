@@ -1,9 +1,6 @@
-"""Depth back-projection and multi-camera fusion into one coloured, segmented point cloud (batched torch).
+"""Multi-camera fusion into one coloured, segmented point cloud (batched torch), cropping and downsampling.
 
-Camera convention (OpenCV, as :mod:`clapmpc.sim.cameras` renders): ``T_world_cam`` maps camera-frame
-points (x right, y down, z forward) to the world; ``K`` is the 3×3 intrinsic matrix [px]; depth is
-the distance along the optical axis [m]. A depth of 0, ``inf`` or at least ``far`` is a pixel with no
-return (invalid); a NaN or negative depth is bad input.
+Depth pixels become world points in :mod:`clapmpc.geometry.backprojection` (camera conventions there).
 
 A :class:`PointCloud` is padded, not ragged: every batch element has the same ``N`` slots (one per
 camera pixel) and a ``valid`` mask, so fusion, cropping and rendering never synchronise or copy per
@@ -21,11 +18,12 @@ import torch
 from torch import Tensor
 
 from clapmpc.errors import PerceptionError
+from clapmpc.geometry.backprojection import FAR_CLIP, backproject
+from clapmpc.geometry.tensors import as_tensor
 
 if TYPE_CHECKING:
-    from clapmpc.geometry.views import Workspace
+    from clapmpc.geometry.workspace import Workspace
 
-FAR_CLIP = 10.0  # [m] depth at or beyond this is "no return" (MuJoCo renders its far plane, ~100 m here)
 CAMERA_FIELDS = ("rgb", "depth", "segmentation", "K", "T_world_cam")
 
 
@@ -72,7 +70,7 @@ class PointCloud:
         Raises:
             PerceptionError: no points, wrong shapes or non-finite coordinates.
         """
-        p = _as_tensor(xyz, "points", device).float()
+        p = as_tensor(xyz, "points", device).float()
         if p.ndim == 2:
             p = p[None]
         if p.ndim != 3 or p.shape[-1] != 3:
@@ -82,8 +80,8 @@ class PointCloud:
         if not bool(torch.isfinite(p).all()):
             raise PerceptionError("points: coordinates must be finite")
         B, N = p.shape[:2]
-        c = torch.full((B, N, 3), 0.5) if rgb is None else _as_tensor(rgb, "rgb", p.device).float()
-        s = torch.full((B, N), -1) if segmentation is None else _as_tensor(segmentation, "segmentation", p.device)
+        c = torch.full((B, N, 3), 0.5) if rgb is None else as_tensor(rgb, "rgb", p.device).float()
+        s = torch.full((B, N), -1) if segmentation is None else as_tensor(segmentation, "segmentation", p.device)
         if c.numel() != B * N * 3:
             raise PerceptionError(f"rgb: expected shape {(B, N, 3)}, got {tuple(c.shape)}")
         if s.numel() != B * N:
@@ -129,119 +127,6 @@ class PointCloud:
         return f"PointCloud(batch={self.batch_size}, slots={self.num_points}, valid={counts}, device={self.device})"
 
 
-def _as_tensor(x: Any, name: str, device: torch.device | str | None) -> Tensor:
-    try:
-        return x.to(device) if isinstance(x, Tensor) else torch.as_tensor(np.asarray(x), device=device)
-    except (TypeError, ValueError, RuntimeError) as exc:
-        raise PerceptionError(f"{name}: not an array ({exc})") from None
-
-
-_PIXELS: dict[tuple[int, int, int, str], Tensor] = {}
-
-
-def _pixels(h: int, w: int, stride: int, device: torch.device) -> Tensor:
-    """Homogeneous pixel coordinates (h', w', 3) of the sampled pixels (pixel centres at integers)."""
-    key = (h, w, stride, str(device))
-    if key not in _PIXELS:
-        v, u = torch.meshgrid(
-            torch.arange(0, h, stride, dtype=torch.float32, device=device),
-            torch.arange(0, w, stride, dtype=torch.float32, device=device),
-            indexing="ij",
-        )
-        _PIXELS[key] = torch.stack([u, v, torch.ones_like(u)], dim=-1)
-    return _PIXELS[key]
-
-
-def backproject(
-    depth: Any,
-    K: Any,
-    T_world_cam: Any,
-    far: float = FAR_CLIP,
-    stride: int = 1,
-    edge_threshold: float | None = None,
-    device: torch.device | str | None = None,
-) -> tuple[Tensor, Tensor]:
-    """World points of every depth pixel.
-
-    Args:
-        depth: (..., H, W) depth along the optical axis [m].
-        K: (..., 3, 3) intrinsics [px], leading dims as ``depth``'s (or broadcastable).
-        T_world_cam: (..., 4, 4) camera poses (OpenCV convention).
-        far: depth at or beyond this [m] (and 0) marks a pixel invalid.
-        stride: keep every ``stride``-th row and column.
-        edge_threshold: if given, pixels at depth discontinuities are invalid (see :func:`depth_edges`):
-            rendered and real RGB-D alike blend colours there, which paints halos on the background.
-        device: where to compute (default: ``depth``'s device, CPU for numpy).
-
-    Returns:
-        xyz (..., H', W', 3) float32 world points [m] and valid (..., H', W') bool.
-
-    Raises:
-        PerceptionError: NaN or negative depth, or shapes that do not fit.
-    """
-    d = _as_tensor(depth, "depth", device).float()
-    dev = d.device
-    Kt = _as_tensor(K, "K", dev).double()
-    T = _as_tensor(T_world_cam, "T_world_cam", dev).double()
-    if d.ndim < 2:
-        raise PerceptionError(f"depth: expected shape (..., H, W), got {tuple(d.shape)}")
-    if Kt.shape[-2:] != (3, 3) or T.shape[-2:] != (4, 4):
-        raise PerceptionError(
-            f"K must be (..., 3, 3) and T_world_cam (..., 4, 4); got {tuple(Kt.shape)}, {tuple(T.shape)}"
-        )
-    lead = d.shape[:-2]
-    try:
-        Kt = Kt.expand(*lead, 3, 3)
-        T = T.expand(*lead, 4, 4)
-    except RuntimeError:
-        raise PerceptionError(
-            f"depth {tuple(d.shape)}, K {tuple(Kt.shape)} and T_world_cam {tuple(T.shape)}: leading dims differ"
-        ) from None
-    if stride < 1:
-        raise PerceptionError(f"stride: expected an integer ≥ 1, got {stride}")
-    if bool(torch.isnan(d).any()):
-        raise PerceptionError("depth: contains NaN (expected 0 or ≥ far for pixels without a return)")
-    if bool((d < 0).any()):
-        raise PerceptionError(f"depth: contains negative values (min {float(d.min()):.4g} m)")
-    try:
-        M = (T[..., :3, :3] @ torch.linalg.inv(Kt)).float()  # pixel → world ray, per camera
-    except RuntimeError:
-        raise PerceptionError("K: not invertible") from None
-    t = T[..., :3, 3].float()
-    h, w = d.shape[-2:]
-    d = d[..., ::stride, ::stride]
-    pix = _pixels(h, w, stride, dev)  # (h', w', 3)
-    rays = torch.einsum("...ij,hwj->...hwi", M, pix)
-    xyz = rays * d[..., None] + t[..., None, None, :]
-    valid = (d > 0) & (d < far)
-    if edge_threshold is not None:
-        valid = valid & ~depth_edges(d, edge_threshold, far)
-    return xyz, valid
-
-
-def depth_edges(depth: Tensor, threshold: float = 0.03, far: float = FAR_CLIP) -> Tensor:
-    """(..., H, W) bool: pixels on either side of a depth discontinuity.
-
-    A pixel is an edge if its depth and a 4-neighbour's differ by more than ``threshold`` times the
-    nearer of the two (a relative jump: 0.03 keeps a table seen at a grazing 25° at 1.5 m, about
-    1.3 % per pixel, and catches an object's silhouette against the table behind it), or if that
-    neighbour has no return.
-    """
-    d = depth
-    ok = (d > 0) & (d < far)
-    edge = torch.zeros_like(ok)
-    for dim in (-1, -2):
-        n = d.shape[dim]
-        if n < 2:
-            continue
-        a, b = d.narrow(dim, 0, n - 1), d.narrow(dim, 1, n - 1)
-        both = ok.narrow(dim, 0, n - 1) & ok.narrow(dim, 1, n - 1)
-        jump = ~both | ((a - b).abs() > threshold * torch.minimum(a, b))
-        edge.narrow(dim, 0, n - 1).logical_or_(jump)
-        edge.narrow(dim, 1, n - 1).logical_or_(jump)
-    return edge & ok
-
-
 def fuse(
     rgb: Any,
     depth: Any,
@@ -265,7 +150,7 @@ def fuse(
         workspace: if given, points outside this box are marked invalid (see :func:`crop`).
         far: depth at or beyond this [m] is no return.
         stride: keep every ``stride``-th pixel row and column (a cheap uniform subsampling).
-        edge_threshold: drop pixels at depth discontinuities (see :func:`depth_edges`); None keeps all.
+        edge_threshold: drop pixels at depth discontinuities (see :func:`.depth_edges`); None keeps all.
         device: where the cloud lives (default: ``depth``'s device).
 
     Returns:
@@ -274,11 +159,11 @@ def fuse(
     Raises:
         PerceptionError: bad depth values or shapes.
     """
-    d = _as_tensor(depth, "depth", device)
+    d = as_tensor(depth, "depth", device)
     if d.ndim != 4:
         raise PerceptionError(f"depth: expected shape (B, V, H, W), got {tuple(d.shape)}")
     B, V, H, W = d.shape
-    c = _as_tensor(rgb, "rgb", d.device)
+    c = as_tensor(rgb, "rgb", d.device)
     if tuple(c.shape) != (B, V, 3, H, W):
         raise PerceptionError(f"rgb: expected shape {(B, V, 3, H, W)} (channels first), got {tuple(c.shape)}")
     xyz, valid = backproject(d, K, T_world_cam, far=far, stride=stride, edge_threshold=edge_threshold)
@@ -289,7 +174,7 @@ def fuse(
     if segmentation is None:
         seg = torch.full((B, n), -1, dtype=torch.int64, device=d.device)
     else:
-        s = _as_tensor(segmentation, "segmentation", d.device)
+        s = as_tensor(segmentation, "segmentation", d.device)
         if tuple(s.shape) != (B, V, H, W):
             raise PerceptionError(f"segmentation: expected shape {(B, V, H, W)}, got {tuple(s.shape)}")
         seg = s[..., ::stride, ::stride].reshape(B, n).long()

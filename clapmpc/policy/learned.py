@@ -24,13 +24,14 @@ import torch
 
 from clapmpc.coarse.checkpoint import load_model
 from clapmpc.coarse.plan_order import support_first
-from clapmpc.coarse.train import template_row
-from clapmpc.errors import CheckpointError, ClapmpcError
+from clapmpc.coarse.templates import template_row
+from clapmpc.errors import CheckpointError, ObservationError, PlannerError
 from clapmpc.geometry.cavity import find_cavity, top_height_map
 from clapmpc.geometry.lifting import lift_heatmaps, roi_box, zoom_workspace
 from clapmpc.geometry.pointcloud import fuse_cameras
 from clapmpc.geometry.se3 import TCP_DOWN, rz
-from clapmpc.geometry.views import DEFAULT_WORKSPACE, render_views
+from clapmpc.geometry.views import render_views
+from clapmpc.geometry.workspace import DEFAULT_WORKSPACE
 from clapmpc.intent import Intent, Primitive
 from clapmpc.observation import Observation
 from clapmpc.robot.model import RobotModel
@@ -162,7 +163,7 @@ class LearnedPlanner:
             return None
         table = template_row(self.templates, step)
         if table is None:  # not "done": say what went wrong instead of ending the task
-            raise ClapmpcError(f"the step planner wrote {step!r}, which matches no trained step template")
+            raise PlannerError(f"the step planner wrote {step!r}, which matches no trained step template")
         primitive = Primitive(table["primitive"])
         T_now = self.robot.tcp_pose(obs.q, obs.gripper)
         T = np.eye(4)
@@ -199,7 +200,7 @@ class LearnedPlanner:
 
     def _keypoint(self, obs: Observation, step: str) -> tuple[np.ndarray, float, float]:
         if not obs.cameras:
-            raise CheckpointError("the learned planner needs camera views in the observation on planning ticks")
+            raise ObservationError("the learned planner needs camera views in the observation on planning ticks")
         cloud = fuse_cameras(obs.cameras, self.workspace)
         views = render_views(cloud, self.workspace, self.size, allow_empty=True)
         x, valid = views.normalized(), views.valid
@@ -269,7 +270,7 @@ class TokenPlanner:
 
     @classmethod
     def load(cls, directory: str | Path, robot: RobotModel) -> TokenPlanner:
-        from clapmpc.coarse.dataset import PROPRIO_DIM
+        from clapmpc.coarse.proprio import PROPRIO_DIM
         from clapmpc.schema.demo import PROPRIO_HZ
         from clapmpc.tokens import MacroTokenCodec
 
@@ -285,10 +286,10 @@ class TokenPlanner:
 
     @torch.no_grad()
     def plan(self, obs: Observation) -> list[Intent]:
-        from clapmpc.coarse.dataset import tcp_proprio
+        from clapmpc.coarse.proprio import tcp_proprio
 
         if not obs.cameras:
-            raise CheckpointError("the token planner needs camera views in the observation on planning ticks")
+            raise ObservationError("the token planner needs camera views in the observation on planning ticks")
         views = render_views(fuse_cameras(obs.cameras, DEFAULT_WORKSPACE), DEFAULT_WORKSPACE,
                              int(self.model.config.image_size), allow_empty=True)  # fmt: skip
         T_now = self.robot.tcp_pose(obs.q, obs.gripper)

@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from typing import Protocol, runtime_checkable
+from collections.abc import Callable
+from typing import Any, Protocol, runtime_checkable
 
 from clapmpc.intent import Intent
 from clapmpc.observation import Observation
@@ -27,3 +28,7 @@ class CoarsePlanner(Protocol):
     def plan(self, obs: Observation) -> Intent | list[Intent] | None: ...
 
     def replan(self, obs: Observation) -> Intent | list[Intent] | None: ...
+
+
+PlannerFactory = Callable[[Any], CoarsePlanner]
+"""Gives the planner of one episode from that episode's environment (only a privileged planner reads it)."""

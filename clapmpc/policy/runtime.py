@@ -21,11 +21,12 @@ from enum import StrEnum
 
 import numpy as np
 
-from clapmpc.errors import ClapmpcError, TargetError
+from clapmpc.errors import ConfigError, PlannerError, TargetError
 from clapmpc.fine.obstacles import Obstacle
 from clapmpc.fine.stage import FineConfig, FineStage, RobotState, Status
 from clapmpc.intent import Intent, IntentBuffer, Primitive
 from clapmpc.observation import Observation
+from clapmpc.policy.base import Action, Latency, StepRecord
 from clapmpc.policy.planner import CoarsePlanner
 from clapmpc.robot.model import RobotModel
 
@@ -97,53 +98,23 @@ class PolicyConfig:
     buffer_capacity: int = 16
 
     def __post_init__(self) -> None:
-        if self.plan_every < 0 or self.max_replans < 0 or self.buffer_capacity < 1:
-            raise ValueError("plan_every and max_replans must be ≥ 0 and buffer_capacity ≥ 1")
+        for name in ("plan_every", "max_replans"):
+            if getattr(self, name) < 0:
+                raise ConfigError(f"PolicyConfig.{name} must be ≥ 0, got {getattr(self, name)}")
+        if self.buffer_capacity < 1:
+            raise ConfigError(f"PolicyConfig.buffer_capacity must be ≥ 1, got {self.buffer_capacity}")
         if not 0.0 <= self.min_confidence <= 1.0:
-            raise ValueError(f"min_confidence must lie in [0, 1], got {self.min_confidence}")
-
-
-@dataclass
-class Action:
-    """What the policy sends to the robot for one control tick.
-
-    Attributes:
-        q: arm joint position targets [rad]; ``dq`` their velocity feed-forward [rad/s].
-        gripper: gripper width to command [m] (None: leave it).
-        T_world_tcp: the TCP pose those joint targets give (for arms driven in Cartesian space).
-        status: the fine stage's status this tick.
-        intent: the intent being tracked (None before the first plan or after the last).
-    """
-
-    q: np.ndarray
-    dq: np.ndarray
-    gripper: float | None
-    T_world_tcp: np.ndarray
-    status: Status
-    intent: Intent | None
-
-
-@dataclass
-class StepRecord:
-    """One intent's outcome: what it was, how it ended, how long it took [s of control time]."""
-
-    text: str
-    primitive: str
-    status: str
-    seconds: float
-    attempt: int
-
-
-@dataclass
-class Latency:
-    """Per-stage timings: coarse [ms per call], fine [µs per tick]."""
-
-    coarse_ms: list[float] = field(default_factory=list)
-    fine_us: list[float] = field(default_factory=list)
+            raise ConfigError(f"PolicyConfig.min_confidence must lie in [0, 1], got {self.min_confidence}")
 
 
 class CoarseToFinePolicy:
-    """See the module docstring."""
+    """See the module docstring.
+
+    Without a ``config``, a planner that says how often it wants to be asked again
+    (``replan_seconds``, token mode) gets ``plan_every`` from it.
+    """
+
+    name = "coarse_to_fine"
 
     def __init__(
         self,
@@ -155,7 +126,10 @@ class CoarseToFinePolicy:
     ):
         self.robot = robot
         self.planner = planner
-        self.config = config = config or PolicyConfig()
+        if config is None:
+            period = float(getattr(planner, "replan_seconds", 0.0))
+            config = PolicyConfig(plan_every=max(1, round(period / dt))) if period else PolicyConfig()
+        self.config = config
         self.dt = dt
         self.fine = FineStage(robot, obstacles, config.fine, dt=dt)
         self._obstacles: dict[str, Obstacle] = {o.name: o for o in obstacles}
@@ -215,10 +189,20 @@ class CoarseToFinePolicy:
         T = self.robot.tcp_pose(cmd.q, cmd.gripper_width)
         return Action(cmd.q, cmd.dq, cmd.gripper_width, T, cmd.status, self.current)
 
+    def hold(self) -> Action:
+        """The command that holds the arm where the fine stage left it (after the episode)."""
+        q = self.fine.q.copy()
+        return Action(q, np.zeros_like(q), self.fine.gripper, self.robot.tcp_pose(q), self.fine.status, None)
+
+    @property
+    def plans_next(self) -> bool:
+        """Will the next :meth:`act` call the planner?"""
+        return self.phase is Phase.RUNNING and self._plan_due()
+
     @property
     def needs_cameras(self) -> bool:
-        """Will the next :meth:`act` call the planner (so the observation must carry images)?"""
-        return self.phase is Phase.RUNNING and self._plan_due() and getattr(self.planner, "uses_cameras", True)
+        """Will the next :meth:`act` call a planner that reads images (so the observation must carry them)?"""
+        return self.plans_next and getattr(self.planner, "uses_cameras", True)
 
     @property
     def done(self) -> bool:
@@ -244,7 +228,7 @@ class CoarseToFinePolicy:
                 self._next_intent()
             return
         if len(intents) > self.config.buffer_capacity:
-            raise ClapmpcError(
+            raise PlannerError(
                 f"planner {self.planner.name!r} returned {len(intents)} intents; the buffer holds "
                 f"{self.config.buffer_capacity} (raise PolicyConfig.buffer_capacity)"
             )

@@ -72,36 +72,11 @@ class RobotModel:
         """
         doc = compose_urdf(spec)
         _check_arm_chain(spec, doc)
-        gripper_joints = spec.gripper.joints if spec.gripper else ()
         wrist = doc.joints[spec.arm.joints[-1]].child
-        for i, name in enumerate(gripper_joints):
-            _require_joint(spec, doc, name, f"gripper.joints[{i}]")
-            if name in spec.arm.joints:
-                raise RobotSpecError(
-                    f"joint {name!r} is also an arm joint", file=spec.source, field=f"gripper.joints[{i}]"
-                )
-            if wrist not in {j.parent for j in doc.path_to_root(doc.joints[name].child)}:
-                raise RobotSpecError(
-                    f"joint {name!r} is not after the wrist ({wrist!r})", file=spec.source, field=f"gripper.joints[{i}]"
-                )
+        gripper_joints = _check_gripper_joints(spec, doc, wrist)
         _check_tcp(spec, doc, wrist)
-        disabled = list(spec.collision.disabled_pairs)
-        srdf = spec_srdf_path(spec)
-        if srdf is not None:
-            if not srdf.is_file():
-                raise RobotSpecError(f"SRDF file not found: {srdf}", file=spec.source, field="urdf.srdf")
-            disabled += [p for p in read_srdf(srdf)[0] if p[0] in doc.links and p[1] in doc.links]
-        lower = np.array([doc.joints[j].lower for j in spec.arm.joints], dtype=float)
-        upper = np.array([doc.joints[j].upper for j in spec.arm.joints], dtype=float)
-        home = np.array(spec.arm.home, dtype=float)
-        bad = np.flatnonzero((home < lower - 1e-9) | (home > upper + 1e-9))
-        if bad.size:
-            i = int(bad[0])
-            raise RobotSpecError(
-                f"{home[i]} is outside the limits [{lower[i]}, {upper[i]}] of {spec.arm.joints[i]!r}",
-                file=spec.source,
-                field=f"arm.home[{i}]",
-            )
+        disabled = _disabled_pairs(spec, doc)
+        lower, upper, home = _arm_limits(spec, doc)
         vel = _velocity_limits(spec, doc)
         acc = np.array(spec.arm.acceleration_limits or DEFAULT_ACCELERATION_PER_VELOCITY * vel, dtype=float)
         jerk = np.array(spec.arm.jerk_limits or DEFAULT_JERK_PER_ACCELERATION * acc, dtype=float)
@@ -109,12 +84,7 @@ class RobotModel:
 
         urdf_text = doc.to_string()
         model, geom = build_pinocchio(urdf_text, spec.source, T_world_base)
-        for i, (a, b) in enumerate(spec.collision.disabled_pairs):
-            for link in (a, b):
-                if link not in doc.links:
-                    raise RobotSpecError(
-                        f"unknown link {link!r}", file=spec.source, field=f"collision.disabled_pairs[{i}]"
-                    )
+        _check_disabled_links(spec, doc)
         set_collision_pairs(model, geom, disabled)
         tcp_id = add_tcp_frame(model, spec.tcp.frame, make_transform(spec.tcp.xyz, spec.tcp.rpy), spec.source)
 
@@ -193,6 +163,55 @@ def _require_joint(spec: RobotSpec, doc: UrdfDoc, name: str, field: str) -> None
         raise RobotSpecError(
             f"joint {name!r} is {doc.joints[name].type}, expected revolute or prismatic", file=spec.source, field=field
         )
+
+
+def _check_gripper_joints(spec: RobotSpec, doc: UrdfDoc, wrist: str) -> tuple[str, ...]:
+    """The gripper joints, each a movable joint after the wrist that is not an arm joint."""
+    gripper_joints = spec.gripper.joints if spec.gripper else ()
+    for i, name in enumerate(gripper_joints):
+        _require_joint(spec, doc, name, f"gripper.joints[{i}]")
+        if name in spec.arm.joints:
+            raise RobotSpecError(f"joint {name!r} is also an arm joint", file=spec.source, field=f"gripper.joints[{i}]")
+        if wrist not in {j.parent for j in doc.path_to_root(doc.joints[name].child)}:
+            raise RobotSpecError(
+                f"joint {name!r} is not after the wrist ({wrist!r})", file=spec.source, field=f"gripper.joints[{i}]"
+            )
+    return gripper_joints
+
+
+def _disabled_pairs(spec: RobotSpec, doc: UrdfDoc) -> list[tuple[str, str]]:
+    """Link pairs left out of self-collision: the spec's, then those of the SRDF (if any) between URDF links."""
+    disabled = list(spec.collision.disabled_pairs)
+    srdf = spec_srdf_path(spec)
+    if srdf is not None:
+        if not srdf.is_file():
+            raise RobotSpecError(f"SRDF file not found: {srdf}", file=spec.source, field="urdf.srdf")
+        disabled += [p for p in read_srdf(srdf)[0] if p[0] in doc.links and p[1] in doc.links]
+    return disabled
+
+
+def _check_disabled_links(spec: RobotSpec, doc: UrdfDoc) -> None:
+    """Every link of the spec's disabled pairs is a link of the URDF."""
+    for i, (a, b) in enumerate(spec.collision.disabled_pairs):
+        for link in (a, b):
+            if link not in doc.links:
+                raise RobotSpecError(f"unknown link {link!r}", file=spec.source, field=f"collision.disabled_pairs[{i}]")
+
+
+def _arm_limits(spec: RobotSpec, doc: UrdfDoc) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The arm's lower and upper position limits and its home [rad | m], the home within the limits."""
+    lower = np.array([doc.joints[j].lower for j in spec.arm.joints], dtype=float)
+    upper = np.array([doc.joints[j].upper for j in spec.arm.joints], dtype=float)
+    home = np.array(spec.arm.home, dtype=float)
+    bad = np.flatnonzero((home < lower - 1e-9) | (home > upper + 1e-9))
+    if bad.size:
+        i = int(bad[0])
+        raise RobotSpecError(
+            f"{home[i]} is outside the limits [{lower[i]}, {upper[i]}] of {spec.arm.joints[i]!r}",
+            file=spec.source,
+            field=f"arm.home[{i}]",
+        )
+    return lower, upper, home
 
 
 def _check_arm_chain(spec: RobotSpec, doc: UrdfDoc) -> None:

@@ -7,16 +7,13 @@ poses, joint positions) that only the oracle and the success check may use.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import mujoco
 import numpy as np
 
 from clapmpc.fine.obstacles import Obstacle
-from clapmpc.intent import Intent
 from clapmpc.observation import Observation
-from clapmpc.robot.check import MujocoRobot
 from clapmpc.robot.model import RobotModel
+from clapmpc.robot.mujoco_robot import MujocoRobot
 from clapmpc.sim.cameras import render_cameras
 from clapmpc.sim.scene import TABLE_CENTER_X, TABLE_SIZE
 from clapmpc.sim.task import TaskInstance, instantiate
@@ -24,15 +21,6 @@ from clapmpc.sim.task_spec import TaskFamily, parse_predicate
 
 LIFT_MARGIN = 0.005  # [m]
 ENTITY_PREFIXES = ("obj/", "container/", "button/", "cabinet/")
-
-
-@dataclass
-class KeyFrame:
-    """One labelled key frame of a demonstration: what was seen, what the oracle asked for."""
-
-    obs: Observation
-    intent: Intent
-    memory: list[str]  # step instructions completed before this one
 
 
 class TaskEnv:

@@ -16,6 +16,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from clapmpc.errors import UsageError
 from clapmpc.robot.model import RobotModel
 from clapmpc.sim.cameras import RESOLUTION
 from clapmpc.sim.env import TaskEnv
@@ -79,8 +80,15 @@ class ManipulationEnv(gym.Env[dict[str, Any], np.ndarray]):
         return self._obs(force_cameras=True), self._info()
 
     def step(self, action: np.ndarray) -> tuple[dict[str, Any], float, bool, bool, dict[str, Any]]:
-        assert self.env is not None, "call reset() first"
-        action = np.clip(np.asarray(action, dtype=float), self.action_space.low, self.action_space.high)
+        if self.env is None:
+            raise UsageError("ManipulationEnv.step: call reset() first")
+        action = np.asarray(action, dtype=float)
+        if action.shape != self.action_space.shape:
+            expected = self.action_space.shape
+            raise UsageError(f"ManipulationEnv.step: action of shape {action.shape}, expected {expected}")
+        if not np.all(np.isfinite(action)):
+            raise UsageError(f"ManipulationEnv.step: action must be finite, got {action.tolist()}")
+        action = np.clip(action, self.action_space.low, self.action_space.high)
         self.env.step(action[:-1], None, float(action[-1]))
         self._ticks += 1
         success = self.env.success()

@@ -3,6 +3,11 @@
 It has the :class:`CoarsePlanner` interface of the learned planners (``reset``, ``plan``) and
 keeps a short-term memory of the completed steps. Demonstrations are its intents executed by
 the fine stage.
+
+Its geometry lives beside it: grasp-yaw clearance (:mod:`clapmpc.sim.grasp_clearance`), the hand's
+measures (:mod:`clapmpc.sim.hand_geometry`), poses on handles and a door's chords
+(:mod:`clapmpc.sim.handle_geometry`) and where a place in a container aims
+(:mod:`clapmpc.sim.place_targets`).
 """
 
 from __future__ import annotations
@@ -10,28 +15,23 @@ from __future__ import annotations
 import functools
 from collections.abc import Callable
 
-import mujoco
 import numpy as np
 
 from clapmpc.fine.alignment import ABOVE, BEHIND, CARRY_BELOW, PRE_GRASP
 from clapmpc.geometry.lifting import ROI_HALF_EXTENT
 from clapmpc.geometry.se3 import TCP_DOWN, rz
 from clapmpc.intent import Intent, Primitive
-from clapmpc.robot.model import RobotModel
-from clapmpc.robot.mujoco_model import TCP_SITE
-from clapmpc.sim.env import ENTITY_PREFIXES, Observation, TaskEnv
+from clapmpc.sim.cabinets import HANDLE_RADIUS
+from clapmpc.sim.env import Observation, TaskEnv
+from clapmpc.sim.grasp_clearance import clearest_yaw, entity_footprints, grasp_yaw_candidates
+from clapmpc.sim.hand_geometry import hand_half_extents, tip_below_tcp
+from clapmpc.sim.handle_geometry import door_chord, door_grasp, drawer_grasp, shifted, skews_to_try
 from clapmpc.sim.ik import PostureFinder
-from clapmpc.sim.scene import HANDLE_RADIUS
+from clapmpc.sim.place_targets import bin_place_center, drawer_place_center
 
-FORWARD = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])  # TCP z along +x, fingers vertical
 LIFT_HEIGHT = 0.15  # [m]
 MIN_TCP_HEIGHT = 0.022  # [m] keeps the fingertips off the table
 PLACE_CLEARANCE = 0.012  # [m] released this far above the support
-CLEAR_ENOUGH = 0.04  # [m] grasp yaws with this much free room around the hand count as equally good
-DOOR_CHORD = 0.35  # [rad] a door is swung open in equal chords of at most this angle, re-grasping in between
-MAX_SKEW = 0.6  # [rad] the most the hand faces a handle off square
-DOOR_OVERSHOOT = 0.03  # [rad] each chord aims this far past the goal angle (the door lags the hand)
-MIN_DOOR_CHORD = 0.1  # [rad] a door this close to its goal angle is left as it is
 MAX_DOOR_CHORDS = 8
 BACK_AWAY = 0.10  # [m] a retract whose joint-space path is not clear first backs the hand away this far
 FollowUp = Callable[[], Intent | None]  # the next intent of the step in progress; None: the step is done
@@ -42,6 +42,7 @@ class OraclePlanner:
 
     name = "oracle"
     uses_cameras = False  # it reads the simulator's state
+    privileged = True  # built from each episode's environment (see clapmpc.eval.planners)
 
     def __init__(self, env: TaskEnv):
         self.env = env
@@ -123,15 +124,7 @@ class OraclePlanner:
         env = self.env
         obj = env.task.scene.objects[name]
         T_obj = env.object_pose(name)
-        yaw = float(np.arctan2(T_obj[1, 0], T_obj[0, 0]))
-        if obj.shape == "box" and obj.size[0] < obj.size[1] - 0.005:
-            candidates = [yaw + np.pi / 2]  # close across the narrower side
-        elif obj.shape == "box" and obj.size[1] < obj.size[0] - 0.005:
-            candidates = [yaw]
-        elif obj.shape == "box":  # square footprint: either way round
-            candidates = [yaw, yaw + np.pi / 2]
-        else:  # round: any way round
-            candidates = [yaw + k * np.pi / 6 for k in range(6)]
+        candidates = grasp_yaw_candidates(obj.shape, obj.size, float(np.arctan2(T_obj[1, 0], T_obj[0, 0])))
         yaw = self._clearest_yaw(T_obj[:3, 3], candidates, f"obj/{name}")
         T = np.eye(4)
         T[:3, :3] = rz(yaw) @ TCP_DOWN
@@ -148,46 +141,11 @@ class OraclePlanner:
         )
 
     def _clearest_yaw(self, at: np.ndarray, candidates: list[float], exclude: str) -> float:
-        """The grasp yaw whose hand footprint keeps clearest of the other entities' geoms.
-
-        Yaws with at least ``CLEAR_ENOUGH`` of room count as equally good; of those, the one
-        nearest the wrist's current yaw wins (the least turning).
-        """
-        hand = self._hand
-        footprints = self._footprints(at[:2], exclude)
+        """The grasp yaw of ``candidates`` that keeps the hand clearest of the other entities (see
+        :func:`~clapmpc.sim.grasp_clearance.clearest_yaw`), the wrist's current yaw breaking ties."""
+        footprints = entity_footprints(self.env.model, self.env.sim.data, at[:2], exclude)
         R = self._tcp()[:3, :3]
-        wrist = float(np.arctan2(R[1, 0], R[0, 0]))
-
-        def score(yaw: float) -> tuple[float, float]:
-            mine = (at[:2], yaw, hand)
-            room = min((_rect_gap(mine, other) for other in footprints), default=np.inf)
-            turn = abs((yaw - wrist + np.pi / 2) % np.pi - np.pi / 2)
-            return -min(room, CLEAR_ENOUGH), turn
-
-        return min(candidates, key=score)
-
-    def _footprints(
-        self, near: np.ndarray, exclude: str, radius: float = 0.35
-    ) -> list[tuple[np.ndarray, float, tuple[float, float]]]:
-        """Table footprints (centre, yaw, half extents) of the entities' geoms near ``near``, but ``exclude``'s."""
-        m, d = self.env.model, self.env.sim.data
-        out = []
-        for g in range(m.ngeom):
-            name = m.geom(g).name
-            mine = name == exclude or name.startswith(exclude + "/")
-            if not name.startswith(ENTITY_PREFIXES) or mine or m.geom_contype[g] == 0:
-                continue
-            c = d.geom_xpos[g][:2]
-            if np.linalg.norm(c - near) > radius:
-                continue
-            R = d.geom_xmat[g].reshape(3, 3)
-            half = np.abs(R) @ m.geom_aabb[g][3:]  # world-aligned half extents of the geom's box
-            if m.geom_type[g] == mujoco.mjtGeom.mjGEOM_BOX:  # boxes keep their yaw
-                size = m.geom_size[g]
-                out.append((c, float(np.arctan2(R[1, 0], R[0, 0])), (float(size[0]), float(size[1]))))
-            else:
-                out.append((c, 0.0, (float(half[0]), float(half[1]))))
-        return out
+        return clearest_yaw(at[:2], candidates, footprints, self._hand, float(np.arctan2(R[1, 0], R[0, 0])))
 
     def _held_offset_now(self, name: str) -> np.ndarray:
         return self.env.object_pose(name)[:3, 3] - self._tcp()[:3, 3]
@@ -263,34 +221,19 @@ class OraclePlanner:
         if container in env.task.scene.cabinets:  # into the open drawer
             k = env._drawer_of(container)
             bottom = env.obstacle_pose(f"cabinet/{container}/drawer{k}/panel0")[:3, 3]
-            cab = env.task.scene.cabinets[container]
-            front = cab.position[0] - (max(d.depth for d in cab.drawers) + 0.02) / 2  # the cabinet's open face
-            drawer_front = bottom[0] - cab.drawers[k].depth / 2
-            x = min(bottom[0], (front + drawer_front) / 2)  # the middle of the part that is out
-            center = np.array([x, bottom[1], bottom[2] + half + 0.03])
+            center = drawer_place_center(env.task.scene.cabinets[container], k, bottom, half)
             across = np.array([0.0, 1.0, 0.0])  # fingers along the drawer's front: it is wider than it is out
             again = lambda: self._place_in(container, text)  # noqa: E731
             return self._place_at(center, text, f"cabinet/{container}/drawer{k}/panel0", again, across)
-        c = env.task.scene.containers[container]
-        center = np.array([c.position[0], c.position[1], 0.008 + half + 0.03])
-        inside = [
-            env.object_pose(n)[:3, 3]
-            for n in env.task.scene.objects
-            if n != held
-            and abs(env.object_pose(n)[0, 3] - c.position[0]) < c.size[0] / 2
-            and abs(env.object_pose(n)[1, 3] - c.position[1]) < c.size[1] / 2
-        ]
-        if inside:  # the free quarter of the bin farthest from what is already in it
-            q = min(c.size[0], c.size[1]) / 4
-            spots = [center + np.array([sx * q, sy * q, 0.0]) for sx in (-1, 1) for sy in (-1, 1)]
-            center = max(spots, key=lambda s: min(np.linalg.norm(s[:2] - p[:2]) for p in inside))
+        others = [env.object_pose(n)[:3, 3] for n in env.task.scene.objects if n != held]
+        center = bin_place_center(env.task.scene.containers[container], half, others)
         return self._place_at(center, text, f"container/{container}", lambda: self._place_in(container, text))
 
     def _handle(self, cabinet: str, drawer: int) -> np.ndarray:
         return self.env.obstacle_pose(f"cabinet/{cabinet}/drawer{drawer}/handle")[:3, 3]
 
-    def _drawer_geoms(self, cabinet: str, drawer: int) -> tuple[str, ...]:
-        prefix = f"cabinet/{cabinet}/drawer{drawer}/"
+    def _moving_geoms(self, prefix: str) -> tuple[str, ...]:
+        """The moving obstacles (a drawer's or a door's geoms) whose names start with ``prefix``."""
         return tuple(o for o in self.env.moving_obstacles() if o.startswith(prefix))
 
     def _drawer_intent(self, cabinet: str, text: str, pull: bool) -> Intent:
@@ -307,9 +250,7 @@ class OraclePlanner:
         direction = np.array([-1.0, 0.0, 0.0]) if pull else np.array([1.0, 0.0, 0.0])  # along the slide
 
         def facing(skew: float) -> tuple[Intent, np.ndarray, tuple[np.ndarray, ...]]:
-            T = np.eye(4)
-            T[:3, :3] = rz(skew) @ FORWARD  # fingers stay vertical: they pinch the bar whatever the yaw
-            T[:3, 3] = handle
+            T = drawer_grasp(handle, skew)
             approach = T[:3, 2]
             intent = Intent(
                 Primitive.PULL if pull else Primitive.PUSH,
@@ -319,12 +260,12 @@ class OraclePlanner:
                 direction=(float(direction[0]), 0.0, 0.0),
                 distance=distance,
                 step_text=text,
-                allowed_contacts=self._drawer_geoms(cabinet, step.drawer),
+                allowed_contacts=self._moving_geoms(f"cabinet/{cabinet}/drawer{step.drawer}/"),
                 roi=self._roi(handle),
                 metadata={"object": cabinet, "drawer": step.drawer},
             )
-            first = _shifted(T, -PRE_GRASP * approach) if pull else _shifted(T, -BEHIND * direction)
-            return intent, first, (T, _shifted(T, distance * direction))
+            first = shifted(T, -PRE_GRASP * approach) if pull else shifted(T, -BEHIND * direction)
+            return intent, first, (T, shifted(T, distance * direction))
 
         return self._facing(facing, 0.0, handle, cabinet)
 
@@ -345,18 +286,15 @@ class OraclePlanner:
         every pose is a short move, and the arm goes there in joint space first. A handle is
         grasped as well up to ``MAX_SKEW`` off square.
         """
-        base = self.env.robot.T_world_base[:3, 3]
-        outward = float(np.arctan2(target[1] - base[1], target[0] - base[0]))
-        preferred = float(np.clip((outward - square + np.pi) % (2 * np.pi) - np.pi, -MAX_SKEW, MAX_SKEW))
-        others = sorted((k * MAX_SKEW / 2 for k in (-2, -1, 0, 1, 2)), key=lambda c: abs(c - preferred))
-        for skew in [preferred, *others]:
+        skews = skews_to_try(self.env.robot.T_world_base[:3, 3], target, square)
+        for skew in skews:
             intent, first, then = build(skew)
             way = self._posture(first, then)
             if way is not None:
                 later = [functools.partial(self._joint_move, q, intent.step_text, entity) for q in way[1:]]
                 self._followups[:0] = [*later, _given(intent)]
                 return self._joint_move(way[0], intent.step_text, entity)
-        return build(preferred)[0]
+        return build(skews[0])[0]
 
     def _pull_drawer(self, cabinet: str, text: str) -> Intent:
         return self._drawer_intent(cabinet, text, pull=True)
@@ -378,24 +316,15 @@ class OraclePlanner:
     def _door_chord(self, cabinet: str, text: str, fraction: float, left: int) -> Intent | None:
         """The next chord (after a posture for it), or None once the door is open to ``fraction``."""
         env = self.env
-        m, d = env.model, env.sim.data
         name = f"cabinet/{cabinet}/door"
-        j = m.joint(name).id
-        lo, hi = m.jnt_range[j]
-        angle = float(d.qpos[m.jnt_qposadr[j]])
-        rest = lo + fraction * (hi - lo) + DOOR_OVERSHOOT - angle
-        if rest < MIN_DOOR_CHORD or left <= 0:  # open enough (the goal has that much margin)
-            return None
-        swing = rest / np.ceil(rest / DOOR_CHORD)  # equal chords: no short one at the end
-        hinge, axis = d.xanchor[j].copy(), d.xaxis[j].copy()
         handle = env.obstacle_pose(f"{name}/handle")[:3, 3]
-        chord = hinge + _rotation(axis, swing) @ (handle - hinge) - handle
-        inward = d.xmat[m.body(name).id].reshape(3, 3)[:, 0]  # the door's frame: +x points into the cabinet
-        square = _rotation(axis, swing / 2) @ inward  # square to the door halfway through the chord
-        square_yaw = float(np.arctan2(square[1], square[0]))
+        step = door_chord(env.model, env.sim.data, name, handle, fraction) if left > 0 else None
+        if step is None:  # open enough, or out of chords
+            return None
+        chord, square_yaw = step
 
         def facing(skew: float) -> tuple[Intent, np.ndarray, tuple[np.ndarray, ...]]:
-            T = _door_grasp(handle, square_yaw + skew)
+            T = door_grasp(handle, square_yaw + skew)
             approach = T[:3, 2]
             intent = Intent(
                 Primitive.PULL,
@@ -405,11 +334,11 @@ class OraclePlanner:
                 direction=tuple(float(v) for v in chord / np.linalg.norm(chord)),  # type: ignore[arg-type]
                 distance=float(np.linalg.norm(chord)),
                 step_text=text,
-                allowed_contacts=self._door_geoms(cabinet),
+                allowed_contacts=self._moving_geoms(f"cabinet/{cabinet}/door/"),
                 roi=self._roi(handle),
                 metadata={"object": cabinet, "door": True, "chord": MAX_DOOR_CHORDS - left},
             )
-            return intent, _shifted(T, -PRE_GRASP * approach), (T, _shifted(T, chord))
+            return intent, shifted(T, -PRE_GRASP * approach), (T, shifted(T, chord))
 
         self._followups.insert(0, lambda: self._door_chord(cabinet, text, fraction, left - 1))
         return self._facing(facing, square_yaw, handle, cabinet)
@@ -441,10 +370,6 @@ class OraclePlanner:
         T[:3, 3] += BACK_AWAY * back / max(float(np.linalg.norm(back)), 1e-9) + np.array([0.0, 0.0, BACK_AWAY / 2])
         return T
 
-    def _door_geoms(self, cabinet: str) -> tuple[str, ...]:
-        prefix = f"cabinet/{cabinet}/door/"
-        return tuple(o for o in self.env.moving_obstacles() if o.startswith(prefix))
-
     def _press(self, button: str, text: str) -> Intent:
         env = self.env
         b = env.task.scene.buttons[button]
@@ -465,105 +390,3 @@ class OraclePlanner:
 
 def _given(intent: Intent) -> FollowUp:
     return lambda: intent
-
-
-def _door_grasp(handle: np.ndarray, yaw: float) -> np.ndarray:
-    """TCP pose on a vertical bar handle, approaching horizontally at ``yaw`` [rad], fingers closing across it."""
-    approach = rz(yaw)[:, 0]
-    fingers = np.cross([0.0, 0.0, 1.0], approach)  # horizontal
-    T = np.eye(4)
-    T[:3, :3] = np.column_stack([np.cross(fingers, approach), fingers, approach])
-    T[:3, 3] = handle
-    return T
-
-
-def _shifted(T: np.ndarray, offset: np.ndarray) -> np.ndarray:
-    out = T.copy()
-    out[:3, 3] = T[:3, 3] + offset
-    return out
-
-
-def _rotation(axis: np.ndarray, angle: float) -> np.ndarray:
-    """Rotation by ``angle`` [rad] about the unit ``axis`` (Rodrigues)."""
-    k = np.asarray(axis, dtype=float) / np.linalg.norm(axis)
-    K = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
-    return np.eye(3) + np.sin(angle) * K + (1.0 - np.cos(angle)) * K @ K
-
-
-Rect = tuple[np.ndarray, float, tuple[float, float]]  # centre (x, y), yaw [rad], half extents along and across
-
-
-def _corners(rect: Rect) -> np.ndarray:
-    c, yaw, (hx, hy) = rect
-    R = rz(yaw)[:2, :2]
-    return np.asarray(c) + np.array([[sx * hx, sy * hy] for sx in (-1, 1) for sy in (-1, 1)]) @ R.T
-
-
-def _point_rect_distance(points: np.ndarray, rect: Rect) -> np.ndarray:
-    c, yaw, (hx, hy) = rect
-    local = (points - np.asarray(c)) @ rz(yaw)[:2, :2]
-    out = np.maximum(np.abs(local) - np.array([hx, hy]), 0.0)
-    return np.linalg.norm(out, axis=1)
-
-
-def _rect_gap(a: Rect, b: Rect) -> float:
-    """Distance between two oriented rectangles on the table [m]; negative (SAT depth) where they overlap."""
-    ca, cb = _corners(a), _corners(b)
-    depth = -np.inf
-    for yaw in (a[1], b[1]):
-        for axis in (rz(yaw)[:2, 0], rz(yaw)[:2, 1]):
-            pa, pb = ca @ axis, cb @ axis
-            depth = max(depth, float(max(pb.min() - pa.max(), pa.min() - pb.max())))
-    if depth < 0.0:
-        return depth
-    return float(min(_point_rect_distance(ca, b).min(), _point_rect_distance(cb, a).min()))
-
-
-def hand_half_extents(robot: RobotModel) -> tuple[float, float]:
-    """Half extents of the open hand seen along the TCP's z: across (TCP x) and along the fingers (TCP y) [m]."""
-    if robot.gripper is None:
-        return 0.02, 0.02
-    hand = {robot.urdf.joints[j].child for j in robot.gripper.names}
-    hand |= {robot.urdf.joints[j].parent for j in robot.gripper.names}
-    m = robot.mjmodel
-    data = mujoco.MjData(m)
-    data.qpos[robot.arm.mj_qpos] = robot.home
-    width = robot.spec.gripper.open_width if robot.spec.gripper is not None else 0.0
-    data.qpos[robot.gripper.mj_qpos] = robot.gripper_joint_values(width)
-    mujoco.mj_kinematics(m, data)
-    tcp = data.site(TCP_SITE)
-    R_tcp, origin = tcp.xmat.reshape(3, 3), tcp.xpos
-    corners = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=float)
-    extent = np.zeros(2)
-    for g in range(m.ngeom):
-        if m.body(m.geom_bodyid[g]).name not in hand or m.geom_contype[g] == 0:
-            continue
-        R = data.geom_xmat[g].reshape(3, 3)
-        center = data.geom_xpos[g] + R @ m.geom_aabb[g][:3]
-        points = (center + (corners * m.geom_aabb[g][3:]) @ R.T - origin) @ R_tcp
-        extent = np.maximum(extent, np.abs(points[:, :2]).max(axis=0))
-    return float(extent[0]), float(extent[1])
-
-
-def tip_below_tcp(robot: RobotModel) -> float:
-    """How far the closed fingertips reach beyond the TCP along its z axis [m]."""
-    if robot.gripper is None:
-        return 0.0
-    fingers = {robot.urdf.joints[j].child for j in robot.gripper.names}
-    m = robot.mjmodel
-    data = mujoco.MjData(m)
-    data.qpos[robot.arm.mj_qpos] = robot.home
-    data.qpos[robot.gripper.mj_qpos] = robot.gripper_joint_values(0.0)
-    mujoco.mj_kinematics(m, data)
-    tcp = data.site(TCP_SITE)
-    axis, origin = tcp.xmat.reshape(3, 3)[:, 2], tcp.xpos
-    corners = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=float)
-    lowest = 0.0
-    for g in range(m.ngeom):
-        if m.body(m.geom_bodyid[g]).name not in fingers or m.geom_contype[g] == 0:
-            continue
-        R = data.geom_xmat[g].reshape(3, 3)
-        center = data.geom_xpos[g] + R @ m.geom_aabb[g][:3]
-        points = center + (corners * m.geom_aabb[g][3:]) @ R.T
-        lowest = max(lowest, float(((points - origin) @ axis).max()))
-    return lowest

@@ -10,17 +10,9 @@ from pydantic import ValidationError
 
 from clapmpc.errors import TaskSpecError, UnknownNameError
 from clapmpc.robot.model import RobotModel
-from clapmpc.sim.scene import (
-    ButtonSpec,
-    CabinetSpec,
-    ContainerSpec,
-    DoorSpec,
-    DrawerSpec,
-    ObjectSpec,
-    Scene,
-    SceneBuilder,
-    color,
-)
+from clapmpc.sim.cabinets import CabinetSpec, DoorSpec, DrawerSpec
+from clapmpc.sim.entities import ButtonSpec, ContainerSpec, ObjectSpec, color
+from clapmpc.sim.scene import Scene, SceneBuilder
 from clapmpc.sim.task_spec import ButtonEntry, CabinetEntry, ContainerEntry, ObjectEntry, Step, TaskFamily
 
 Footprint = tuple[float, float, float]  # half extents x, y of a rectangle and the radius rounding it [m]

@@ -65,7 +65,7 @@ class DrawerEntry(_Frozen):
 
 
 class DoorEntry(_Frozen):
-    """A hinged door across the cabinet's front (see :class:`clapmpc.sim.scene.DoorSpec`); lengths in m."""
+    """A hinged door across the cabinet's front (see :class:`clapmpc.sim.cabinets.DoorSpec`); lengths in m."""
 
     hinge: Literal["left", "right"] = "left"
     width: float = Field(default=0.30, gt=0.1, le=0.5)

@@ -10,7 +10,8 @@ reading the text.
 from __future__ import annotations
 
 import math
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
+from typing import Any, TypeVar
 
 import pytest
 import torch
@@ -135,6 +136,33 @@ def train(model: torch.nn.Module, batch: dict[str, object], steps: int, lr: floa
         opt.step()
         losses.append(loss.item())
     return losses
+
+
+M = TypeVar("M", bound=torch.nn.Module)
+
+
+def trained_model(cls: Callable[[Any], M], config: Any, batch: dict[str, object], steps: int) -> tuple[M, list[float]]:
+    """A model built from torch seed 0, trained by :func:`train` on ``batch``, in eval mode; and its losses."""
+    torch.manual_seed(0)
+    model = cls(config)
+    losses = train(model, batch, steps)
+    model.eval()
+    return model, losses
+
+
+def module_fixtures(cls: Callable[[Any], M], config: Any, seed: int, steps: int) -> tuple[Any, Any]:
+    """A test module's ``data`` fixture (4 scenes of 32 px from ``seed``) and its ``trained`` fixture (a model of
+    ``cls`` with ``config`` trained ``steps`` steps on them); assign them as ``data, trained = module_fixtures(…)``."""
+
+    @pytest.fixture(scope="module")
+    def data() -> dict[str, object]:
+        return scenes(4, size=32, seed=seed)
+
+    @pytest.fixture(scope="module")
+    def trained(data: dict[str, object]) -> tuple[M, list[float]]:
+        return trained_model(cls, config, data, steps=steps)
+
+    return data, trained
 
 
 @pytest.fixture(scope="module", autouse=True)

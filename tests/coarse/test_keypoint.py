@@ -13,26 +13,14 @@ from clapmpc.errors import ConfigError, DatasetError, UnknownNameError
 from clapmpc.schema import batch as K
 from tests.coarse.synthetic_views import (
     TINY,
-    scenes,
+    module_fixtures,
     single_thread,  # noqa: F401 (autouse fixture)
-    train,
 )
 
 SMALL = KeypointConfig(**TINY, yaw_bins=12, embed_dim=32)
 
 
-@pytest.fixture(scope="module")
-def data() -> dict:
-    return scenes(4, size=32, seed=1)
-
-
-@pytest.fixture(scope="module")
-def trained(data: dict) -> tuple[KeypointModel, list[float]]:
-    torch.manual_seed(0)
-    model = KeypointModel(SMALL)
-    losses = train(model, data, steps=150)
-    model.eval()
-    return model, losses
+data, trained = module_fixtures(KeypointModel, SMALL, seed=1, steps=150)
 
 
 def test_forward_shapes_and_metrics(data: dict) -> None:

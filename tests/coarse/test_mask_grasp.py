@@ -12,26 +12,14 @@ from clapmpc.errors import ConfigError, DatasetError
 from clapmpc.schema import batch as K
 from tests.coarse.synthetic_views import (
     TINY,
-    scenes,
+    module_fixtures,
     single_thread,  # noqa: F401 (autouse fixture)
-    train,
 )
 
 SMALL = MaskGraspConfig(**TINY)
 
 
-@pytest.fixture(scope="module")
-def data() -> dict:
-    return scenes(4, size=32, seed=2)
-
-
-@pytest.fixture(scope="module")
-def trained(data: dict) -> tuple[MaskGraspModel, list[float]]:
-    torch.manual_seed(0)
-    model = MaskGraspModel(SMALL)
-    losses = train(model, data, steps=200)
-    model.eval()
-    return model, losses
+data, trained = module_fixtures(MaskGraspModel, SMALL, seed=2, steps=200)
 
 
 def test_forward_shapes_and_refinement_starts_at_coarse(data: dict) -> None:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import inspect
 import math
 from collections.abc import Callable
 from typing import Any
@@ -10,7 +11,9 @@ import pytest
 import torch
 from torch import nn
 
+from clapmpc.coarse.contract import TrainDefaults
 from clapmpc.coarse.registry import MODELS, config_class, model_class
+from clapmpc.coarse.train import TrainSettings
 from clapmpc.errors import ClapmpcError, UnknownNameError
 from tests.coarse import test_keypoint, test_macro_tokens, test_mask_grasp
 from tests.coarse.synthetic_views import (
@@ -21,7 +24,9 @@ from tests.coarse.synthetic_views import (
 
 
 def _planner() -> tuple[nn.Module, dict[str, Any]]:
-    from clapmpc.coarse.step_planner import DONE, StepExample, StepPlanner, StepPlannerConfig
+    from clapmpc.coarse.step_examples import StepExample
+    from clapmpc.coarse.step_planner import StepPlanner, StepPlannerConfig
+    from clapmpc.coarse.step_templates import DONE
 
     cfg = StepPlannerConfig(templates=(DONE, "grasp the {}"), text=TINY["text"])
     model = StepPlanner(cfg)
@@ -68,6 +73,23 @@ def test_contract(name: str) -> None:
     d = model.config.to_dict()
     assert cfg_cls.from_dict(d) == model.config
     assert cfg_cls.from_dict(d).to_dict() == d
+
+
+@pytest.mark.parametrize("name", sorted(MODELS))
+def test_training_contract(name: str) -> None:
+    """Every registered model trains through the one loop: a data hook and sane defaults."""
+    cls = model_class(name)
+    hook = getattr(cls, "training_data", None)
+    assert callable(hook) and list(inspect.signature(hook).parameters) == ["files", "out", "settings", "progress"]
+    d = cls.train_defaults  # type: ignore[attr-defined]
+    assert isinstance(d, TrainDefaults)
+    assert isinstance(d.steps, int) and 100 <= d.steps <= 100_000
+    assert isinstance(d.batch_size, int) and 1 <= d.batch_size <= 1024
+    assert 1e-5 <= d.lr <= 1e-2
+    s = TrainSettings().resolved(name)
+    assert (s.steps, s.batch_size, s.lr) == (d.steps, d.batch_size, d.lr)
+    mine = TrainSettings(steps=3, batch_size=2, lr=0.5).resolved(name)
+    assert (mine.steps, mine.batch_size, mine.lr) == (3, 2, 0.5)
 
 
 def test_unknown_name_lists_the_valid_ones() -> None:

@@ -12,23 +12,14 @@ import pytest
 import torch
 import torch._dynamo  # before any test renders: importing triton (optimizers do) after Mesa's EGL crashes
 
+from clapmpc.coarse.metrics import evaluate_step_planner
 from clapmpc.coarse.plan_order import support_first
-from clapmpc.coarse.step_planner import (
-    DONE,
-    StepExample,
-    StepPlanner,
-    StepPlannerConfig,
-    compose,
-    demo_plans,
-    evaluate_step_planner,
-    fit_step_planner,
-    induce_templates,
-    label_step,
-    render,
-    step_examples,
-    substitute,
-)
+from clapmpc.coarse.step_augment import compose, substitute
+from clapmpc.coarse.step_examples import StepExample, demo_plans, step_examples
+from clapmpc.coarse.step_planner import StepPlanner, StepPlannerConfig, examples_training_data
+from clapmpc.coarse.step_templates import DONE, induce_templates, label_step, render
 from clapmpc.coarse.text import TextConfig, tokenize
+from clapmpc.coarse.train import TrainSettings, train_model
 from clapmpc.errors import ConfigError, DatasetError
 from clapmpc.robot.model import RobotModel
 from clapmpc.schema import demo as S
@@ -74,6 +65,16 @@ def l1(panda: RobotModel) -> list[StepExample]:
 def small_config(examples: list[StepExample], **kw: object) -> StepPlannerConfig:
     text = TextConfig(dim=64, layers=1, heads=4, max_tokens=64)
     return StepPlannerConfig.from_examples(examples, text=text, layers=1, **kw)  # type: ignore[arg-type]
+
+
+def fit(examples: list[StepExample], steps: int, config: StepPlannerConfig) -> StepPlanner:
+    """A planner trained on ``examples`` by the one training loop (the planner's lr and schedule, batches of 32)."""
+    torch.manual_seed(0)
+    model = StepPlanner(config)
+    settings = TrainSettings(steps=steps, batch_size=32, eval_every=steps)
+    run = train_model(examples_training_data(model, examples, range(len(examples))), settings)
+    assert run.finished and run.step == steps
+    return model
 
 
 # ---------------------------------------------------------------- reading demonstration files
@@ -131,7 +132,7 @@ def test_step_examples_bad_files(tmp_path: Path) -> None:
 
 
 def test_step_examples_of_a_recorded_demonstration(tmp_path: Path) -> None:
-    from clapmpc.data.writer import collect
+    from clapmpc.eval.collect import collect
 
     path = tmp_path / "bin.h5"
     collect("put_in_bin", "panda", "L1", 1, path)
@@ -249,8 +250,7 @@ def test_overfits_a_tiny_batch(l1: list[StepExample]) -> None:
 
 @pytest.fixture(scope="module")
 def trained(l1: list[StepExample]) -> StepPlanner:
-    model, _ = fit_step_planner(l1, [], steps=200, seed=0, batch_size=32, config=small_config(l1))
-    return model
+    return fit(l1, 300, small_config(l1))
 
 
 def test_short_training_handles_unseen_colours_and_shapes(trained: StepPlanner) -> None:
@@ -271,8 +271,8 @@ def test_short_training_composes_conjoined_l1_tasks(trained: StepPlanner) -> Non
 @pytest.mark.slow
 def test_training_on_l1_per_level(l1: list[StepExample], panda: RobotModel) -> None:
     held_out = [e for level in ("L2", "L3", "L4") for e in spec_examples(level, range(2), panda)]
-    model, info = fit_step_planner(l1, held_out, steps=1000, seed=0, batch_size=32, config=small_config(l1))
-    val = info["val"]
+    model = fit(l1, 1000, small_config(l1))
+    val = evaluate_step_planner(model, held_out)
     assert evaluate_step_planner(model, l1)["L1"]["plan_acc"] > 0.95
     assert val["L2"]["step_acc"] > 0.9
     # L4 phrasings ("put A and B in the bin", "stack A on B and B on C") are not compositions the

@@ -9,9 +9,14 @@ import torch
 from safetensors.torch import load_file
 
 from clapmpc.coarse.checkpoint import load_model
-from clapmpc.coarse.train import TrainSettings, demo_files, template_key, train_coarse
-from clapmpc.data.writer import collect
-from clapmpc.errors import CheckpointError, ClapmpcError, UnknownNameError
+from clapmpc.coarse.contract import TrainingData
+from clapmpc.coarse.mask_grasp import MaskGraspModel
+from clapmpc.coarse.templates import template_key
+from clapmpc.coarse.train import TrainSettings, demo_files, train_coarse, train_model
+from clapmpc.errors import CheckpointError, ClapmpcError, ConfigError, DatasetError, UnknownNameError
+from clapmpc.eval.collect import collect
+from tests.coarse import test_mask_grasp
+from tests.coarse.synthetic_views import scenes
 
 TINY = TrainSettings(steps=4, batch_size=4, eval_every=2, save_every=2, image_size=32, threads=1, val_fraction=0.4)
 
@@ -54,11 +59,51 @@ def test_resume_with_other_settings_is_refused(demos: Path, tmp_path: Path) -> N
 def test_bad_inputs(tmp_path: Path) -> None:
     with pytest.raises(UnknownNameError, match="planner"):
         train_coarse(tmp_path, "magic", tmp_path / "out", TINY)
-    with pytest.raises(ClapmpcError, match=r"no demonstration files"):
+    with pytest.raises(DatasetError, match=r"no demonstration files"):
         demo_files(tmp_path)
+    with pytest.raises(DatasetError, match=r"missing\.h5: no such demonstration file"):
+        demo_files(tmp_path / "missing.h5")
     (tmp_path / "broken.h5").write_bytes(b"not hdf5 at all")
     with pytest.raises(ClapmpcError, match=r"broken\.h5"):
         train_coarse(tmp_path / "broken.h5", "planner", tmp_path / "out", TINY)
+
+
+def test_bad_settings_name_the_field() -> None:
+    with pytest.raises(ConfigError, match=r"TrainSettings\.eval_every: expected a positive integer"):
+        TrainSettings(eval_every=0)
+    with pytest.raises(ConfigError, match=r"TrainSettings\.val_fraction: expected a probability in \[0, 1\)"):
+        TrainSettings(val_fraction=1.0)
+    with pytest.raises(ConfigError, match=r"TrainSettings\.steps"):
+        TrainSettings(steps=-1)
+
+
+def _synthetic(seed: int = 0) -> TrainingData:
+    """A tiny mask model on 8 synthetic samples (6 to train on, 2 to validate)."""
+    torch.manual_seed(seed)
+    model = MaskGraspModel(test_mask_grasp.SMALL)
+    data = scenes(4, size=32, seed=2)
+
+    def batch(indices: list[int]) -> dict:
+        return {k: [v[i] for i in indices] if isinstance(v, list) else v[indices] for k, v in data.items()}
+
+    return TrainingData(model, list(range(6)), [6, 7], batch, {})
+
+
+def test_the_one_loop_is_deterministic_and_resumes(tmp_path: Path) -> None:
+    settings = TrainSettings(steps=4, batch_size=3, warmup=2, eval_every=2, save_every=2, threads=1)
+    whole = _synthetic()
+    run = train_model(whole, settings)
+    assert run.finished and run.step == 4 and "val/loss" in run.metrics and not whole.model.training
+    assert not any(tmp_path.iterdir())  # no folder: nothing written
+    part = _synthetic()
+    assert not train_model(part, settings, tmp_path, stop_after=3).finished
+    rest = _synthetic(seed=1)  # other initial weights: the resumed state replaces them
+    assert train_model(rest, settings, tmp_path).step == 4
+    a, b = whole.model.state_dict(), rest.model.state_dict()
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    assert len((tmp_path / "metrics.jsonl").read_text().splitlines()) == 4
+    with pytest.raises(CheckpointError, match="other settings"):
+        train_model(_synthetic(), TrainSettings(steps=4, batch_size=2, threads=1), tmp_path)
 
 
 def test_template_keys() -> None:
@@ -69,20 +114,20 @@ def test_template_keys() -> None:
 
 
 def test_collect_train_and_run_a_learned_episode(demos: Path, tmp_path: Path) -> None:
+    from clapmpc.eval.episode import run_episode
     from clapmpc.eval.planners import planner_factory
-    from clapmpc.eval.rollout import run_policy_episode
     from clapmpc.robot.model import RobotModel
     from clapmpc.sim.task_spec import find_family
 
     for model in ("planner", "keypoint", "keypoint_zoom", "mask", "tokens"):
         assert train_coarse(demos, model, tmp_path, TINY)["finished"]
     robot = RobotModel.from_name("panda")
-    rec = run_policy_episode(find_family("press_button"), robot, 0, 0, planner_factory("learned", str(tmp_path), robot))
+    rec = run_episode(find_family("press_button"), robot, 0, 0, planner_factory("learned", str(tmp_path), robot))
     assert rec.planner == "learned" and rec.coarse_calls >= 1 and rec.ticks > 0
     assert rec.success or rec.failure  # four training steps: it may well fail, but it must say how
 
     token_planner = planner_factory("tokens", str(tmp_path), robot)
-    tokens = run_policy_episode(find_family("press_button"), robot, 0, 0, token_planner)
+    tokens = run_episode(find_family("press_button"), robot, 0, 0, token_planner)
     assert tokens.planner == "tokens" and tokens.coarse_calls >= 2  # token mode re-plans every K·H ticks
     assert all(s["primitive"] == "reach" for s in tokens.steps)
 
@@ -92,7 +137,7 @@ def test_a_drawer_pull_is_one_decision_taught_by_the_pull(tmp_path: Path) -> Non
     import numpy as np
 
     from clapmpc.coarse.dataset import PreparedKeyframes
-    from clapmpc.coarse.train import template_table
+    from clapmpc.coarse.templates import template_table
     from clapmpc.data.reader import KeyframeDataset
     from clapmpc.robot.model import RobotModel
 

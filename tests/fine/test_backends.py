@@ -8,7 +8,7 @@ import pytest
 
 from clapmpc.errors import ClapmpcError, UnknownNameError
 from clapmpc.fine.backends import BACKENDS, IKConfig, IKTarget, make_backend
-from clapmpc.fine.backends.base import VelocityBounds
+from clapmpc.fine.backends.base import BackendBase, VelocityBounds
 from clapmpc.fine.obstacles import Obstacle
 from clapmpc.fine.qp import QP, SOLVERS, QPSolver
 from clapmpc.fine.stage import FineConfig, FineStage
@@ -156,6 +156,14 @@ def test_reprs_mention_parameters(panda: RobotModel) -> None:
         "VelocityBounds(dof=7, limit_gain=0.5)"
     )
     assert "box" in repr(box) and "size=(0.1, 0.1, 0.1)" in repr(box)
+
+
+@pytest.mark.parametrize("backend", BACKEND_PARAMS)
+def test_backends_share_their_construction(panda: RobotModel, backend: str) -> None:
+    cfg = IKConfig(position_gain=12.0)
+    built = make_backend(backend, panda, (), cfg, solver="quadprog")
+    assert isinstance(built, BackendBase) and built.name == backend
+    assert built.robot is panda and built.config is cfg and built.solver_name == "quadprog"
 
 
 def test_velocity_bounds_respect_limits(panda: RobotModel) -> None:

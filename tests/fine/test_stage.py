@@ -11,8 +11,8 @@ from clapmpc.fine.obstacles import Obstacle
 from clapmpc.fine.stage import FineConfig, FineStage, Status
 from clapmpc.geometry.se3 import pose_error
 from clapmpc.intent import Intent, Primitive
-from clapmpc.robot.check import MujocoRobot
 from clapmpc.robot.model import RobotModel
+from clapmpc.robot.mujoco_robot import MujocoRobot
 
 from ._helpers import TABLE_ARGS, reachable_pose, run_until_done
 

@@ -7,7 +7,8 @@ import pytest
 
 from clapmpc.geometry.cavity import find_cavity, top_height_map
 from clapmpc.geometry.pointcloud import PointCloud
-from clapmpc.geometry.views import DEFAULT_WORKSPACE, render_views
+from clapmpc.geometry.views import render_views
+from clapmpc.geometry.workspace import DEFAULT_WORKSPACE
 
 CELL = 0.01  # [m]
 XS = np.arange(0.2, 1.0, CELL) + CELL / 2

@@ -19,7 +19,9 @@ from clapmpc.geometry.lifting import (
     zoom_workspace,
 )
 from clapmpc.geometry.pointcloud import PointCloud, fuse_cameras
-from clapmpc.geometry.views import DEFAULT_WORKSPACE, DEPTH, XYZ, Workspace, pixel_centers, render_views
+from clapmpc.geometry.projection import DEPTH, XYZ, pixel_centers
+from clapmpc.geometry.views import render_views
+from clapmpc.geometry.workspace import DEFAULT_WORKSPACE, Workspace
 
 
 def _gaussians(points: torch.Tensor, ws: Workspace, size: int, sigma: float = 2.0) -> torch.Tensor:

@@ -9,31 +9,9 @@ import pytest
 import torch
 
 from clapmpc.errors import ClapmpcError, PerceptionError
-from clapmpc.geometry.pointcloud import (
-    FAR_CLIP,
-    PointCloud,
-    backproject,
-    crop,
-    fuse,
-    fuse_cameras,
-    stack_cameras,
-    voxel_downsample,
-)
-from clapmpc.geometry.views import Workspace
-
-
-@pytest.fixture(scope="module")
-def env() -> Any:
-    from clapmpc.robot.model import RobotModel
-    from clapmpc.sim.env import TaskEnv
-    from clapmpc.sim.task_spec import find_family
-
-    return TaskEnv(find_family("put_on"), RobotModel.from_name("panda"), 0, 0)
-
-
-@pytest.fixture(scope="module")
-def cameras(env: Any) -> dict[str, Any]:
-    return env.observe(cameras=True).cameras
+from clapmpc.geometry.backprojection import FAR_CLIP, backproject
+from clapmpc.geometry.pointcloud import PointCloud, crop, fuse, fuse_cameras, stack_cameras, voxel_downsample
+from clapmpc.geometry.workspace import Workspace
 
 
 def _look_down(height: float) -> np.ndarray:
@@ -68,22 +46,22 @@ def test_zero_and_far_depth_are_invalid() -> None:
     assert not valid[0, 0] and not valid[1, 1] and not valid[2, 2]
 
 
-def test_rendered_table_plane_within_2mm(env: Any, cameras: dict[str, Any]) -> None:
-    table = env.segments()["table"]
-    for name in cameras:
-        xyz, _, seg = fuse_cameras({name: cameras[name]}).numpy()
+def test_rendered_table_plane_within_2mm(scene_env: Any, scene_cameras: dict[str, Any]) -> None:
+    table = scene_env.segments()["table"]
+    for name in scene_cameras:
+        xyz, _, seg = fuse_cameras({name: scene_cameras[name]}).numpy()
         on_table = np.isin(seg, table)
         assert on_table.sum() > 3000, name
         assert np.abs(xyz[on_table, 2]).max() < 0.002, name  # the table top is the plane z = 0
 
 
-def test_rendered_box_within_2mm(env: Any, cameras: dict[str, Any]) -> None:
-    segments = env.segments()
+def test_rendered_box_within_2mm(scene_env: Any, scene_cameras: dict[str, Any]) -> None:
+    segments = scene_env.segments()
     for name in ("item", "base", "distractor"):
-        obj = env.task.scene.objects[name]
-        T = env.object_pose(name)
+        obj = scene_env.task.scene.objects[name]
+        T = scene_env.object_pose(name)
         half = np.asarray(obj.size) / 2
-        xyz, _, seg = fuse_cameras(cameras).numpy()
+        xyz, _, seg = fuse_cameras(scene_cameras).numpy()
         local = (xyz[np.isin(seg, segments[f"obj/{name}"])] - T[:3, 3]) @ T[:3, :3]
         assert len(local) > 50, name
         q = np.abs(local) - half  # signed distance to the box's surface
@@ -94,31 +72,31 @@ def test_rendered_box_within_2mm(env: Any, cameras: dict[str, Any]) -> None:
         assert np.ptp(local[:, 0]) > 2 * half[0] - 0.01 and np.ptp(local[:, 1]) > 2 * half[1] - 0.01
 
 
-def test_fuse_carries_colour_and_segmentation(env: Any, cameras: dict[str, Any]) -> None:
-    cloud = fuse_cameras(cameras)
+def test_fuse_carries_colour_and_segmentation(scene_env: Any, scene_cameras: dict[str, Any]) -> None:
+    cloud = fuse_cameras(scene_cameras)
     assert cloud.num_points == 3 * 128 * 128
     _, rgb, seg = cloud.numpy()
-    item = np.isin(seg, env.segments()["obj/item"])
+    item = np.isin(seg, scene_env.segments()["obj/item"])
     assert item.any()
     assert rgb[item, 0].mean() > 0.4 and rgb[item, 0].mean() > 2 * rgb[item, 2].mean()  # the item is red
     # camera order is sorted: the first H·W slots are the front camera's pixels, row-major
-    front = cameras["front"]
+    front = scene_cameras["front"]
     assert torch.equal(cloud.segmentation[0, : 128 * 128], torch.from_numpy(front.segmentation.reshape(-1)).long())
 
 
-def test_batched_fuse_matches_single(cameras: dict[str, Any]) -> None:
-    one = fuse_cameras(cameras)
-    two = fuse_cameras([cameras, cameras])
+def test_batched_fuse_matches_single(scene_cameras: dict[str, Any]) -> None:
+    one = fuse_cameras(scene_cameras)
+    two = fuse_cameras([scene_cameras, scene_cameras])
     assert two.batch_size == 2
     assert torch.equal(two.xyz[1], one.xyz[0]) and torch.equal(two.valid[1], one.valid[0])
-    t = stack_cameras(cameras)
+    t = stack_cameras(scene_cameras)
     again = fuse(t["rgb"].float() / 255.0, t["depth"], t["K"], t["T_world_cam"], t["segmentation"])
     assert torch.allclose(again.rgb, one.rgb) and torch.equal(again.segmentation, one.segmentation)
 
 
-def test_stride_subsamples(cameras: dict[str, Any]) -> None:
-    full = fuse_cameras(cameras)
-    half = fuse_cameras(cameras, stride=2)
+def test_stride_subsamples(scene_cameras: dict[str, Any]) -> None:
+    full = fuse_cameras(scene_cameras)
+    half = fuse_cameras(scene_cameras, stride=2)
     assert half.num_points == 3 * 64 * 64
     assert torch.allclose(half.xyz[0, :64], full.xyz[0, :128:2])
 
@@ -146,8 +124,8 @@ def test_voxel_downsample_means() -> None:
         voxel_downsample(cloud, 0.0)
 
 
-def test_voxel_downsample_scene(cameras: dict[str, Any]) -> None:
-    cloud = fuse_cameras(cameras)
+def test_voxel_downsample_scene(scene_cameras: dict[str, Any]) -> None:
+    cloud = fuse_cameras(scene_cameras)
     down = voxel_downsample(cloud, 0.01)
     n = down.counts().item()
     assert 0 < n < cloud.counts().item()
@@ -191,8 +169,8 @@ def test_empty_cloud_and_bad_records_raise() -> None:
         stack_cameras({"a": {"rgb": np.zeros((2, 2, 3), np.uint8)}})
 
 
-def test_depth_edges_drop_silhouettes_not_planes(cameras: dict[str, Any]) -> None:
-    from clapmpc.geometry.pointcloud import depth_edges
+def test_depth_edges_drop_silhouettes_not_planes(scene_cameras: dict[str, Any]) -> None:
+    from clapmpc.geometry.backprojection import depth_edges
 
     step = torch.ones(5, 6)
     step[:, 3:] = 1.2  # a 20 % jump between columns 2 and 3
@@ -200,7 +178,7 @@ def test_depth_edges_drop_silhouettes_not_planes(cameras: dict[str, Any]) -> Non
     slope = 1.0 + 0.01 * torch.arange(6.0).expand(5, 6)  # 1 % per pixel: a grazing plane
     assert not depth_edges(slope).any()
     # on a real scene: fewer points, none of them lost on the table's interior
-    raw = fuse_cameras(cameras)
-    clean = fuse_cameras(cameras, edge_threshold=0.03)
+    raw = fuse_cameras(scene_cameras)
+    clean = fuse_cameras(scene_cameras, edge_threshold=0.03)
     assert 0.9 * raw.counts().item() < clean.counts().item() < raw.counts().item()
     assert bool((clean.valid <= raw.valid).all())

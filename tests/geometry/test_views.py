@@ -10,19 +10,10 @@ import torch
 
 from clapmpc.errors import PerceptionError
 from clapmpc.geometry.pointcloud import PointCloud, fuse_cameras
-from clapmpc.geometry.views import (
-    CHANNELS,
-    DEFAULT_WORKSPACE,
-    DEPTH,
-    RGB,
-    VIEWS,
-    XYZ,
-    Workspace,
-    pixel_to_world,
-    position_embedding,
-    render_views,
-    world_to_pixel,
-)
+from clapmpc.geometry.position_embedding import position_embedding
+from clapmpc.geometry.projection import CHANNELS, DEPTH, RGB, VIEWS, XYZ, pixel_to_world, world_to_pixel
+from clapmpc.geometry.views import render_views
+from clapmpc.geometry.workspace import DEFAULT_WORKSPACE, Workspace
 
 UNIT = Workspace((0.0, 0.0, 0.0), (1.0, 1.0, 1.0))
 RED, GREEN, BLUE = (1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0)

@@ -9,14 +9,16 @@ import numpy as np
 import pytest
 
 from clapmpc.geometry.pointcloud import PointCloud
-from clapmpc.geometry.views import DEFAULT_WORKSPACE, render_views
+from clapmpc.geometry.se3 import rz
+from clapmpc.geometry.views import render_views
+from clapmpc.geometry.workspace import DEFAULT_WORKSPACE
 from clapmpc.intent import Intent, Primitive
 from clapmpc.observation import Observation
-from clapmpc.policy.learned import LearnedPlanner, _rz
+from clapmpc.policy.learned import LearnedPlanner
 from clapmpc.robot.model import RobotModel
 
 SIDEWAYS = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])  # tool axis +x, fingers closing vertically
-TURNS = [(_rz(0.3) @ SIDEWAYS).tolist(), (_rz(-0.3) @ SIDEWAYS).tolist()]
+TURNS = [(rz(0.3) @ SIDEWAYS).tolist(), (rz(-0.3) @ SIDEWAYS).tolist()]
 HANDLE = np.array([0.7, 0.05, 0.22])
 
 

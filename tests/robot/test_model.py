@@ -9,9 +9,10 @@ import numpy as np
 import pytest
 
 from clapmpc.errors import RobotSpecError
-from clapmpc.robot.check import MujocoRobot, check_fk, run_checks
+from clapmpc.robot.check import check_fk, run_checks
 from clapmpc.robot.model import RobotModel
 from clapmpc.robot.mujoco_model import GRIPPER_ACTUATOR, TCP_SITE, arm_actuator
+from clapmpc.robot.mujoco_robot import MujocoRobot
 from clapmpc.robot.spec import load_spec
 from tests.robot.toy import SPEC, toy_urdf, write_toy
 

@@ -22,45 +22,24 @@ def toy_urdf(lower: float = -2.0, upper: float = 2.0, extra_links: str = "") -> 
     parts = ['<?xml version="1.0"?>\n<robot name="toy">\n']
     for name, length in (("base", 0.1), ("link1", 0.3), ("link2", 0.3), ("link3", 0.1)):
         parts.append(LINK.format(name=name, length=length, half=length / 2))
-    parts.append(
-        JOINT.format(
-            name="j1",
-            type="revolute",
-            parent="base",
-            child="link1",
-            xyz="0 0 0.1",
-            axis="0 0 1",
-            lower=lower,
-            upper=upper,
-            extra="",
+    for name, parent, child, xyz, axis in (
+        ("j1", "base", "link1", "0 0 0.1", "0 0 1"),
+        ("j2", "link1", "link2", "0 0 0.3", "0 1 0"),
+        ("j3", "link2", "link3", "0 0 0.3", "0 1 0"),
+    ):
+        parts.append(
+            JOINT.format(
+                name=name,
+                type="revolute",
+                parent=parent,
+                child=child,
+                xyz=xyz,
+                axis=axis,
+                lower=lower,
+                upper=upper,
+                extra="",
+            )
         )
-    )
-    parts.append(
-        JOINT.format(
-            name="j2",
-            type="revolute",
-            parent="link1",
-            child="link2",
-            xyz="0 0 0.3",
-            axis="0 1 0",
-            lower=lower,
-            upper=upper,
-            extra="",
-        )
-    )
-    parts.append(
-        JOINT.format(
-            name="j3",
-            type="revolute",
-            parent="link2",
-            child="link3",
-            xyz="0 0 0.3",
-            axis="0 1 0",
-            lower=lower,
-            upper=upper,
-            extra="",
-        )
-    )
     parts.append(
         '  <link name="tool_tcp"/>\n  <joint name="tcp_joint" type="fixed"><parent link="link3"/>'
         '<child link="tool_tcp"/><origin xyz="0 0 0.15"/></joint>\n'

@@ -9,13 +9,16 @@ import numpy as np
 import pytest
 
 from clapmpc.errors import TaskSpecError
+from clapmpc.eval.episode import Recording
+from clapmpc.geometry.se3 import TCP_DOWN
 from clapmpc.robot.model import RobotModel
 from clapmpc.sim.env import TaskEnv
-from clapmpc.sim.episode import run_episode
+from clapmpc.sim.grasp_clearance import rect_gap
 from clapmpc.sim.ik import PostureFinder
-from clapmpc.sim.oracle import DOWN, OraclePlanner, _rect_gap
+from clapmpc.sim.oracle import OraclePlanner
 from clapmpc.sim.task import footprint_gap, instantiate
 from clapmpc.sim.task_spec import find_family, load_family
+from tests.helpers import assert_bad_task_files, oracle_episode
 
 TASKS = Path(__file__).parents[2] / "tasks"
 
@@ -83,12 +86,7 @@ def test_door_spec_errors(tmp_path: Path, panda: RobotModel) -> None:
         good.replace("jitter = [0.04, 0.05]", "jitter = [0.04, -0.05]"): "'jitter' must be",
         good.replace('success = "joint_open(cabinet, 0.5)"', 'success = "joint_open(handle, 0.5)"'): "unknown entity",
     }
-    for text, words in cases.items():
-        path = tmp_path / "bad.toml"
-        path.write_text(text)
-        with pytest.raises(TaskSpecError, match=words) as info:
-            load_family(path)
-        assert str(path) in str(info.value)
+    assert_bad_task_files(tmp_path, cases)
     # a handle that does not fit on its door, in a variation: named when the variation is built
     path = tmp_path / "handle.toml"
     path.write_text(good.replace("handle_length = 0.18", "handle_length = 0.5"))
@@ -140,16 +138,16 @@ def test_footprints_keep_the_fingers_room(panda: RobotModel) -> None:
 
 def test_rectangle_gap() -> None:
     a = (np.zeros(2), 0.0, (0.1, 0.05))
-    assert _rect_gap(a, (np.array([0.3, 0.0]), 0.0, (0.1, 0.05))) == pytest.approx(0.1)
-    assert _rect_gap(a, (np.array([0.3, 0.3]), 0.0, (0.1, 0.05))) == pytest.approx(np.hypot(0.1, 0.2))
-    assert _rect_gap(a, (np.array([0.12, 0.0]), np.pi / 4, (0.05, 0.05))) < 0.0
+    assert rect_gap(a, (np.array([0.3, 0.0]), 0.0, (0.1, 0.05))) == pytest.approx(0.1)
+    assert rect_gap(a, (np.array([0.3, 0.3]), 0.0, (0.1, 0.05))) == pytest.approx(np.hypot(0.1, 0.2))
+    assert rect_gap(a, (np.array([0.12, 0.0]), np.pi / 4, (0.05, 0.05))) < 0.0
 
 
 def test_posture_finder_reaches_and_touches_nothing(robot: RobotModel) -> None:
     env = TaskEnv(find_family("open_door"), robot, 0, 0)
     finder = PostureFinder(robot, env.model)
     T = np.eye(4)
-    T[:3, :3] = DOWN
+    T[:3, :3] = TCP_DOWN
     T[:3, 3] = [0.45, -0.1, 0.2]
     way = finder.solve(T, robot.home, env.sim.data.qpos.copy())
     assert way is not None
@@ -175,16 +173,16 @@ def test_door_oracle_moves_to_a_posture_then_pulls_in_chords(panda: RobotModel) 
 
 @pytest.mark.parametrize("variation", [0, 1])
 def test_oracle_opens_the_door(robot: RobotModel, variation: int) -> None:
-    result = run_episode(find_family("open_door"), robot, variation, 2)
-    assert result.success, result.record()
+    result = oracle_episode(find_family("open_door"), robot, variation, 2)
+    assert result.success, result.to_json()
     reached = [s for s in result.steps if s["text"] == "pull the door handle" and s["status"] == "reached"]
     assert len(reached) >= 4  # postures and chords: the door swings on an arc, the hand in straight lines
 
 
 def test_drawer_place_is_preceded_by_a_carry_and_the_retract_backs_away(ur5: RobotModel) -> None:
-    frames: list = []
-    result = run_episode(find_family("drawer_and_put"), ur5, 2, 0, keyframes=frames)
-    assert result.success, result.record()
+    result = oracle_episode(find_family("drawer_and_put"), ur5, 2, 0, recording=Recording(keyframes=True))
+    frames = result.keyframes
+    assert result.success, result.to_json()
     kinds = [(kf.intent.primitive.value, kf.intent.step_text, kf.intent.metadata) for kf in frames]
     place = next(i for i, k in enumerate(kinds) if k[0] == "place")
     assert kinds[place - 1][0] == "reach" and kinds[place - 1][2].get("carry")  # straight up first

@@ -11,9 +11,9 @@ import pytest
 from clapmpc.errors import TaskSpecError, UnknownNameError
 from clapmpc.robot.model import RobotModel
 from clapmpc.sim.env import TaskEnv
-from clapmpc.sim.episode import run_episode
 from clapmpc.sim.task import instantiate
 from clapmpc.sim.task_spec import available_families, find_family, load_family
+from tests.helpers import assert_bad_task_files, oracle_episode
 
 FAMILIES = sorted(available_families())
 
@@ -103,15 +103,15 @@ def test_pressed_latches_when_the_cap_goes_down(panda: RobotModel) -> None:
 
 @pytest.mark.parametrize("name", TABLETOP)
 def test_oracle_solves_one_episode(name: str, robot: RobotModel) -> None:
-    result = run_episode(find_family(name), robot, 0, 3)
-    assert result.success, result.record()
+    result = oracle_episode(find_family(name), robot, 0, 3)
+    assert result.success, result.to_json()
     assert all(s["status"] == "reached" for s in result.steps)
 
 
 @pytest.mark.parametrize("name", ["open_drawer", "close_drawer"])
 def test_oracle_works_drawers_with_the_panda(name: str, panda: RobotModel) -> None:
-    result = run_episode(find_family(name), panda, 0, 0)
-    assert result.success, result.record()
+    result = oracle_episode(find_family(name), panda, 0, 0)
+    assert result.success, result.to_json()
 
 
 def test_bad_spec_files(tmp_path: Path) -> None:
@@ -123,12 +123,7 @@ def test_bad_spec_files(tmp_path: Path) -> None:
         good.replace('"place it on the {base}"', '"place it on the {table}"'): "unknown entity 'table'",
         good.replace('level = "L2"', 'level = "L9"', 1): "Input should be",
     }
-    for text, words in cases.items():
-        path = tmp_path / "bad.toml"
-        path.write_text(text)
-        with pytest.raises(TaskSpecError, match=words) as info:
-            load_family(path)
-        assert str(path) in str(info.value)
+    assert_bad_task_files(tmp_path, cases)
 
 
 def test_unknown_colour_and_variation(tmp_path: Path, panda: RobotModel) -> None:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from abc import ABC, abstractmethod
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from typing import Protocol
@@ -11,6 +12,7 @@ import pinocchio as pin
 
 from clapmpc.fine.kernels import velocity_box
 from clapmpc.fine.obstacles import Obstacle
+from clapmpc.robot.model import RobotModel
 
 
 @dataclass(frozen=True)
@@ -75,6 +77,35 @@ class IKBackend(Protocol):
     def set_gripper(self, width: float) -> None: ...
 
 
+class BackendBase(ABC):
+    """The construction every backend shares: the robot, the IK settings and the QP solver's name.
+
+    Args:
+        robot: the robot to drive.
+        obstacles: the world's obstacles (see :meth:`IKBackend.set_obstacles`).
+        config: weights, gains and limits; default :class:`IKConfig`.
+        solver: the QP solver (a qpsolvers name); a backend with its own solver keeps it unused.
+    """
+
+    name: str
+
+    def __init__(
+        self,
+        robot: RobotModel,
+        obstacles: Sequence[Obstacle] = (),
+        config: IKConfig | None = None,
+        solver: str = "daqp",
+    ):
+        self.robot = robot
+        self.config = config or IKConfig()
+        self.solver_name = solver
+        self._setup(obstacles)
+
+    @abstractmethod
+    def _setup(self, obstacles: Sequence[Obstacle]) -> None:
+        """Build the backend's own models and solver for ``self.robot`` and ``obstacles``."""
+
+
 def lead_pose(target: IKTarget, horizon: float) -> np.ndarray:
     """The reference pose moved ahead along its twist by ``horizon`` seconds.
 
@@ -118,3 +149,23 @@ class VelocityBounds:
             self._lo_k, self._hi_k = self.lower * self._k, self.upper * self._k
             self._da = self.a_max * dt
         velocity_box(q, dq, self._lo_k, self._hi_k, self._k, self.v_max, self._da, lb, ub)
+
+
+class WrappedSolverBackend(BackendBase):
+    """A backend that drives another library's solver (mink, placo).
+
+    It keeps what that library does not: the obstacles the fingers may touch (``_allowed``), the
+    gripper width (``_width``, [m]) and velocity bounds whose limit gain is 1 (``_bounds``: the
+    library integrates one whole tick). Subclasses build their own models in :meth:`_build`.
+    """
+
+    def _setup(self, obstacles: Sequence[Obstacle]) -> None:
+        robot = self.robot
+        self._allowed: set[str] = set()
+        self._width = robot.spec.gripper.open_width if robot.spec.gripper is not None else 0.0
+        self._bounds = VelocityBounds(robot.lower, robot.upper, robot.velocity_limits, robot.acceleration_limits, 1.0)
+        self._build(obstacles)
+
+    @abstractmethod
+    def _build(self, obstacles: Sequence[Obstacle]) -> None:
+        """Build the wrapped library's models and solver for ``self.robot`` and ``obstacles``."""

@@ -14,10 +14,9 @@ import mujoco
 import numpy as np
 
 from clapmpc.errors import ClapmpcError
-from clapmpc.fine.backends.base import IKConfig, IKResult, IKTarget, VelocityBounds, lead_pose
+from clapmpc.fine.backends.base import IKResult, IKTarget, WrappedSolverBackend, lead_pose
 from clapmpc.fine.obstacles import Obstacle, add_to_mjspec
 from clapmpc.geometry.se3 import matrix_to_quat
-from clapmpc.robot.model import RobotModel
 from clapmpc.robot.mujoco_model import TCP_SITE
 from clapmpc.robot.pinocchio_model import link_of
 
@@ -42,24 +41,12 @@ class AccelerationLimit(mink.Limit):
         return mink.Constraint(G=self._G, h=h)
 
 
-class MinkBackend:
+class MinkBackend(WrappedSolverBackend):
     """Differential IK by mink (see the module docstring)."""
 
     name = "mink"
 
-    def __init__(
-        self,
-        robot: RobotModel,
-        obstacles: Sequence[Obstacle] = (),
-        config: IKConfig | None = None,
-        solver: str = "daqp",
-    ):
-        self.robot = robot
-        self.config = config or IKConfig()
-        self.solver_name = solver
-        self._allowed: set[str] = set()
-        self._width = robot.spec.gripper.open_width if robot.spec.gripper is not None else 0.0
-        self._bounds = VelocityBounds(robot.lower, robot.upper, robot.velocity_limits, robot.acceleration_limits, 1.0)
+    def _build(self, obstacles: Sequence[Obstacle]) -> None:
         self.set_obstacles(obstacles)
 
     def __repr__(self) -> str:

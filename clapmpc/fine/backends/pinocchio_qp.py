@@ -19,29 +19,21 @@ from collections.abc import Iterable, Sequence
 import numpy as np
 import pinocchio as pin
 
-from clapmpc.fine.backends.base import IKConfig, IKResult, IKTarget, VelocityBounds
+from clapmpc.fine.backends.base import BackendBase, IKResult, IKTarget, VelocityBounds
 from clapmpc.fine.collision import CollisionModel, CollisionRows
 from clapmpc.fine.kernels import assemble_task
 from clapmpc.fine.obstacles import Obstacle
 from clapmpc.fine.qp import QP, QPSolver
-from clapmpc.robot.model import RobotModel
 
 
-class PinocchioQPBackend:
+class PinocchioQPBackend(BackendBase):
     """QP differential IK with velocity-damper collision avoidance (see the module docstring)."""
 
     name = "pinocchio"
 
-    def __init__(
-        self,
-        robot: RobotModel,
-        obstacles: Sequence[Obstacle] = (),
-        config: IKConfig | None = None,
-        solver: str = "daqp",
-    ):
-        self.robot = robot
-        self.config = config = config or IKConfig()
-        self.solver = QPSolver(solver)
+    def _setup(self, obstacles: Sequence[Obstacle]) -> None:
+        robot, config = self.robot, self.config
+        self.solver = QPSolver(self.solver_name)
         self.collision = CollisionModel(
             robot,
             obstacles,

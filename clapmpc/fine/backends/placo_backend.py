@@ -18,41 +18,29 @@ import pinocchio as pin
 import placo
 
 from clapmpc.errors import ClapmpcError
-from clapmpc.fine.backends.base import IKConfig, IKResult, IKTarget, VelocityBounds, lead_pose
+from clapmpc.fine.backends.base import IKResult, IKTarget, WrappedSolverBackend, lead_pose
 from clapmpc.fine.obstacles import Obstacle
 from clapmpc.geometry.se3 import make_transform
-from clapmpc.robot.model import RobotModel
 from clapmpc.robot.pinocchio_model import link_of
 
 
-class PlacoBackend:
-    """Differential IK by placo (see the module docstring)."""
+class PlacoBackend(WrappedSolverBackend):
+    """Differential IK by placo (see the module docstring); placo uses its own QP solver, not ``solver_name``."""
 
     name = "placo"
 
-    def __init__(
-        self,
-        robot: RobotModel,
-        obstacles: Sequence[Obstacle] = (),
-        config: IKConfig | None = None,
-        solver: str = "daqp",
-    ):
-        self.robot = robot
-        self.config = config or IKConfig()
-        self.solver_name = solver  # placo uses its own QP solver
-        self._allowed: set[str] = set()
-        self._width = robot.spec.gripper.open_width if robot.spec.gripper is not None else 0.0
-        self._bounds = VelocityBounds(robot.lower, robot.upper, robot.velocity_limits, robot.acceleration_limits, 1.0)
+    def _build(self, obstacles: Sequence[Obstacle]) -> None:
+        robot = self.robot
         T_link_tcp = make_transform(robot.spec.tcp.xyz, robot.spec.tcp.rpy)
         self._T_link_tcp = T_link_tcp
         self._T_tcp_link = np.linalg.inv(T_link_tcp)
         self._obstacles: list[Obstacle] = list(obstacles)
-        self._build()
+        self._build_solver()
 
     def __repr__(self) -> str:
         return f"PlacoBackend(robot={self.robot.name!r}, obstacles={[o.name for o in self._obstacles]})"
 
-    def _build(self) -> None:
+    def _build_solver(self) -> None:
         robot, cfg = self.robot, self.config
         with tempfile.TemporaryDirectory() as tmp:
             path = os.path.join(tmp, "robot.urdf")
@@ -128,7 +116,7 @@ class PlacoBackend:
 
     def set_obstacles(self, obstacles: Sequence[Obstacle]) -> None:
         self._obstacles = list(obstacles)
-        self._build()
+        self._build_solver()
 
     def move_obstacle(self, name: str, T_world_obstacle: np.ndarray) -> None:
         if name not in self._obstacle_ids:

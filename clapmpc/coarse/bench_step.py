@@ -1,6 +1,7 @@
-"""Forward + backward time of one training step of each view head at its default config.
+"""Benchmark: forward + backward time of one training step of each view head at its default config.
 
-    .venv/bin/python -m tests.coarse.bench_step [--threads 2] [--batch 16] [--steps 12] [--json out.json]
+    from clapmpc.coarse.bench_step import run_bench
+    run_bench(threads=2, batch=16, steps=12, json_path=Path("bench_step.json"))
 
 Random inputs of the right shapes (the time does not depend on the values). Wall time per step
 (min and median over the timed steps) and, with one thread, process CPU time (less sensitive to
@@ -9,15 +10,17 @@ other load on a shared machine). No optimizer step is included.
 
 from __future__ import annotations
 
-import argparse
 import json
 import statistics
 import time
+from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
 import torch
 
 from clapmpc.coarse.registry import model_class
+from clapmpc.errors import ConfigError
 from clapmpc.schema import batch as K
 
 VIEW_MODELS = ("keypoint", "mask", "tokens")
@@ -48,7 +51,7 @@ def random_batch(config: Any, batch: int, seed: int = 0) -> dict[str, Any]:
     return out
 
 
-def bench(name: str, batch: int, steps: int, warmup: int = 3) -> dict[str, float]:
+def time_step(name: str, batch: int, steps: int, warmup: int = 3) -> dict[str, float]:
     """ms per forward + backward of model ``name`` at its default config."""
     torch.manual_seed(0)
     model = model_class(name)()
@@ -73,25 +76,46 @@ def bench(name: str, batch: int, steps: int, warmup: int = 3) -> dict[str, float
     }
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--threads", type=int, default=2)
-    parser.add_argument("--batch", type=int, default=16)
-    parser.add_argument("--steps", type=int, default=12)
-    parser.add_argument("--models", default=",".join(VIEW_MODELS))
-    parser.add_argument("--json", default="")
-    args = parser.parse_args()
-    torch.set_num_threads(args.threads)
-    rows = {name: bench(name, args.batch, args.steps) for name in args.models.split(",")}
-    print(f"threads={args.threads} batch={args.batch} steps={args.steps} (forward + backward, default configs)")
-    print(f"{'model':10s} {'params [M]':>10s} {'wall min':>9s} {'wall med':>9s} {'cpu med':>9s}  [ms/step]")
+def run_bench(
+    models: Sequence[str] = VIEW_MODELS,
+    batch: int = 16,
+    steps: int = 12,
+    threads: int = 2,
+    warmup: int = 3,
+    json_path: Path | None = None,
+) -> dict[str, Any]:
+    """Time each model's training step; print a table; write JSON to ``json_path`` if given.
+
+    Returns:
+        ``{"threads", "batch", "steps", "models": {name: {"params_M", "wall_min_ms",
+        "wall_median_ms", "cpu_median_ms"}}}``.
+
+    Raises:
+        ConfigError: ``batch``, ``steps`` or ``threads`` below 1, or ``warmup`` below 0.
+        UnknownNameError: a model name is not registered.
+    """
+    from rich.console import Console
+    from rich.table import Table
+
+    for name, value, low in (("batch", batch, 1), ("steps", steps, 1), ("threads", threads, 1), ("warmup", warmup, 0)):
+        if value < low:
+            raise ConfigError(f"{name}: expected ≥ {low}, got {value}")
+    before = torch.get_num_threads()
+    torch.set_num_threads(threads)
+    try:
+        rows = {name: time_step(name, batch, steps, warmup) for name in models}
+    finally:
+        torch.set_num_threads(before)
+    result = {"threads": threads, "batch": batch, "steps": steps, "models": rows}
+    table = Table(title=f"bench coarse step [ms]: forward + backward, batch {batch}, {threads} threads")
+    for col in ("model", "params [M]", "wall min", "wall median", "CPU median"):
+        table.add_column(col, justify="left" if col == "model" else "right")
     for name, r in rows.items():
-        times = f"{r['wall_min_ms']:9.1f} {r['wall_median_ms']:9.1f} {r['cpu_median_ms']:9.1f}"
-        print(f"{name:10s} {r['params_M']:10.2f} {times}")
-    if args.json:
-        with open(args.json, "w") as f:
-            json.dump({"threads": args.threads, "batch": args.batch, "models": rows}, f, indent=2)
-
-
-if __name__ == "__main__":
-    main()
+        times = (f"{r[k]:.1f}" for k in ("wall_min_ms", "wall_median_ms", "cpu_median_ms"))
+        table.add_row(name, f"{r['params_M']:.2f}", *times)
+    Console().print(table)
+    if json_path is not None:
+        path = Path(json_path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(result, indent=2) + "\n")
+    return result

@@ -1,19 +1,14 @@
-"""The `clapmpc` command, run as a user would: exit codes, one-line errors, JSON output."""
+"""`clapmpc robot …`, run as a user would: exit codes, one-line errors, JSON output."""
 
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
 
+from tests.helpers import clapmpc
 from tests.robot.toy import write_toy
-
-
-def clapmpc(*args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "clapmpc.cli", *args], capture_output=True, text=True, timeout=300)
 
 
 def test_robot_list() -> None:
@@ -88,28 +83,3 @@ def test_unwritable_json_is_one_line_exit_2(tmp_path: Path) -> None:
     out = clapmpc("robot", "check", "panda", "--json", str(blocker / "x.json"))
     assert out.returncode == 2
     assert len(out.stderr.strip().splitlines()) == 1 and "Traceback" not in out.stderr
-
-
-def test_task_list_and_run(tmp_path: Path) -> None:
-    out = clapmpc("task", "list")
-    assert out.returncode == 0 and "put_on" in out.stdout
-    run = clapmpc(
-        "run",
-        "--task",
-        "pick_and_lift",
-        "--robot",
-        "panda",
-        "--episodes",
-        "1",
-        "--json",
-        str(tmp_path / "run.json"),
-        "--video",
-        str(tmp_path / "run.mp4"),
-    )
-    assert run.returncode == 0, run.stdout + run.stderr
-    report = json.loads((tmp_path / "run.json").read_text())
-    assert report["success_rate"] == 1.0
-    assert set(report["episodes"][0]) >= {"task", "variation", "seed", "success", "sim_seconds", "wall_seconds"}
-    assert (tmp_path / "run.mp4").stat().st_size > 10_000
-    bad = clapmpc("run", "--task", "no_such_task")
-    assert bad.returncode == 2 and "available" in bad.stderr

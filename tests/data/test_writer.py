@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 
 from clapmpc.data.reader import KeyframeDataset, _action_of, open_demos
-from clapmpc.data.writer import collect
 from clapmpc.errors import DatasetError
+from clapmpc.eval.collect import collect
 from clapmpc.schema import demo as S
 
 

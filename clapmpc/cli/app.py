@@ -1,0 +1,48 @@
+"""The ``clapmpc`` Typer application, its sub-command groups and what every verb module shares."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+from rich.console import Console
+
+app = typer.Typer(
+    help="Coarse-to-fine, language-aligned robot manipulation.",
+    no_args_is_help=True,
+    pretty_exceptions_enable=False,
+    add_completion=False,
+)
+robot_app = typer.Typer(help="Robots: list, check, import from URDF.", no_args_is_help=True)
+app.add_typer(robot_app, name="robot")
+task_app = typer.Typer(help="Task families: list them.", no_args_is_help=True)
+app.add_typer(task_app, name="task")
+bench_app = typer.Typer(help="Benchmarks: print a table, optionally write JSON.", no_args_is_help=True)
+app.add_typer(bench_app, name="bench")
+train_app = typer.Typer(help="Training: the learned coarse planner's models.", no_args_is_help=True)
+app.add_typer(train_app, name="train")
+console = Console(width=None if sys.stdout.isatty() else 140)
+
+# options several verbs share, declared once
+RobotOption = Annotated[str, typer.Option("--robot", help="robot name or robot.toml")]
+PlannerOption = Annotated[str, typer.Option("--planner", help="a registered planner: oracle, learned, tokens")]
+CheckpointOption = Annotated[str, typer.Option("--checkpoint", help="learned planner folder")]
+WorkersOption = Annotated[int, typer.Option("--workers", min=1, help="episodes run in this many workers")]
+BackendOption = Annotated[str, typer.Option("--backend", help="the parallel backend: process")]
+
+
+def write_json(path: Path, payload: Any) -> None:
+    """Write ``payload`` as JSON atomically (a temporary file renamed) and say so."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(json.dumps(payload, indent=2))
+    tmp.replace(path)
+    console.print(f"wrote {path}")
+
+
+def split_list(text: str) -> tuple[str, ...]:
+    """``"a,b,,c"`` → ``("a", "b", "c")``."""
+    return tuple(item for item in text.split(",") if item)

@@ -1,0 +1,118 @@
+"""`clapmpc bench`: the fine-stage, oracle and perception benchmarks (a table, optionally JSON)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.table import Table
+
+from clapmpc.cli.app import BackendOption, RobotOption, WorkersOption, bench_app, console, split_list, write_json
+
+
+@bench_app.command("fine")
+def bench_fine(
+    json_path: Annotated[Path | None, typer.Option("--json", help="also write the rows as JSON")] = None,
+    ticks: Annotated[int, typer.Option("--ticks", min=100, help="control ticks per row")] = 3000,
+) -> None:
+    """Per-tick time, tracking and collision behaviour of every IK backend and solver (Panda)."""
+    from clapmpc.eval.bench_fine import check_targets, rows_json, run_bench
+
+    with console.status("benchmarking") as status:
+        rows = run_bench(ticks, progress=lambda msg: status.update(f"benchmarking {msg}"))
+    table = Table(
+        "scenario",
+        "backend",
+        "solver",
+        "pairs",
+        "rows",
+        "median µs",
+        "p90 µs",
+        "× mink ref",
+        "track mm",
+        "penetration mm",
+        "closing mm/s @5mm",
+        title="clapmpc bench fine (Panda, 1 kHz)",
+    )
+    for r in rows:
+        ratio = "-" if r.ratio_to_mink_reference is None else f"{r.ratio_to_mink_reference:.2f}"
+        pairs = "-" if r.active_pairs < 0 else f"{r.active_pairs:.1f}"
+        n_rows = "-" if r.constraint_rows < 0 else f"{r.constraint_rows:.1f}"
+        closing = "-" if r.closing_speed_mm_s_at_5mm is None else f"{r.closing_speed_mm_s_at_5mm:.0f}"
+        table.add_row(
+            r.scenario,
+            r.backend,
+            r.solver,
+            pairs,
+            n_rows,
+            f"{r.median_us:.1f}",
+            f"{r.p90_us:.1f}",
+            ratio,
+            f"{r.tracking_error_mm:.2f}",
+            f"{r.max_penetration_mm:.2f}",
+            closing,
+        )
+    console.print(table)
+    met = check_targets(rows)
+    for name, ok in met.items():
+        console.print(f"{'[green]met[/green]' if ok else '[red]missed[/red]'}  {name}")
+    if json_path is not None:
+        write_json(json_path, rows_json(rows))
+    raise typer.Exit(0 if all(met.values()) else 1)
+
+
+@bench_app.command("oracle")
+def bench_oracle(
+    robot: RobotOption = "panda",
+    seeds: Annotated[int, typer.Option("--seeds", min=1, help="seeds per variation")] = 50,
+    tasks: Annotated[str | None, typer.Option("--tasks", help="comma-separated families (default: all)")] = None,
+    workers: WorkersOption = 2,
+    json_path: Annotated[Path | None, typer.Option("--json", help="also write rows and episodes as JSON")] = None,
+    backend: BackendOption = "process",
+) -> None:
+    """Oracle + fine stage success per task family and level (every variation × seeds)."""
+    from rich.progress import Progress
+
+    from clapmpc.eval.bench_oracle import run_oracle_bench
+    from clapmpc.robot.spec import find_spec
+
+    find_spec(robot)  # fail fast on an unknown robot
+    with Progress(console=console) as bar:
+        job = bar.add_task("episodes", total=None)
+        result = run_oracle_bench(
+            robot,
+            seeds,
+            list(split_list(tasks)) if tasks else None,
+            workers,
+            progress=lambda done, total: bar.update(job, completed=done, total=total),
+            backend=backend,
+        )
+    table = Table(
+        "task",
+        "level",
+        "episodes",
+        "success",
+        "failures",
+        "sim s / episode",
+        title=f"clapmpc bench oracle ({robot}, {seeds} seeds per variation)",
+    )
+    for r in result["rows"]:
+        fails = ", ".join(f"{k}: {v}" for k, v in r["failures"].items()) or "-"
+        table.add_row(
+            r["task"], r["level"], str(r["episodes"]), f"{r['success_rate']:.1%}", fails, f"{r['sim_seconds_mean']:.1f}"
+        )
+    console.print(table)
+    if json_path is not None:
+        write_json(json_path, result)
+
+
+@bench_app.command("perception")
+def bench_perception(
+    repeats: Annotated[int, typer.Option("--repeats", min=1)] = 50,
+    json_path: Annotated[Path | None, typer.Option("--json", help="also write the figures as JSON")] = None,
+) -> None:
+    """3 cameras of 128×128 RGB-D → fused cloud → three 96×96 canonical views → a lifted point."""
+    from clapmpc.eval.bench_perception import run_bench
+
+    run_bench(json_path, repeats)

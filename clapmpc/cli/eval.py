@@ -1,0 +1,73 @@
+"""`clapmpc eval` and `clapmpc report`: evaluate a planner over tasks, levels and seeds; report a run."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from clapmpc.cli.app import (
+    BackendOption,
+    CheckpointOption,
+    PlannerOption,
+    RobotOption,
+    WorkersOption,
+    app,
+    console,
+    split_list,
+)
+
+
+@app.command("eval")
+def eval_cmd(
+    out: Annotated[Path, typer.Option("--out", help="run folder (episodes.jsonl, summary.json); resumes")],
+    tasks: Annotated[str, typer.Option("--tasks", help="comma-separated families (default: all)")] = "",
+    levels: Annotated[str, typer.Option("--levels", help="comma-separated levels")] = "L1,L2,L3,L4",
+    planner: PlannerOption = "oracle",
+    checkpoint: CheckpointOption = "",
+    refiner: Annotated[str, typer.Option("--refiner", help="qp")] = "qp",
+    robot: RobotOption = "panda",
+    episodes: Annotated[int, typer.Option("--episodes", min=1, help="per task, level and seed")] = 5,
+    seeds: Annotated[int, typer.Option("--seeds", min=1)] = 1,
+    workers: WorkersOption = 2,
+    videos: Annotated[int, typer.Option("--videos", min=0, help="episodes filmed per level")] = 1,
+    backend: BackendOption = "process",
+) -> None:
+    """Evaluate a planner with the fine stage over tasks, levels and seeds, in worker processes."""
+    from rich.progress import Progress
+
+    from clapmpc.eval.harness import EvalConfig, run_eval
+    from clapmpc.eval.report import success_table_markdown
+
+    config = EvalConfig(
+        tasks=split_list(tasks),
+        levels=split_list(levels),
+        planner=planner,
+        checkpoint=checkpoint,
+        refiner=refiner,
+        robot=robot,
+        episodes=episodes,
+        seeds=seeds,
+        workers=workers,
+        videos=videos,
+        backend=backend,
+    )
+    with Progress(console=console) as bar:
+        job = bar.add_task(f"evaluating {planner}", total=None)
+        summary = run_eval(config, out, lambda k, n, rec: bar.update(job, completed=k, total=n))
+    console.print(success_table_markdown(summary))
+    lat = summary["latency"]
+    console.print(
+        f"coarse {lat['coarse_ms_per_call']:.2f} ms per call, fine {lat['fine_us_per_tick']:.1f} µs per tick, "
+        f"real-time factor {summary['realtime_factor']:.2f}; {out / 'summary.json'}"
+    )
+
+
+@app.command("report")
+def report_cmd(run_dir: Annotated[Path, typer.Argument(help="an evaluation folder (clapmpc eval --out)")]) -> None:
+    """Write report.md and report.html (tables, plots, sample videos) for an evaluation."""
+    from clapmpc.eval.report import write_report
+
+    md, page = write_report(run_dir)
+    console.print(f"wrote {md} and {page}")

@@ -1,0 +1,65 @@
+"""`clapmpc train`: train and score the learned coarse planner's models."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+from rich.table import Table
+
+from clapmpc.cli.app import console, train_app, write_json
+
+
+@train_app.command("coarse")
+def train_coarse_cmd(
+    data: Annotated[str, typer.Option("--data", help="demonstration file(s) or folder(s), comma-separated")],
+    model: Annotated[str, typer.Option("--model", help="planner, keypoint, mask or tokens")],
+    out: Annotated[Path, typer.Option("--out", help="checkpoint folder (shared by the models); resumes")],
+    steps: Annotated[int | None, typer.Option("--steps", min=1, help="default: the model's")] = None,
+    batch_size: Annotated[int | None, typer.Option("--batch-size", min=1)] = None,
+    lr: Annotated[float | None, typer.Option("--lr")] = None,
+    seed: Annotated[int, typer.Option("--seed")] = 0,
+) -> None:
+    """Train one coarse model on L1 demonstrations (progress, TensorBoard, validation, resume)."""
+    from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+
+    from clapmpc.coarse.train import TrainSettings, train_coarse
+
+    settings = TrainSettings(steps=steps, batch_size=batch_size, lr=lr, seed=seed)
+    columns = (TextColumn("{task.description}"), BarColumn(), TextColumn("{task.completed}/{task.total}"),
+               TimeRemainingColumn(), TextColumn("{task.fields[info]}"))  # fmt: skip
+    with Progress(*columns, console=console) as bar:
+        jobs: dict[str, Any] = {}
+
+        def show(phase: str, done: int, total: int, metrics: dict[str, float]) -> None:
+            if phase not in jobs:
+                jobs[phase] = bar.add_task(f"{model}: {phase}", total=total, info="")
+            keys = [k for k in ("loss", "val/loss") if k in metrics]
+            bar.update(jobs[phase], completed=done, info=" ".join(f"{k} {metrics[k]:.3f}" for k in keys))
+
+        result = train_coarse(data, model, out, settings, show)
+    shown = {k: round(v, 4) for k, v in result["metrics"].items() if k.startswith("val/")}
+    console.print(f"{model}: {result['step']} steps; {shown}; checkpoint in {out}")
+
+
+@train_app.command("score")
+def train_score_cmd(
+    checkpoint: Annotated[Path, typer.Option("--checkpoint", help="learned planner folder")],
+    data: Annotated[str, typer.Option("--data", help="demonstration file(s) or folder(s), any levels")],
+    json_path: Annotated[Path | None, typer.Option("--json", help="also write the metrics as JSON")] = None,
+) -> None:
+    """Offline metrics per level: step/plan accuracy, keypoint error [cm], mask IoU, token accuracy."""
+    from clapmpc.coarse.metrics import score_checkpoint
+    from clapmpc.coarse.train import demo_files
+
+    metrics = score_checkpoint(checkpoint, demo_files(data), checkpoint / "cache")
+    columns = ["step_acc", "plan_acc", "ordered_plan_acc", "keypoint_cm_mean", "keypoint_cm_median", "mask_iou",
+               "token_acc"]  # fmt: skip
+    shown = [c for c in columns if any(c in m for m in metrics.values())]
+    table = Table("level", *shown, title=f"coarse metrics of {checkpoint}")
+    for level, m in sorted(metrics.items()):
+        table.add_row(level, *(f"{m[c]:.3f}" if c in m else "-" for c in shown))
+    console.print(table)
+    if json_path is not None:
+        write_json(json_path, metrics)

@@ -1,0 +1,266 @@
+"""The one episode loop: a planner, through a policy, acting in a task environment.
+
+Demonstrations, the oracle bench, evaluations and ``clapmpc run`` all run this loop, so a
+demonstration is exactly what the policy runtime did. The policy sees only what a real robot
+would give it (camera views at planning ticks, proprioception, the instruction); only a
+privileged planner (the oracle) reads the simulator, through the environment its factory gets.
+The evaluator alone reads privileged state to score the episode and to name what went wrong:
+``wrong_object``, ``grasp_miss``, ``collision``, ``unreachable``, ``timeout``, ``low_confidence``,
+``goal_not_met`` or ``error``.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from clapmpc.data.keyframe import KeyFrame
+from clapmpc.errors import SpecError, UnknownNameError
+from clapmpc.intent import Intent, Primitive
+from clapmpc.observation import Observation
+from clapmpc.policy.base import POLICIES, Policy
+from clapmpc.policy.planner import CoarsePlanner, PlannerFactory
+from clapmpc.policy.runtime import PolicyConfig
+from clapmpc.robot.model import RobotModel
+from clapmpc.sim.env import TaskEnv
+from clapmpc.sim.task_spec import TaskFamily
+from clapmpc.sim.video import VideoRecorder
+
+OBSTACLE_UPDATE_EVERY = 10  # ticks between updates of the moving obstacles' poses
+SETTLE = 0.5  # [s] of simulation after the policy is done, before success is checked
+CLOSED_ON_NOTHING = 0.003  # [m] a gripper this closed after a grasp holds nothing
+GRASPED_WITHIN = 0.04  # [m] an object this close to the TCP after a grasp is the one grasped
+FAILURES = ("wrong_object", "grasp_miss", "collision", "unreachable", "timeout", "low_confidence", "goal_not_met",
+            "error")  # fmt: skip
+_STATUS_FAILURE = {"blocked": "collision", "infeasible": "collision", "unreachable": "unreachable"}
+_NOT_IN_JSON = {"json": False}
+
+
+@dataclass(frozen=True)
+class Recording:
+    """What an episode keeps beyond its record (for demonstrations).
+
+    Attributes:
+        keyframes: every planner call's observation (cameras rendered), intent and memory.
+        proprio_hz: sample the arm's joints and the gripper at this rate [Hz]; 0: not at all.
+    """
+
+    keyframes: bool = False
+    proprio_hz: float = 0.0
+
+
+@dataclass
+class EpisodeRecord:
+    """One episode's outcome, as written to ``episodes.jsonl`` (the recorded data stays out of it)."""
+
+    task: str
+    variation: int
+    level: str
+    seed: int
+    robot: str
+    planner: str
+    instruction: str
+    success: bool = False
+    failure: str | None = None
+    steps: list[dict[str, Any]] = field(default_factory=list)
+    sim_seconds: float = 0.0
+    wall_seconds: float = 0.0
+    coarse_ms_per_call: float = 0.0
+    coarse_calls: int = 0
+    fine_us_per_tick: float = 0.0
+    ticks: int = 0
+    video: str | None = None
+    error: str | None = None  # the message, when an error ended the episode
+    keyframes: list[KeyFrame] = field(default_factory=list, repr=False, metadata=_NOT_IN_JSON)
+    proprio: dict[str, np.ndarray] = field(default_factory=dict, repr=False, metadata=_NOT_IN_JSON)
+    segments: dict[str, list[int]] = field(default_factory=dict, repr=False, metadata=_NOT_IN_JSON)
+
+    def to_json(self) -> dict[str, Any]:
+        return {f.name: getattr(self, f.name) for f in fields(self) if f.metadata.get("json", True)}
+
+    @classmethod
+    def failed(cls, exc: Exception, task: str, variation: int, level: str, seed: int, robot: str, planner: str,
+               ) -> EpisodeRecord:  # fmt: skip
+        """The record of an episode that an error ended (the error's type and message in ``error``)."""
+        message = f"{type(exc).__name__}: {' '.join(str(exc).split())}"
+        return cls(task, variation, level, seed, robot, planner, "", failure="error", error=message)
+
+
+def run_episode(
+    family: TaskFamily,
+    robot: RobotModel,
+    variation: int,
+    seed: int,
+    planner: PlannerFactory,
+    config: PolicyConfig | None = None,
+    video: str | Path | None = None,
+    recording: Recording | None = None,
+    policy: str = "coarse_to_fine",
+) -> EpisodeRecord:
+    """Run one episode of ``family`` (variation, seed) with the planner ``planner(env)`` gives.
+
+    Args:
+        family: the task family.
+        robot: the robot.
+        variation: the family's variation index.
+        seed: the scene's seed.
+        planner: builds the episode's planner from its environment (see :mod:`clapmpc.eval.planners`).
+        config: the policy's settings (default: the policy's own).
+        video: write an MP4 of the episode here.
+        recording: what to keep beyond the record (key frames, proprioception).
+        policy: the registered policy that runs the planner (:data:`clapmpc.policy.base.POLICIES`).
+
+    Deterministic: the same arguments give the same record, timings aside.
+    """
+    t0 = time.perf_counter()
+    recording = recording or Recording()
+    env = TaskEnv(family, robot, variation, seed)
+    coarse = planner(env)
+    rec = EpisodeRecord(family.family, variation, env.task.level, seed, robot.name, coarse.name, env.task.instruction)
+    if recording.keyframes:
+        coarse = _KeyframeTap(coarse, rec.keyframes)
+        rec.segments = env.segments()
+    runner: Policy = POLICIES.load(policy)(robot, coarse, config, env.obstacles(), dt=env.dt)
+    runner.reset(env.task.instruction, env.sim.q_arm, env.gripper_width())
+    moving = env.moving_obstacles()
+    recorder = None if video is None else VideoRecorder(env, video)
+    proprio = _ProprioTrack(recording.proprio_hz, env.dt)
+    grasped = _GraspJudge(env)
+    ticks = 0
+    while env.time < family.horizon and not runner.done:
+        obs = env.observe(cameras=runner.needs_cameras or (recording.keyframes and runner.plans_next))
+        action = runner.act(obs)
+        env.step(action.q, action.dq, action.gripper)
+        ticks += 1
+        proprio.tick(env, ticks)
+        if ticks % OBSTACLE_UPDATE_EVERY == 0:
+            for name in moving:
+                runner.move_obstacle(name, env.obstacle_pose(name))
+        grasped.watch(runner)
+        if recorder is not None:
+            recorder.tick(env, action.intent.step_text if action.intent is not None else "")
+    hold = runner.hold()  # no more planning: hold where it is
+    settle_until = env.time + SETTLE
+    while env.time < settle_until:
+        env.step(hold.q, None, hold.gripper)
+        if recorder is not None:
+            recorder.tick(env, "")
+    if recorder is not None:
+        recorder.close()
+        rec.video = str(video)
+    rec.success = env.success()
+    rec.steps = [asdict(s) for s in runner.steps]
+    rec.sim_seconds = round(env.time, 3)
+    rec.ticks = ticks
+    lat = runner.latency
+    rec.coarse_calls = len(lat.coarse_ms)
+    rec.coarse_ms_per_call = round(float(np.mean(lat.coarse_ms)), 3) if lat.coarse_ms else 0.0
+    rec.fine_us_per_tick = round(float(np.median(lat.fine_us)), 2) if lat.fine_us else 0.0
+    if not rec.success:
+        rec.failure = grasped.verdict or _failure(runner, env.time >= family.horizon)
+    rec.proprio = proprio.arrays()
+    rec.wall_seconds = round(time.perf_counter() - t0, 3)
+    return rec
+
+
+def run_guarded(
+    family: TaskFamily, robot: RobotModel, variation: int, seed: int, planner: PlannerFactory, planner_name: str,
+    **kw: Any,
+) -> EpisodeRecord:  # fmt: skip
+    """:func:`run_episode`, with an error inside the episode turned into a failed record.
+
+    A spec or name error is the run's, not the episode's (every episode would fail the same
+    way): it propagates.
+    """
+    try:
+        return run_episode(family, robot, variation, seed, planner, **kw)
+    except (SpecError, UnknownNameError):
+        raise
+    except Exception as exc:  # a planner or solver error ends this episode, not the run
+        level = family.variations[variation].level
+        return EpisodeRecord.failed(exc, family.family, variation, level, seed, robot.name, planner_name)
+
+
+def _failure(policy: Policy, out_of_time: bool) -> str:
+    if policy.failure is not None:
+        return _STATUS_FAILURE.get(policy.failure, policy.failure)
+    return "timeout" if out_of_time else "goal_not_met"
+
+
+class _KeyframeTap:
+    """Passes a planner's calls through and keeps each call's observation, intent and memory."""
+
+    def __init__(self, planner: CoarsePlanner, sink: list[KeyFrame]):
+        self.inner = planner
+        self.sink = sink
+        self.name = planner.name
+        self.uses_cameras = planner.uses_cameras
+
+    def __getattr__(self, name: str) -> Any:  # the planner's other attributes (replan_seconds …)
+        return getattr(self.inner, name)
+
+    def reset(self, instruction: str) -> None:
+        self.inner.reset(instruction)
+
+    def plan(self, obs: Observation) -> Intent | list[Intent] | None:
+        return self._keep(obs, self.inner.plan(obs))
+
+    def replan(self, obs: Observation) -> Intent | list[Intent] | None:
+        return self._keep(obs, self.inner.replan(obs))
+
+    def _keep(self, obs: Observation, out: Intent | list[Intent] | None) -> Intent | list[Intent] | None:
+        memory = list(getattr(self.inner, "memory", []))
+        for intent in [] if out is None else [out] if isinstance(out, Intent) else out:
+            self.sink.append(KeyFrame(obs, intent, memory))
+        return out
+
+
+class _ProprioTrack:
+    """The arm's joints, their velocities and the gripper width, every ``1 / hz`` seconds."""
+
+    def __init__(self, hz: float, dt: float):
+        self.every = max(1, round(1.0 / (hz * dt))) if hz else 0
+        self.track: dict[str, list[Any]] = {"t": [], "q": [], "dq": [], "gripper": []}
+
+    def tick(self, env: TaskEnv, ticks: int) -> None:
+        if self.every and ticks % self.every == 0:
+            self.track["t"].append(env.time)
+            self.track["q"].append(env.sim.q_arm)
+            self.track["dq"].append(env.sim.data.qvel[env.robot.arm.mj_dof].copy())
+            self.track["gripper"].append(env.gripper_width())
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        return {k: np.asarray(v, dtype=float) for k, v in self.track.items()} if self.every else {}
+
+
+class _GraspJudge:
+    """After each grasp the policy completes: did it close on nothing, or on the wrong object?"""
+
+    def __init__(self, env: TaskEnv):
+        self.env = env
+        self.wanted = {s.object for s in env.task.plan if s.primitive == "grasp"}
+        self.seen = 0
+        self.verdict: str | None = None
+
+    def watch(self, policy: Policy) -> None:
+        if len(policy.steps) == self.seen:
+            return
+        for step in policy.steps[self.seen :]:
+            if step.primitive == Primitive.GRASP.value and step.status == "reached" and self.verdict is None:
+                self.verdict = self._judge()
+        self.seen = len(policy.steps)
+
+    def _judge(self) -> str | None:
+        env = self.env
+        tcp = env.sim.tcp_pose()[:3, 3]
+        near = {name: float(np.linalg.norm(env.object_pose(name)[:3, 3] - tcp)) for name in env.task.scene.objects}
+        closest = min(near, key=near.__getitem__) if near else None
+        if closest is not None and near[closest] < GRASPED_WITHIN and closest not in self.wanted:
+            return "wrong_object"
+        if env.robot.gripper is not None and env.gripper_width() < CLOSED_ON_NOTHING:
+            return "grasp_miss"
+        return None

@@ -1,0 +1,58 @@
+"""The one episode loop: demonstrations are what the runtime did; errors end an episode, not a run."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from clapmpc.errors import TaskSpecError
+from clapmpc.eval.episode import EpisodeRecord, Recording, run_episode, run_guarded
+from clapmpc.eval.planners import planner_factory
+from clapmpc.robot.model import RobotModel
+from clapmpc.sim.task_spec import find_family
+
+
+def test_recorded_key_frames_are_the_intents_the_runtime_carried_out(panda: RobotModel) -> None:
+    rec = run_episode(find_family("put_on"), panda, 0, 3, planner_factory("oracle", "", panda),
+                      recording=Recording(keyframes=True, proprio_hz=50))  # fmt: skip
+    assert rec.success and rec.failure is None
+    assert [kf.intent.step_text for kf in rec.keyframes] == [s["text"] for s in rec.steps]
+    assert all(kf.obs.cameras for kf in rec.keyframes)  # rendered for the label, though the oracle reads none
+    assert rec.keyframes[0].memory == [] and rec.keyframes[-1].memory == [rec.keyframes[0].intent.step_text]
+    t = rec.proprio["t"]
+    np.testing.assert_allclose(np.diff(t), 0.02, atol=1e-9)
+    assert rec.proprio["q"].shape == (len(t), panda.dof)
+    assert set(rec.segments) >= {"robot", "table"}
+    assert "keyframes" not in rec.to_json() and rec.to_json()["steps"] == rec.steps
+
+
+def test_nothing_is_recorded_unless_asked(panda: RobotModel) -> None:
+    rec = run_episode(find_family("press_button"), panda, 0, 0, planner_factory("oracle", "", panda))
+    assert rec.success and rec.keyframes == [] and rec.proprio == {} and rec.coarse_calls >= 1
+
+
+class _Broken:
+    name = "broken"
+    uses_cameras = False
+
+    def reset(self, instruction: str) -> None: ...
+
+    def plan(self, obs: object) -> None:
+        raise RuntimeError("the planner fell over")
+
+    replan = plan
+
+
+def test_an_error_inside_an_episode_is_a_failed_record(panda: RobotModel) -> None:
+    rec = run_guarded(find_family("press_button"), panda, 0, 0, lambda env: _Broken(), "broken")
+    assert isinstance(rec, EpisodeRecord) and not rec.success
+    assert rec.failure == "error" and rec.error == "RuntimeError: the planner fell over"
+    assert rec.level == "L1" and rec.planner == "broken"
+
+
+def test_a_spec_error_is_the_runs(panda: RobotModel) -> None:
+    def bad(env: object) -> _Broken:
+        raise TaskSpecError("no such entity", "tasks/x.toml", "success")
+
+    with pytest.raises(TaskSpecError, match="no such entity"):
+        run_guarded(find_family("press_button"), panda, 0, 0, bad, "broken")
