@@ -10,6 +10,8 @@ from typing import Annotated, Any
 import typer
 from rich.console import Console
 
+from clapmpc.errors import ClapmpcError, UnknownNameError
+
 app = typer.Typer(
     help="Coarse-to-fine, language-aligned robot manipulation.",
     no_args_is_help=True,
@@ -31,7 +33,11 @@ RobotOption = Annotated[str, typer.Option("--robot", help="robot name or robot.t
 PlannerOption = Annotated[str, typer.Option("--planner", help="a registered planner: oracle, learned, tokens")]
 CheckpointOption = Annotated[str, typer.Option("--checkpoint", help="learned planner folder")]
 WorkersOption = Annotated[int, typer.Option("--workers", min=1, help="episodes run in this many workers")]
-BackendOption = Annotated[str, typer.Option("--backend", help="the parallel backend: process")]
+BackendOption = Annotated[str, typer.Option("--backend", help="the parallel backend: process or ray")]
+AddressOption = Annotated[
+    str,
+    typer.Option("--address", help="with --backend ray: a running cluster, 'auto' or HOST:PORT (default: a local one)"),
+]
 
 
 def write_json(path: Path, payload: Any) -> None:
@@ -41,6 +47,21 @@ def write_json(path: Path, payload: Any) -> None:
     tmp.write_text(json.dumps(payload, indent=2))
     tmp.replace(path)
     console.print(f"wrote {path}")
+
+
+def parallel_backend(backend: str, address: str) -> str:
+    """Check ``--backend`` and ``--address`` together; an address is handed to Ray as ``RAY_ADDRESS``."""
+    import os
+
+    from clapmpc.eval.parallel import BACKENDS
+
+    if backend not in BACKENDS:
+        raise UnknownNameError("parallel backend", backend, BACKENDS)
+    if address:
+        if backend != "ray":
+            raise ClapmpcError(f"--address {address} needs --backend ray (got --backend {backend})")
+        os.environ["RAY_ADDRESS"] = address
+    return backend
 
 
 def split_list(text: str) -> tuple[str, ...]:

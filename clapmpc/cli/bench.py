@@ -1,4 +1,4 @@
-"""`clapmpc bench`: the fine-stage, oracle and perception benchmarks (a table, optionally JSON)."""
+"""`clapmpc bench`: the fine-stage, oracle, perception and scaling benchmarks (a table, optionally JSON)."""
 
 from __future__ import annotations
 
@@ -8,7 +8,18 @@ from typing import Annotated
 import typer
 from rich.table import Table
 
-from clapmpc.cli.app import BackendOption, RobotOption, WorkersOption, bench_app, console, split_list, write_json
+from clapmpc.cli.app import (
+    AddressOption,
+    BackendOption,
+    RobotOption,
+    WorkersOption,
+    bench_app,
+    console,
+    parallel_backend,
+    split_list,
+    write_json,
+)
+from clapmpc.errors import ClapmpcError
 
 
 @bench_app.command("fine")
@@ -70,6 +81,7 @@ def bench_oracle(
     workers: WorkersOption = 2,
     json_path: Annotated[Path | None, typer.Option("--json", help="also write rows and episodes as JSON")] = None,
     backend: BackendOption = "process",
+    address: AddressOption = "",
 ) -> None:
     """Oracle + fine stage success per task family and level (every variation × seeds)."""
     from rich.progress import Progress
@@ -86,7 +98,7 @@ def bench_oracle(
             list(split_list(tasks)) if tasks else None,
             workers,
             progress=lambda done, total: bar.update(job, completed=done, total=total),
-            backend=backend,
+            backend=parallel_backend(backend, address),
         )
     table = Table(
         "task",
@@ -116,3 +128,63 @@ def bench_perception(
     from clapmpc.eval.bench_perception import run_bench
 
     run_bench(json_path, repeats)
+
+
+@bench_app.command("scaling")
+def bench_scaling(
+    backends: Annotated[str, typer.Option("--backend", help="comma-separated parallel backends")] = "process,ray",
+    workers: Annotated[str, typer.Option("--workers", help="comma-separated worker counts")] = "1,2",
+    episodes: Annotated[int, typer.Option("--episodes", min=1, help="oracle episodes per row")] = 16,
+    robot: RobotOption = "panda",
+    address: AddressOption = "",
+    json_path: Annotated[Path | None, typer.Option("--json", help="also write the rows as JSON")] = None,
+) -> None:
+    """Episodes per second against the number of workers, per backend, on one fixed job list."""
+    from clapmpc.eval.bench_scaling import rows_json, run_scaling
+
+    names = split_list(backends)
+    for name in names:
+        parallel_backend(name, address if name == "ray" else "")
+    try:
+        counts = [int(w) for w in split_list(workers)]
+    except ValueError:
+        raise ClapmpcError(f"--workers {workers!r}: expected comma-separated whole numbers, such as 1,2") from None
+    with console.status("measuring") as status:
+        rows = run_scaling(names, counts, episodes, robot, progress=lambda msg: status.update(f"measuring {msg}"))
+    title = f"clapmpc bench scaling ({robot}, oracle episodes; efficiency = rate(W) / (W · rate(1)))"
+    table = Table("backend", "workers", "episodes", "episodes / s", "efficiency", "start-up s", "wall s", "successes",
+                  title=title)  # fmt: skip
+    for r in rows:
+        table.add_row(r.backend, str(r.workers), str(r.episodes), f"{r.episodes_per_s:.3f}", f"{r.efficiency:.2f}",
+                      f"{r.startup_s:.1f}", f"{r.wall_s:.1f}", str(r.successes))  # fmt: skip
+    console.print(table)
+    if json_path is not None:
+        write_json(json_path, rows_json(rows))
+
+
+@bench_app.command("tick")
+def bench_tick(
+    seeds: Annotated[int, typer.Option("--seeds", min=1, help="seeds per task")] = 2,
+    robot: RobotOption = "panda",
+    json_path: Annotated[Path | None, typer.Option("--json", help="also write the figures as JSON")] = None,
+) -> None:
+    """Where a control tick goes inside oracle episodes, and the fine tick against bench fine's."""
+    from clapmpc.eval.bench_tick import TICK_TASKS, report_json, run_tick_bench
+
+    with console.status("measuring") as status:
+        report = run_tick_bench(seeds, robot, progress=lambda msg: status.update(f"measuring {msg}"))
+    table = Table("part", "µs per tick", title=f"clapmpc bench tick ({robot}; {', '.join(TICK_TASKS)}; {seeds} seeds)")
+    for part, us in report.loop_us_per_tick.items():
+        table.add_row(part, f"{us:.1f}")
+    table.add_row("[bold]the loop[/bold]", f"{report.tick_us:.1f}")
+    console.print(table)
+    bench = ", ".join(
+        f"{k} {v:.1f} µs (× {report.fine_ratio_to_bench[k]:.2f})" for k, v in report.bench_fine_us.items()
+    )
+    console.print(
+        f"fine stage in episodes: median {report.fine_us_median:.1f} µs; bench fine, same backend, same run: {bench}\n"
+        f"real-time factor {report.realtime_factor:.2f} over {report.ticks} ticks; "
+        f"{report.successes}/{report.episodes} episodes succeeded"
+    )
+    if json_path is not None:
+        write_json(json_path, report_json(report))

@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from clapmpc.cli.app import BackendOption, RobotOption, WorkersOption, app, console
+from clapmpc.cli.app import AddressOption, BackendOption, RobotOption, WorkersOption, app, console, parallel_backend
 
 
 @app.command("collect")
@@ -19,6 +19,7 @@ def collect_cmd(
     robot: RobotOption = "panda",
     workers: WorkersOption = 1,
     backend: BackendOption = "process",
+    address: AddressOption = "",
 ) -> None:
     """Record oracle demonstrations: every key frame's RGB-D views with the oracle's intent as label."""
     from rich.progress import Progress
@@ -35,7 +36,7 @@ def collect_cmd(
             out,
             progress=lambda done, total, ok: bar.update(job, completed=done),
             workers=workers,
-            backend=backend,
+            backend=parallel_backend(backend, address),
         )
     console.print(
         f"{out}: {stats['written']} new episodes ({stats['successes']} successful), {stats['already']} already there"

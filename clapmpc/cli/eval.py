@@ -8,6 +8,7 @@ from typing import Annotated
 import typer
 
 from clapmpc.cli.app import (
+    AddressOption,
     BackendOption,
     CheckpointOption,
     PlannerOption,
@@ -15,6 +16,7 @@ from clapmpc.cli.app import (
     WorkersOption,
     app,
     console,
+    parallel_backend,
     split_list,
 )
 
@@ -33,6 +35,7 @@ def eval_cmd(
     workers: WorkersOption = 2,
     videos: Annotated[int, typer.Option("--videos", min=0, help="episodes filmed per level")] = 1,
     backend: BackendOption = "process",
+    address: AddressOption = "",
 ) -> None:
     """Evaluate a planner with the fine stage over tasks, levels and seeds, in worker processes."""
     from rich.progress import Progress
@@ -51,7 +54,7 @@ def eval_cmd(
         seeds=seeds,
         workers=workers,
         videos=videos,
-        backend=backend,
+        backend=parallel_backend(backend, address),
     )
     with Progress(console=console) as bar:
         job = bar.add_task(f"evaluating {planner}", total=None)

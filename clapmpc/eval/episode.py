@@ -38,6 +38,9 @@ FAILURES = ("wrong_object", "grasp_miss", "collision", "unreachable", "timeout",
             "error")  # fmt: skip
 _STATUS_FAILURE = {"blocked": "collision", "infeasible": "collision", "unreachable": "unreachable"}
 _NOT_IN_JSON = {"json": False}
+LOOP_PARTS = ("observe", "act", "physics", "obstacles", "bookkeeping")
+"""Where a tick of the loop goes: the observation, the policy (planner calls and fine stage), the
+simulator's step, refreshing moving obstacles, and the evaluator's own watching and recording."""
 
 
 @dataclass(frozen=True)
@@ -75,6 +78,7 @@ class EpisodeRecord:
     ticks: int = 0
     video: str | None = None
     error: str | None = None  # the message, when an error ended the episode
+    loop_us_per_tick: dict[str, float] = field(default_factory=dict)  # the loop's parts (see LOOP_PARTS) [µs]
     keyframes: list[KeyFrame] = field(default_factory=list, repr=False, metadata=_NOT_IN_JSON)
     proprio: dict[str, np.ndarray] = field(default_factory=dict, repr=False, metadata=_NOT_IN_JSON)
     segments: dict[str, list[int]] = field(default_factory=dict, repr=False, metadata=_NOT_IN_JSON)
@@ -131,18 +135,26 @@ def run_episode(
     proprio = _ProprioTrack(recording.proprio_hz, env.dt)
     grasped = _GraspJudge(env)
     ticks = 0
+    spent = np.zeros(len(LOOP_PARTS))  # [s] per part, over the ticks
+    clock = time.perf_counter
     while env.time < family.horizon and not runner.done:
+        t0 = clock()
         obs = env.observe(cameras=runner.needs_cameras or (recording.keyframes and runner.plans_next))
+        t1 = clock()
         action = runner.act(obs)
+        t2 = clock()
         env.step(action.q, action.dq, action.gripper)
+        t3 = clock()
         ticks += 1
-        proprio.tick(env, ticks)
         if ticks % OBSTACLE_UPDATE_EVERY == 0:
             for name in moving:
                 runner.move_obstacle(name, env.obstacle_pose(name))
+        t4 = clock()
+        proprio.tick(env, ticks)
         grasped.watch(runner)
         if recorder is not None:
             recorder.tick(env, action.intent.step_text if action.intent is not None else "")
+        spent += (t1 - t0, t2 - t1, t3 - t2, t4 - t3, clock() - t4)
     hold = runner.hold()  # no more planning: hold where it is
     settle_until = env.time + SETTLE
     while env.time < settle_until:
@@ -160,6 +172,7 @@ def run_episode(
     rec.coarse_calls = len(lat.coarse_ms)
     rec.coarse_ms_per_call = round(float(np.mean(lat.coarse_ms)), 3) if lat.coarse_ms else 0.0
     rec.fine_us_per_tick = round(float(np.median(lat.fine_us)), 2) if lat.fine_us else 0.0
+    rec.loop_us_per_tick = {k: round(1e6 * float(s) / max(ticks, 1), 2) for k, s in zip(LOOP_PARTS, spent, strict=True)}
     if not rec.success:
         rec.failure = grasped.verdict or _failure(runner, env.time >= family.horizon)
     rec.proprio = proprio.arrays()

@@ -1,0 +1,81 @@
+"""``clapmpc bench tick``: where a control tick goes inside episodes, against ``bench fine`` in the same run.
+
+Runs a fixed list of oracle episodes (no video) in this process and reports, per tick, the time of
+each part of the episode loop (:data:`~clapmpc.eval.episode.LOOP_PARTS`), the fine stage's median
+tick as the policy measures it, and the real-time factor; then the default backend's ``bench
+fine`` rows (free space and contact) on the same machine, so the in-episode tick is stated as a
+ratio to them.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import numpy as np
+
+from clapmpc.eval.episode import LOOP_PARTS, run_episode
+from clapmpc.eval.planners import planner_factory
+from clapmpc.robot.model import RobotModel
+
+TICK_TASKS = ("press_button", "pick_and_lift", "put_on", "put_in_bin", "open_drawer", "stack_three")
+
+
+@dataclass(frozen=True)
+class TickReport:
+    """The figures of one ``bench tick`` run."""
+
+    episodes: int
+    successes: int
+    ticks: int
+    loop_us_per_tick: dict[str, float]  # mean over every tick of every episode [µs]
+    tick_us: float  # the whole loop, per tick [µs]
+    fine_us_median: float  # the fine stage's median tick, over the episodes' medians [µs]
+    realtime_factor: float  # simulated / wall seconds, the loop alone
+    bench_fine_us: dict[str, float]  # the default backend's bench fine median per scenario [µs]
+    fine_ratio_to_bench: dict[str, float]  # fine_us_median / bench_fine_us per scenario
+
+
+def run_tick_bench(
+    seeds: int = 2, robot: str = "panda", bench_ticks: int = 2000, progress: Callable[[str], None] | None = None
+) -> TickReport:
+    """Measure the fixed episodes (every task of :data:`TICK_TASKS`, first L1 variation, ``seeds`` seeds)."""
+    from clapmpc.eval.bench_fine import _backend_row, start_configuration
+    from clapmpc.sim.task_spec import find_family
+
+    model = RobotModel.from_name(robot)
+    oracle = planner_factory("oracle", "", model)
+    run_episode(find_family(TICK_TASKS[0]), model, find_family(TICK_TASKS[0]).variations_of("L1")[0], 0, oracle)  # warm
+    records = []
+    for task in TICK_TASKS:
+        family = find_family(task)
+        for seed in range(seeds):
+            if progress:
+                progress(f"{task}, seed {seed}")
+            records.append(run_episode(family, model, family.variations_of("L1")[0], seed, oracle))
+    ticks = sum(r.ticks for r in records)
+    parts = {k: sum(r.loop_us_per_tick[k] * r.ticks for r in records) / ticks for k in LOOP_PARTS}
+    loop_s = sum(parts.values()) * ticks / 1e6
+    fine = float(np.median([r.fine_us_per_tick for r in records]))
+    bench: dict[str, float] = {}
+    for scenario in ("free", "contact"):
+        if progress:
+            progress(f"bench fine: {scenario}")
+        row = _backend_row(model, "pinocchio", "daqp", scenario, start_configuration(model, scenario), bench_ticks)
+        bench[scenario] = round(row.median_us, 2)
+    return TickReport(
+        episodes=len(records),
+        successes=sum(r.success for r in records),
+        ticks=ticks,
+        loop_us_per_tick={k: round(v, 2) for k, v in parts.items()},
+        tick_us=round(sum(parts.values()), 2),
+        fine_us_median=round(fine, 2),
+        realtime_factor=round(sum(r.sim_seconds for r in records) / loop_s, 3),
+        bench_fine_us=bench,
+        fine_ratio_to_bench={k: round(fine / v, 3) for k, v in bench.items()},
+    )
+
+
+def report_json(report: TickReport) -> dict[str, Any]:
+    return asdict(report)
