@@ -31,6 +31,7 @@ from clapmpc.sim.task_spec import TaskFamily
 from clapmpc.sim.video import VideoRecorder
 
 OBSTACLE_UPDATE_EVERY = 10  # ticks between updates of the moving obstacles' poses
+MOVED = 1e-6  # [m] (and rotation-matrix entries): an obstacle that moved less since its last update is left as it is
 SETTLE = 0.5  # [s] of simulation after the policy is done, before success is checked
 CLOSED_ON_NOTHING = 0.003  # [m] a gripper this closed after a grasp holds nothing
 GRASPED_WITHIN = 0.04  # [m] an object this close to the TCP after a grasp is the one grasped
@@ -130,7 +131,7 @@ def run_episode(
         rec.segments = env.segments()
     runner: Policy = POLICIES.load(policy)(robot, coarse, config, env.obstacles(), dt=env.dt)
     runner.reset(env.task.instruction, env.sim.q_arm, env.gripper_width())
-    moving = env.moving_obstacles()
+    sent = {name: env.obstacle_pose(name) for name in env.moving_obstacles()}  # what the policy was told
     recorder = None if video is None else VideoRecorder(env, video)
     proprio = _ProprioTrack(recording.proprio_hz, env.dt)
     grasped = _GraspJudge(env)
@@ -147,8 +148,11 @@ def run_episode(
         t3 = clock()
         ticks += 1
         if ticks % OBSTACLE_UPDATE_EVERY == 0:
-            for name in moving:
-                runner.move_obstacle(name, env.obstacle_pose(name))
+            for name, before in sent.items():
+                pose = env.obstacle_pose(name)
+                if np.abs(pose[:3] - before[:3]).max() > MOVED:  # at rest, nothing to refresh
+                    runner.move_obstacle(name, pose)
+                    sent[name] = pose
         t4 = clock()
         proprio.tick(env, ticks)
         grasped.watch(runner)

@@ -7,6 +7,7 @@ as in MuJoCo. Lengths in metres, angles in radians.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import numpy as np
@@ -74,13 +75,14 @@ def matrix_to_quat(R: Array) -> Array:
 
 
 def rotation_angle(R: Array) -> float:
-    """Angle [rad] of a rotation matrix, robust near 0 and π."""
-    c = np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0)
-    s = np.linalg.norm([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]]) / 2.0
-    return float(np.arctan2(s, c))
+    """Angle [rad] of a rotation matrix, robust near 0 and π (scalar math: the fine stage asks every tick)."""
+    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = R.tolist()
+    c = min(1.0, max(-1.0, (r00 + r11 + r22 - 1.0) / 2.0))
+    s = math.sqrt((r21 - r12) ** 2 + (r02 - r20) ** 2 + (r10 - r01) ** 2) / 2.0
+    return math.atan2(s, c)
 
 
 def pose_error(T_a: Array, T_b: Array) -> tuple[float, float]:
     """Position [m] and rotation [rad] distance between two poses."""
-    dp = float(np.linalg.norm(T_a[:3, 3] - T_b[:3, 3]))
-    return dp, rotation_angle(T_a[:3, :3].T @ T_b[:3, :3])
+    x, y, z = (T_a[:3, 3] - T_b[:3, 3]).tolist()
+    return math.sqrt(x * x + y * y + z * z), rotation_angle(T_a[:3, :3].T @ T_b[:3, :3])

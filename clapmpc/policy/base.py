@@ -8,7 +8,9 @@ built as ``cls(robot, planner, config, obstacles, dt=dt)``.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
+from functools import cached_property
 from typing import Protocol, runtime_checkable
 
 import numpy as np
@@ -28,17 +30,25 @@ class Action:
     Attributes:
         q: arm joint position targets [rad]; ``dq`` their velocity feed-forward [rad/s].
         gripper: gripper width to command [m] (None: leave it).
-        T_world_tcp: the TCP pose those joint targets give (for arms driven in Cartesian space).
         status: the fine stage's status this tick.
         intent: the intent being tracked (None before the first plan or after the last).
+        forward_kinematics: arm joints and gripper width → the TCP pose (see :attr:`T_world_tcp`).
     """
 
     q: np.ndarray
     dq: np.ndarray
     gripper: float | None
-    T_world_tcp: np.ndarray
     status: Status
     intent: Intent | None
+    forward_kinematics: Callable[[np.ndarray, float | None], np.ndarray] = field(repr=False)
+
+    @cached_property
+    def T_world_tcp(self) -> np.ndarray:
+        """The TCP pose the joint targets give (4×4, world), for arms driven in Cartesian space.
+
+        Computed when first read: a joint-position arm never pays for it.
+        """
+        return self.forward_kinematics(self.q, self.gripper)
 
 
 @dataclass

@@ -186,13 +186,12 @@ class CoarseToFinePolicy:
         if self.current is not None:
             self._intent_time += self.dt
             self._after_step(cmd.status)
-        T = self.robot.tcp_pose(cmd.q, cmd.gripper_width)
-        return Action(cmd.q, cmd.dq, cmd.gripper_width, T, cmd.status, self.current)
+        return Action(cmd.q, cmd.dq, cmd.gripper_width, cmd.status, self.current, self.robot.tcp_pose)
 
     def hold(self) -> Action:
         """The command that holds the arm where the fine stage left it (after the episode)."""
         q = self.fine.q.copy()
-        return Action(q, np.zeros_like(q), self.fine.gripper, self.robot.tcp_pose(q), self.fine.status, None)
+        return Action(q, np.zeros_like(q), self.fine.gripper, self.fine.status, None, self.robot.tcp_pose)
 
     @property
     def plans_next(self) -> bool:

@@ -131,9 +131,13 @@ class RobotModel:
         """A Pinocchio data owned by this model, for one-off queries (not thread-safe)."""
         return self.model.createData()
 
+    @cached_property
+    def _neutral(self) -> np.ndarray:
+        return pin.neutral(self.model)
+
     def full_q(self, q_arm: np.ndarray, gripper_width: float | None = None) -> np.ndarray:
         """Pinocchio configuration from arm joints and a gripper width [m] (default: open)."""
-        q = pin.neutral(self.model)
+        q = self._neutral.copy()
         q[self.arm.pin_q] = q_arm
         if self.gripper is not None and self.spec.gripper is not None:
             width = self.spec.gripper.open_width if gripper_width is None else gripper_width
@@ -147,8 +151,8 @@ class RobotModel:
 
     def tcp_pose(self, q_arm: np.ndarray, gripper_width: float | None = None) -> Array:
         """World pose of the TCP (4×4) at arm configuration ``q_arm``."""
-        pin.framesForwardKinematics(self.model, self.data, self.full_q(q_arm, gripper_width))
-        return np.asarray(self.data.oMf[self.tcp_frame_id].homogeneous)
+        pin.forwardKinematics(self.model, self.data, self.full_q(q_arm, gripper_width))
+        return np.asarray(pin.updateFramePlacement(self.model, self.data, self.tcp_frame_id).homogeneous)
 
     def random_configuration(self, rng: np.random.Generator) -> np.ndarray:
         """Uniform arm configuration within the position limits."""
