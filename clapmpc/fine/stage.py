@@ -108,7 +108,8 @@ class FineStage:
         self.q = np.clip(np.asarray(q, dtype=float), self.robot.lower, self.robot.upper)
         self.dq = np.zeros(self.robot.dof)
         self.gripper = self.open_width if gripper_width is None else gripper_width
-        self.backend.set_gripper(self.gripper)
+        self._backend_gripper = float("nan")  # the width the backend's collision model holds [m]
+        self._set_backend_gripper(self.gripper)
         self.reference.reset(self.robot.tcp_pose(self.q, self.gripper))
         self.intent: Intent | None = None
         self.waypoints: list[Waypoint] = []
@@ -119,7 +120,8 @@ class FineStage:
 
     def set_obstacles(self, obstacles: Sequence[Obstacle]) -> None:
         self.backend.set_obstacles(obstacles)
-        self.backend.set_gripper(self.gripper)
+        self._backend_gripper = float("nan")  # a rebuilt backend holds its default width
+        self._set_backend_gripper(self.gripper)
         self._probe.set_obstacles(obstacles)
         self._contacts = None
         self._set_contacts(self._wanted_contacts())
@@ -163,7 +165,7 @@ class FineStage:
         """One control tick: advance the reference, solve the IK, integrate the command."""
         dt = self.dt if dt is None else dt
         if state is not None and state.gripper_width is not None:
-            self.backend.set_gripper(state.gripper_width)
+            self._set_backend_gripper(state.gripper_width)
         if self.status in (Status.IDLE, Status.REACHED) or not self.waypoints:
             self.dq[:] = 0.0
             return self._command(float("inf"))
@@ -213,6 +215,11 @@ class FineStage:
             return ()
         return self.intent.allowed_contacts if self.waypoints[self.index].contact else ()
 
+    def _set_backend_gripper(self, width: float) -> None:
+        if width != self._backend_gripper:  # at rest the measured width repeats: nothing to move
+            self.backend.set_gripper(width)
+            self._backend_gripper = width
+
     def _set_contacts(self, names: tuple[str, ...]) -> None:
         if names != self._contacts:
             self.backend.allow_contacts(names)
@@ -234,7 +241,7 @@ class FineStage:
         if self.reference.finished and dp <= wp.tolerance and dr <= rot_tol:
             if wp.gripper_width is not None and wp.gripper_width != self.gripper:
                 self.gripper = wp.gripper_width
-                self.backend.set_gripper(self.gripper)  # its collision model moves the fingers too
+                self._set_backend_gripper(self.gripper)  # its collision model moves the fingers too
             self._hold_left = wp.hold
             if wp.hold <= 0.0:
                 self._hold_left = None
