@@ -34,3 +34,14 @@ def assert_bad_task_files(folder: Path, cases: dict[str, str]) -> None:
         with pytest.raises(TaskSpecError, match=words) as info:
             load_family(path)
         assert str(path) in str(info.value)
+
+
+TIMINGS = ("wall_seconds", "coarse_ms_per_call", "fine_us_per_tick", "loop_us_per_tick")
+
+
+def strip_timings(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Evaluation records without their timings, in a fixed order: what two runs of the same episodes share."""
+    return sorted(
+        ({k: v for k, v in r.items() if k not in TIMINGS} for r in records),
+        key=lambda r: (r["level"], r["eval_seed"], r["index"]),
+    )

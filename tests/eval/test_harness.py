@@ -10,16 +10,9 @@ import pytest
 from clapmpc.errors import ClapmpcError, UnknownNameError
 from clapmpc.eval.harness import EPISODES_FILE, EvalConfig, read_records, run_eval
 from clapmpc.eval.report import write_report
+from tests.helpers import strip_timings
 
-TIMING = ("wall_seconds", "coarse_ms_per_call", "fine_us_per_tick")
 CONFIG = EvalConfig(tasks=("press_button",), levels=("L1", "L2"), episodes=2, seeds=2, workers=1, videos=0)
-
-
-def _strip(records: list[dict]) -> list[dict]:
-    return sorted(
-        ({k: v for k, v in r.items() if k not in TIMING} for r in records),
-        key=lambda r: (r["level"], r["eval_seed"], r["index"]),
-    )
 
 
 @pytest.fixture(scope="module")
@@ -47,7 +40,7 @@ def test_summary_levels_and_latency(run_dir: Path) -> None:
 def test_same_seed_same_records(run_dir: Path, tmp_path: Path) -> None:
     config = EvalConfig(tasks=("press_button",), levels=("L1", "L2"), episodes=2, seeds=2, workers=2, videos=0)
     run_eval(config, tmp_path)  # other processes, other order of completion
-    assert _strip(read_records(tmp_path)) == _strip(read_records(run_dir))
+    assert strip_timings(read_records(tmp_path)) == strip_timings(read_records(run_dir))
 
 
 def test_resume_runs_only_what_is_missing(run_dir: Path, tmp_path: Path) -> None:
@@ -59,7 +52,7 @@ def test_resume_runs_only_what_is_missing(run_dir: Path, tmp_path: Path) -> None
     records = read_records(tmp_path)
     assert len(seen) == 7 and len(records) == 8  # one kept, the torn one and six others run
     assert records[0] == json.loads(lines[0])
-    assert _strip(records) == _strip(read_records(run_dir))
+    assert strip_timings(records) == strip_timings(read_records(run_dir))
 
 
 def test_other_settings_in_the_same_folder_are_refused(run_dir: Path) -> None:

@@ -16,10 +16,10 @@ import pytest
 from clapmpc.eval.harness import EPISODES_FILE, EvalConfig, read_records, run_eval
 from clapmpc.eval.parallel import run_jobs
 from tests.eval.test_parallel import _fail, _init, _square
+from tests.helpers import strip_timings
 
 ray = pytest.importorskip("ray")
 ROOT = Path(__file__).parents[2]
-TIMING = ("wall_seconds", "coarse_ms_per_call", "fine_us_per_tick")
 CONFIG = EvalConfig(tasks=("press_button",), levels=("L1",), episodes=2, seeds=1, workers=2, videos=0)
 
 
@@ -41,10 +41,6 @@ def local_ray() -> Iterator[None]:
             os.environ["PYTHONPATH"] = before
 
 
-def _strip(records: list[dict]) -> list[dict]:
-    return sorted(({k: v for k, v in r.items() if k not in TIMING} for r in records), key=lambda r: r["index"])
-
-
 def test_every_job_once_on_initialized_actors(local_ray: None) -> None:
     results = dict((job, out[0]) for job, out in run_jobs(_square, list(range(5)), _init, (7,), 2, "ray"))
     assert results == {x: x * x + 7 for x in range(5)}
@@ -57,7 +53,7 @@ def test_an_evaluation_gives_the_records_of_the_process_backend(local_ray: None,
     ray_config = EvalConfig(**{**CONFIG.__dict__, "backend": "ray"})
     summary = run_eval(ray_config, tmp_path / "ray")
     assert summary["episodes"] == 2
-    assert _strip(read_records(tmp_path / "ray")) == _strip(read_records(tmp_path / "process"))
+    assert strip_timings(read_records(tmp_path / "ray")) == strip_timings(read_records(tmp_path / "process"))
 
 
 @pytest.mark.slow
@@ -82,5 +78,5 @@ def test_a_killed_ray_evaluation_resumes_without_lost_or_duplicated_records(tmp_
     resumed = read_records(tmp_path / "killed")
     keys = [(r["level"], r["index"]) for r in resumed]
     assert len(keys) == len(set(keys)) == 4
-    assert _strip(resumed) == _strip(read_records(tmp_path / "whole"))
+    assert strip_timings(resumed) == strip_timings(read_records(tmp_path / "whole"))
     assert json.loads((tmp_path / "killed" / "summary.json").read_text())["episodes"] == 4
