@@ -27,47 +27,54 @@ def bench_fine(
     json_path: Annotated[Path | None, typer.Option("--json", help="also write the rows as JSON")] = None,
     ticks: Annotated[int, typer.Option("--ticks", min=100, help="control ticks per row")] = 3000,
 ) -> None:
-    """Per-tick time, tracking and collision behaviour of every IK backend and solver (Panda)."""
-    from clapmpc.eval.bench_fine import check_targets, rows_json, run_bench
+    """Per-tick time, tracking and collision behaviour of every IK backend and solver (Panda).
 
-    with console.status("benchmarking") as status:
-        rows = run_bench(ticks, progress=lambda msg: status.update(f"benchmarking {msg}"))
+    Every row's time is also given as a ratio to mink_reference (mink alone posing the default
+    backend's problem) and to placo_direct (placo alone), measured in the same run.
+    """
+    from rich import box
+    from rich.live import Live
+    from rich.text import Text
+
+    from clapmpc.eval.bench_fine import check_targets, rows_json, run_bench, target_values
+
+    # no spinner: its refresh thread would take the GIL in the middle of timed ticks
+    with Live(Text("benchmarking"), console=console, auto_refresh=False, transient=True) as live:
+        rows = run_bench(ticks, progress=lambda msg: live.update(Text(f"benchmarking {msg}"), refresh=True))
+
+    def num(value: float | None, fmt: str) -> str:
+        return "-" if value is None else format(value, fmt)
+
     table = Table(
-        "scenario",
-        "backend",
-        "solver",
-        "pairs",
-        "rows",
-        "median µs",
-        "p90 µs",
-        "× mink ref",
-        "track mm",
-        "penetration mm",
-        "closing mm/s @5mm",
+        "scenario", "backend", "solver", "pairs", "near", "rows", "mean", "median", "p90", "p99", "max", "× ref",
+        "× placo", "track", "pen.", "close", "infeas.",
         title="clapmpc bench fine (Panda, 1 kHz)",
-    )
+        box=box.SIMPLE_HEAD,
+        padding=0,
+        pad_edge=False,
+    )  # fmt: skip
     for r in rows:
-        ratio = "-" if r.ratio_to_mink_reference is None else f"{r.ratio_to_mink_reference:.2f}"
-        pairs = "-" if r.active_pairs < 0 else f"{r.active_pairs:.1f}"
-        n_rows = "-" if r.constraint_rows < 0 else f"{r.constraint_rows:.1f}"
-        closing = "-" if r.closing_speed_mm_s_at_5mm is None else f"{r.closing_speed_mm_s_at_5mm:.0f}"
         table.add_row(
-            r.scenario,
-            r.backend,
-            r.solver,
-            pairs,
-            n_rows,
-            f"{r.median_us:.1f}",
-            f"{r.p90_us:.1f}",
-            ratio,
-            f"{r.tracking_error_mm:.2f}",
-            f"{r.max_penetration_mm:.2f}",
-            closing,
-        )
+            r.scenario, r.backend, r.solver, num(r.watched_pairs, "d"), num(r.active_pairs, ".1f"),
+            num(r.constraint_rows, ".1f"), f"{r.mean_us:.1f}", f"{r.median_us:.1f}", f"{r.p90_us:.1f}",
+            f"{r.p99_us:.1f}", f"{r.max_us:.0f}", num(r.ratio_to_mink_reference, ".3f"),
+            num(r.ratio_to_placo_direct, ".3f"), f"{r.tracking_error_mm:.2f}", f"{r.max_penetration_mm:.2f}",
+            num(r.closing_speed_mm_s_at_5mm, ".0f"), f"{r.infeasible_ticks}/{r.ticks}",
+        )  # fmt: skip
     console.print(table)
-    met = check_targets(rows)
+    console.print(
+        "times: µs per tick, every tick counted; × ref, × placo: median / mink_reference's, placo_direct's (same run)\n"
+        "pairs: geometry pairs watched; near: within the influence distance; rows: collision rows in the QP\n"
+        "track: median TCP error \\[mm]; pen.: deepest penetration \\[mm]; close: fastest approach at 4–6 mm "
+        "\\[mm/s]; infeas.: ticks whose QP had no solution / ticks",
+        highlight=False,
+    )
+    met, values = check_targets(rows), target_values(rows)
+    console.print("targets (contact scenario; ratios are row / reference, same run):")
     for name, ok in met.items():
-        console.print(f"{'[green]met[/green]' if ok else '[red]missed[/red]'}  {name}")
+        mark = "[green]met[/green]   " if ok else "[red]missed[/red]"
+        value = values[name]
+        console.print(f"{mark}  {name}  (measured: {'not measured' if value is None else format(value, '.3g')})")
     if json_path is not None:
         write_json(json_path, rows_json(rows))
     raise typer.Exit(0 if all(met.values()) else 1)

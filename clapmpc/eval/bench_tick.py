@@ -41,7 +41,7 @@ def run_tick_bench(
     seeds: int = 2, robot: str = "panda", bench_ticks: int = 2000, progress: Callable[[str], None] | None = None
 ) -> TickReport:
     """Measure the fixed episodes (every task of :data:`TICK_TASKS`, first L1 variation, ``seeds`` seeds)."""
-    from clapmpc.eval.bench_fine import _backend_row, start_configuration
+    from clapmpc.eval.bench_fine_loop import _backend_row, start_configuration
     from clapmpc.sim.task_spec import find_family
 
     model = RobotModel.from_name(robot)

@@ -169,19 +169,24 @@ def run_episode(
         recorder.close()
         rec.video = str(video)
     rec.success = env.success()
-    rec.steps = [asdict(s) for s in runner.steps]
-    rec.sim_seconds = round(env.time, 3)
+    if not rec.success:
+        rec.failure = grasped.verdict or _failure(runner, env.time >= family.horizon)
+    _fill_timings(rec, runner, env.time, ticks, spent)
+    rec.proprio = proprio.arrays()
+    rec.wall_seconds = round(time.perf_counter() - t0, 3)
+    return rec
+
+
+def _fill_timings(rec: EpisodeRecord, policy: Policy, sim_seconds: float, ticks: int, spent: np.ndarray) -> None:
+    """The record's steps, simulated time, ticks and latencies (coarse, fine, the loop's parts)."""
+    rec.steps = [asdict(s) for s in policy.steps]
+    rec.sim_seconds = round(sim_seconds, 3)
     rec.ticks = ticks
-    lat = runner.latency
+    lat = policy.latency
     rec.coarse_calls = len(lat.coarse_ms)
     rec.coarse_ms_per_call = round(float(np.mean(lat.coarse_ms)), 3) if lat.coarse_ms else 0.0
     rec.fine_us_per_tick = round(float(np.median(lat.fine_us)), 2) if lat.fine_us else 0.0
     rec.loop_us_per_tick = {k: round(1e6 * float(s) / max(ticks, 1), 2) for k, s in zip(LOOP_PARTS, spent, strict=True)}
-    if not rec.success:
-        rec.failure = grasped.verdict or _failure(runner, env.time >= family.horizon)
-    rec.proprio = proprio.arrays()
-    rec.wall_seconds = round(time.perf_counter() - t0, 3)
-    return rec
 
 
 def run_guarded(

@@ -8,22 +8,9 @@ from collections import Counter
 
 import pytest
 
-from clapmpc.eval.bench_fine import (
-    CONFIG,
-    DEFAULT,
-    MINK_DAQP,
-    MINK_REFERENCE,
-    PLACO_DIRECT,
-    ROWS,
-    TARGETS,
-    BenchRow,
-    Target,
-    check_targets,
-    mink_problem,
-    obstacles,
-    rows_json,
-    run_bench,
-)
+from clapmpc.eval.bench_fine import ROWS, TARGETS, Target, check_targets, rows_json, run_bench
+from clapmpc.eval.bench_fine_loop import CONFIG, DEFAULT, MINK_DAQP, MINK_REFERENCE, PLACO_DIRECT, BenchRow, obstacles
+from clapmpc.eval.bench_fine_references import mink_problem
 from clapmpc.fine.backends.pinocchio_qp import PinocchioQPBackend
 from clapmpc.robot.model import RobotModel
 
@@ -37,7 +24,7 @@ def rows() -> list[BenchRow]:
 
 
 def test_every_row_of_both_scenarios(rows: list[BenchRow]) -> None:
-    expected = [(MINK_REFERENCE, "daqp (qpsolvers)"), (MINK_DAQP, "daqp (own API)"), (PLACO_DIRECT, "placo"), *ROWS]
+    expected = [(MINK_REFERENCE, "qpsolvers/daqp"), (MINK_DAQP, "daqp"), (PLACO_DIRECT, "placo"), *ROWS]
     for scenario in ("free", "contact"):
         assert [(r.backend, r.solver) for r in rows if r.scenario == scenario] == expected
     for r in rows:
@@ -61,8 +48,8 @@ def test_the_references_watch_the_default_backends_pairs(rows: list[BenchRow]) -
     contact = {(r.backend, r.solver): r for r in rows if r.scenario == "contact"}
     n = contact[DEFAULT].watched_pairs
     assert n is not None and n > 0
-    assert contact[(MINK_REFERENCE, "daqp (qpsolvers)")].watched_pairs == n
-    assert contact[(MINK_DAQP, "daqp (own API)")].watched_pairs == n
+    assert contact[(MINK_REFERENCE, "qpsolvers/daqp")].watched_pairs == n
+    assert contact[(MINK_DAQP, "daqp")].watched_pairs == n
     assert contact[(PLACO_DIRECT, "placo")].watched_pairs == n
 
 

@@ -3,6 +3,10 @@
 FrameTask on the ``tcp`` site + PostureTask, ConfigurationLimit, VelocityLimit and
 CollisionAvoidanceLimit (robot geoms vs obstacle geoms, and the spec's self-collision pairs).
 mink has no acceleration limit; :class:`AccelerationLimit` adds one to its QP.
+
+The model, the joint limits and the geom pairs are built by module functions
+(:func:`compile_scene`, :func:`joint_limits`, :func:`collision_geom_pairs`), which
+``bench fine``'s reference loop, written against mink alone, builds its problem with too.
 """
 
 from __future__ import annotations
@@ -17,8 +21,11 @@ from clapmpc.errors import ClapmpcError
 from clapmpc.fine.backends.base import IKResult, IKTarget, WrappedSolverBackend, lead_pose
 from clapmpc.fine.obstacles import Obstacle, add_to_mjspec
 from clapmpc.geometry.se3 import matrix_to_quat
+from clapmpc.robot.model import RobotModel
 from clapmpc.robot.mujoco_model import TCP_SITE
 from clapmpc.robot.pinocchio_model import link_of
+
+GeomPairs = list[tuple[list[int | str], list[int | str]]]  # mink's CollisionAvoidanceLimit ``geom_pairs``
 
 
 class AccelerationLimit(mink.Limit):
@@ -41,6 +48,103 @@ class AccelerationLimit(mink.Limit):
         return mink.Constraint(G=self._G, h=h)
 
 
+def compile_scene(robot: RobotModel, obstacles: Sequence[Obstacle], base_as_mocap: bool = False) -> mujoco.MjModel:
+    """The robot's MuJoCo model with ``obstacles`` as world geoms named ``obstacle/<name>``.
+
+    Args:
+        base_as_mocap: make the robot's root body a mocap body (it stays where the spec puts
+            it). mink's CollisionAvoidanceLimit skips geoms on bodies welded to each other's
+            parent; with the base welded to the world that drops every first-link ↔ obstacle
+            pair and every base ↔ link pair. A mocap base is its own weld, so they are kept.
+    """
+    spec = robot.mjspec.copy()
+    if base_as_mocap:
+        for body in spec.worldbody.bodies:
+            body.mocap = True
+    add_to_mjspec(spec, list(obstacles))
+    return spec.compile()
+
+
+def start_qpos(robot: RobotModel, model: mujoco.MjModel, q_arm: np.ndarray, width: float) -> np.ndarray:
+    """The MuJoCo configuration of arm joints ``q_arm`` [rad] and gripper width ``width`` [m]."""
+    q = np.zeros(model.nq)
+    q[robot.arm.mj_qpos] = q_arm
+    if robot.gripper is not None:
+        q[robot.gripper.mj_qpos] = robot.gripper_joint_values(width)
+    return q
+
+
+def joint_limits(
+    robot: RobotModel, model: mujoco.MjModel, limit_gain: float
+) -> tuple[list[mink.Limit], AccelerationLimit]:
+    """The arm's ConfigurationLimit, VelocityLimit and :class:`AccelerationLimit`; the last also alone."""
+    velocities = dict(zip(robot.spec.arm.joints, robot.velocity_limits, strict=True))
+    acceleration = AccelerationLimit(model, robot.arm.mj_dof, robot.acceleration_limits)
+    return [
+        mink.ConfigurationLimit(model, gain=limit_gain),
+        mink.VelocityLimit(model, velocities),
+        acceleration,
+    ], acceleration
+
+
+def robot_geoms(model: mujoco.MjModel, bodies: Iterable[str] | None = None) -> list[int]:
+    """Collision geoms on bodies not welded to the world (of ``bodies`` only, if given); no visual geoms."""
+    names = set(bodies) if bodies is not None else None
+    out = []
+    for g in range(model.ngeom):
+        body = model.geom_bodyid[g]
+        if model.body_weldid[body] == 0 or model.geom_contype[g] == 0:
+            continue  # world geoms, obstacles, visual geoms
+        if names is None or model.body(body).name in names:
+            out.append(g)
+    return out
+
+
+def self_link_pairs(robot: RobotModel) -> set[tuple[str, str]]:
+    """The spec's self-collision pairs as sorted (link, link) names."""
+    geom = robot.collision_model
+    out = set()
+    for p in geom.collisionPairs:
+        a = link_of(robot.model, geom.geometryObjects[p.first])
+        b = link_of(robot.model, geom.geometryObjects[p.second])
+        out.add(tuple(sorted((a, b))))
+    return out  # type: ignore[return-value]
+
+
+def collision_geom_pairs(
+    robot: RobotModel,
+    model: mujoco.MjModel,
+    obstacle_names: Sequence[str],
+    allowed: Iterable[str] = (),
+    self_collision: bool = True,
+) -> GeomPairs:
+    """mink geom pairs: every robot geom against each obstacle geom, and the spec's self pairs.
+
+    Args:
+        obstacle_names: the obstacles' MuJoCo geom names (``obstacle/<name>``).
+        allowed: obstacles (without the prefix) the fingers may touch: their finger pairs are left out.
+        self_collision: also the spec's self-collision link pairs.
+    """
+    allowed = set(allowed)
+    fingers = set()
+    if robot.gripper is not None:
+        for j in robot.gripper.names:
+            fingers.add(robot.urdf.joints[j].child)
+    finger_geoms = set(robot_geoms(model, fingers))
+    pairs: GeomPairs = []
+    for obstacle in obstacle_names:
+        geoms = robot_geoms(model)
+        if obstacle.removeprefix("obstacle/") in allowed:  # the fingers may touch it
+            geoms = [g for g in geoms if g not in finger_geoms]
+        pairs.append((list(geoms), [obstacle]))
+    if self_collision:
+        for a, b in (tuple(sorted(p)) for p in self_link_pairs(robot)):
+            ga, gb = robot_geoms(model, [a]), robot_geoms(model, [b])
+            if ga and gb:
+                pairs.append((list(ga), list(gb)))
+    return pairs
+
+
 class MinkBackend(WrappedSolverBackend):
     """Differential IK by mink (see the module docstring)."""
 
@@ -53,14 +157,9 @@ class MinkBackend(WrappedSolverBackend):
         return f"MinkBackend(robot={self.robot.name!r}, solver={self.solver_name!r}, obstacles={self._obstacle_names})"
 
     def set_obstacles(self, obstacles: Sequence[Obstacle]) -> None:
-        spec = self.robot.mjspec.copy()
-        add_to_mjspec(spec, list(obstacles))
-        self.model = spec.compile()
+        self.model = compile_scene(self.robot, obstacles)
         self._obstacle_names = [f"obstacle/{o.name}" for o in obstacles]
-        q0 = np.zeros(self.model.nq)
-        q0[self.robot.arm.mj_qpos] = self.robot.home
-        if self.robot.gripper is not None:
-            q0[self.robot.gripper.mj_qpos] = self.robot.gripper_joint_values(self._width)
+        q0 = start_qpos(self.robot, self.model, self.robot.home, self._width)
         self._q = q0
         self.configuration = mink.Configuration(self.model, q0)
         cfg = self.config
@@ -73,45 +172,17 @@ class MinkBackend(WrappedSolverBackend):
             nominal[self.robot.arm.mj_qpos] = cfg.nominal
         self.posture_task.set_target(nominal)
         self.tasks = [self.frame_task, self.posture_task]
-        velocities = dict(zip(self.robot.spec.arm.joints, self.robot.velocity_limits, strict=True))
-        self._acceleration = AccelerationLimit(self.model, self.robot.arm.mj_dof, self.robot.acceleration_limits)
-        self._base_limits = [
-            mink.ConfigurationLimit(self.model, gain=cfg.limit_gain),
-            mink.VelocityLimit(self.model, velocities),
-            self._acceleration,
-        ]
+        self._base_limits, self._acceleration = joint_limits(self.robot, self.model, cfg.limit_gain)
         self._build_collision_limit()
 
-    def _robot_geoms(self, bodies: Iterable[str] | None = None) -> list[int]:
-        m = self.model
-        names = set(bodies) if bodies is not None else None
-        out = []
-        for g in range(m.ngeom):
-            body = m.geom_bodyid[g]
-            if m.body_weldid[body] == 0 or m.geom_contype[g] == 0:
-                continue  # world geoms, obstacles, visual geoms
-            if names is None or m.body(body).name in names:
-                out.append(g)
-        return out
+    @property
+    def watched_pairs(self) -> int:
+        """Geometry pairs in the collision limit."""
+        return 0 if self._collision_limit is None else int(self._collision_limit.max_num_contacts)
 
     def _build_collision_limit(self) -> None:
         cfg = self.config
-        fingers = set()
-        if self.robot.gripper is not None:
-            for j in self.robot.gripper.names:
-                fingers.add(self.robot.urdf.joints[j].child)
-        finger_geoms = set(self._robot_geoms(fingers))
-        pairs: list[tuple[list[int | str], list[int | str]]] = []
-        for obstacle in self._obstacle_names:
-            geoms = self._robot_geoms()
-            if obstacle.removeprefix("obstacle/") in self._allowed:  # the fingers may touch it
-                geoms = [g for g in geoms if g not in finger_geoms]
-            pairs.append((list(geoms), [obstacle]))
-        if cfg.self_collision:
-            for a, b in (tuple(sorted(p)) for p in self._self_link_pairs()):
-                ga, gb = self._robot_geoms([a]), self._robot_geoms([b])
-                if ga and gb:
-                    pairs.append((list(ga), list(gb)))
+        pairs = collision_geom_pairs(self.robot, self.model, self._obstacle_names, self._allowed, cfg.self_collision)
         self._limits = list(self._base_limits)
         self._collision_limit = None
         if pairs:
@@ -123,15 +194,6 @@ class MinkBackend(WrappedSolverBackend):
                 collision_detection_distance=cfg.influence_distance,
             )
             self._limits.append(self._collision_limit)
-
-    def _self_link_pairs(self) -> set[tuple[str, str]]:
-        geom = self.robot.collision_model
-        out = set()
-        for p in geom.collisionPairs:
-            a = link_of(self.robot.model, geom.geometryObjects[p.first])
-            b = link_of(self.robot.model, geom.geometryObjects[p.second])
-            out.add(tuple(sorted((a, b))))
-        return out  # type: ignore[return-value]
 
     def move_obstacle(self, name: str, T_world_obstacle: np.ndarray) -> None:
         gid = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_GEOM, f"obstacle/{name}")
