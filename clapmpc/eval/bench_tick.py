@@ -40,20 +40,21 @@ class TickReport:
 def run_tick_bench(
     seeds: int = 2, robot: str = "panda", bench_ticks: int = 2000, progress: Callable[[str], None] | None = None
 ) -> TickReport:
-    """Measure the fixed episodes (every task of :data:`TICK_TASKS`, first L1 variation, ``seeds`` seeds)."""
+    """Measure the fixed episodes (every task of :data:`TICK_TASKS`, its first level's first variation, seeds 0…)."""
     from clapmpc.eval.bench_fine_loop import _backend_row, start_configuration
     from clapmpc.sim.task_spec import find_family
 
     model = RobotModel.from_name(robot)
     oracle = planner_factory("oracle", "", model)
-    run_episode(find_family(TICK_TASKS[0]), model, find_family(TICK_TASKS[0]).variations_of("L1")[0], 0, oracle)  # warm
+    first = find_family(TICK_TASKS[0])
+    run_episode(first, model, first.variations_of(first.levels()[0])[0], 0, oracle)  # compiles the kernels first
     records = []
     for task in TICK_TASKS:
         family = find_family(task)
         for seed in range(seeds):
             if progress:
                 progress(f"{task}, seed {seed}")
-            records.append(run_episode(family, model, family.variations_of("L1")[0], seed, oracle))
+            records.append(run_episode(family, model, family.variations_of(family.levels()[0])[0], seed, oracle))
     ticks = sum(r.ticks for r in records)
     parts = {k: sum(r.loop_us_per_tick[k] * r.ticks for r in records) / ticks for k in LOOP_PARTS}
     loop_s = sum(parts.values()) * ticks / 1e6
