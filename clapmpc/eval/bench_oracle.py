@@ -27,7 +27,8 @@ class OracleJob:
     seed: int
 
 
-def _episode(job: OracleJob) -> dict[str, Any]:
+def oracle_episode(job: OracleJob) -> dict[str, Any]:
+    """One oracle episode of the bench, as its JSON record (run in a worker that ran ``init_worker``)."""
     w = worker()
     rec = run_guarded(find_family(job.task), w["robot"], job.variation, job.seed, w["planner"], w["planner_name"])
     out = rec.to_json()
@@ -53,7 +54,7 @@ def run_oracle_bench(
             for variation in family.variations_of(level):
                 jobs += [OracleJob(task, variation, seed) for seed in range(seeds)]
     records: list[dict[str, Any]] = []
-    for _, record in run_jobs(_episode, jobs, init_worker, (robot, BENCH_PLANNER), workers, backend):
+    for _, record in run_jobs(oracle_episode, jobs, init_worker, (robot, BENCH_PLANNER), workers, backend):
         records.append(record)
         if progress:
             progress(len(records), len(jobs))

@@ -16,7 +16,7 @@ from dataclasses import asdict, dataclass
 from typing import Any
 
 from clapmpc.errors import ClapmpcError, UnknownNameError
-from clapmpc.eval.bench_oracle import OracleJob, _episode
+from clapmpc.eval.bench_oracle import OracleJob, oracle_episode
 from clapmpc.eval.parallel import BACKENDS, run_jobs
 from clapmpc.eval.planners import init_worker
 
@@ -40,7 +40,7 @@ class ScalingRow:
 def _timed(job: OracleJob) -> tuple[float, float, bool]:
     """One oracle episode, with the worker's clock at its start and end (``time.time``, one machine)."""
     t0 = time.time()
-    record = _episode(job)
+    record = oracle_episode(job)
     return t0, time.time(), bool(record["success"])
 
 
