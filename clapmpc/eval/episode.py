@@ -121,7 +121,7 @@ def run_episode(
 
     Deterministic: the same arguments give the same record, timings aside.
     """
-    t0 = time.perf_counter()
+    started = time.perf_counter()
     recording = recording or Recording()
     env = TaskEnv(family, robot, variation, seed)
     coarse = planner(env)
@@ -173,7 +173,7 @@ def run_episode(
         rec.failure = grasped.verdict or _failure(runner, env.time >= family.horizon)
     _fill_timings(rec, runner, env.time, ticks, spent)
     rec.proprio = proprio.arrays()
-    rec.wall_seconds = round(time.perf_counter() - t0, 3)
+    rec.wall_seconds = round(time.perf_counter() - started, 3)
     return rec
 
 

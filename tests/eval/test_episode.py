@@ -29,6 +29,8 @@ def test_recorded_key_frames_are_the_intents_the_runtime_carried_out(panda: Robo
 def test_nothing_is_recorded_unless_asked(panda: RobotModel) -> None:
     rec = run_episode(find_family("press_button"), panda, 0, 0, planner_factory("oracle", "", panda))
     assert rec.success and rec.keyframes == [] and rec.proprio == {} and rec.coarse_calls >= 1
+    loop_seconds = sum(rec.loop_us_per_tick.values()) * rec.ticks / 1e6
+    assert 0 < loop_seconds <= rec.wall_seconds  # the whole episode's wall time holds the loop's
 
 
 class _Broken:
