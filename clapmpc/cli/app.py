@@ -10,7 +10,7 @@ from typing import Annotated, Any
 import typer
 from rich.console import Console
 
-from clapmpc.errors import ClapmpcError, UnknownNameError
+from clapmpc.errors import ClapmpcError
 
 app = typer.Typer(
     help="Coarse-to-fine, language-aligned robot manipulation.",
@@ -53,10 +53,9 @@ def parallel_backend(backend: str, address: str) -> str:
     """Check ``--backend`` and ``--address`` together; an address is handed to Ray as ``RAY_ADDRESS``."""
     import os
 
-    from clapmpc.eval.parallel import BACKENDS
+    from clapmpc.eval.parallel import check_backend
 
-    if backend not in BACKENDS:
-        raise UnknownNameError("parallel backend", backend, BACKENDS)
+    check_backend(backend)
     if address:
         if backend != "ray":
             raise ClapmpcError(f"--address {address} needs --backend ray (got --backend {backend})")

@@ -12,7 +12,6 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
-from clapmpc.eval.episode import run_guarded
 from clapmpc.eval.parallel import run_jobs
 from clapmpc.eval.planners import init_worker, worker
 from clapmpc.sim.task_spec import available_families, find_family
@@ -29,8 +28,7 @@ class OracleJob:
 
 def oracle_episode(job: OracleJob) -> dict[str, Any]:
     """One oracle episode of the bench, as its JSON record (run in a worker that ran ``init_worker``)."""
-    w = worker()
-    rec = run_guarded(find_family(job.task), w["robot"], job.variation, job.seed, w["planner"], w["planner_name"])
+    rec = worker().episode(find_family(job.task), job.variation, job.seed)
     out = rec.to_json()
     if rec.error:  # the table names the error's type
         out["failure"] = f"error: {rec.error.split(':', 1)[0]}"

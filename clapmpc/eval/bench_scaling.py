@@ -15,9 +15,9 @@ from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
 from typing import Any
 
-from clapmpc.errors import ClapmpcError, UnknownNameError
+from clapmpc.errors import ClapmpcError
 from clapmpc.eval.bench_oracle import OracleJob, oracle_episode
-from clapmpc.eval.parallel import BACKENDS, run_jobs
+from clapmpc.eval.parallel import check_backend, run_jobs
 from clapmpc.eval.planners import init_worker
 
 SCALING_TASKS = ("press_button", "pick_and_lift", "put_on", "put_in_bin")
@@ -63,8 +63,7 @@ def run_scaling(
 ) -> list[ScalingRow]:
     """Measure every (backend, workers) pair on the same job list; rows in that order."""
     for backend in backends:
-        if backend not in BACKENDS:
-            raise UnknownNameError("parallel backend", backend, BACKENDS)
+        check_backend(backend)
     if not workers or min(workers) < 1 or episodes < 1:
         raise ClapmpcError(f"workers must each be at least 1 and episodes at least 1, got {list(workers)}, {episodes}")
     jobs = scaling_jobs(episodes)

@@ -15,7 +15,7 @@ from pathlib import Path
 
 from clapmpc.data.writer import DemoWriter
 from clapmpc.errors import DatasetError
-from clapmpc.eval.episode import EpisodeRecord, Recording, run_guarded
+from clapmpc.eval.episode import EpisodeRecord, Recording
 from clapmpc.eval.planners import init_worker, worker
 from clapmpc.schema import demo as S
 
@@ -36,12 +36,8 @@ class DemoJob:
 def _record(job: DemoJob) -> EpisodeRecord:
     from clapmpc.sim.task_spec import find_family
 
-    w = worker()
     recording = Recording(keyframes=True, proprio_hz=S.PROPRIO_HZ)
-    family = find_family(job.task)
-    return run_guarded(
-        family, w["robot"], job.variation, job.seed, w["planner"], w["planner_name"], recording=recording
-    )
+    return worker().episode(find_family(job.task), job.variation, job.seed, recording=recording)
 
 
 def collect(

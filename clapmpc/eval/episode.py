@@ -136,7 +136,7 @@ def run_episode(
     proprio = _ProprioTrack(recording.proprio_hz, env.dt)
     grasped = _GraspJudge(env)
     ticks = 0
-    spent = np.zeros(len(LOOP_PARTS))  # [s] per part, over the ticks
+    spent = [0.0] * len(LOOP_PARTS)  # [s] per part, over the ticks (plain floats: no array per tick)
     clock = time.perf_counter
     while env.time < family.horizon and not runner.done:
         t0 = clock()
@@ -148,23 +148,19 @@ def run_episode(
         t3 = clock()
         ticks += 1
         if ticks % OBSTACLE_UPDATE_EVERY == 0:
-            for name, before in sent.items():
-                pose = env.obstacle_pose(name)
-                if np.abs(pose[:3] - before[:3]).max() > MOVED:  # at rest, nothing to refresh
-                    runner.move_obstacle(name, pose)
-                    sent[name] = pose
+            _refresh_moved(env, runner, sent)
         t4 = clock()
         proprio.tick(env, ticks)
         grasped.watch(runner)
         if recorder is not None:
             recorder.tick(env, action.intent.step_text if action.intent is not None else "")
-        spent += (t1 - t0, t2 - t1, t3 - t2, t4 - t3, clock() - t4)
-    hold = runner.hold()  # no more planning: hold where it is
-    settle_until = env.time + SETTLE
-    while env.time < settle_until:
-        env.step(hold.q, None, hold.gripper)
-        if recorder is not None:
-            recorder.tick(env, "")
+        t5 = clock()
+        spent[0] += t1 - t0
+        spent[1] += t2 - t1
+        spent[2] += t3 - t2
+        spent[3] += t4 - t3
+        spent[4] += t5 - t4
+    _settle(env, runner, recorder)
     if recorder is not None:
         recorder.close()
         rec.video = str(video)
@@ -177,7 +173,26 @@ def run_episode(
     return rec
 
 
-def _fill_timings(rec: EpisodeRecord, policy: Policy, sim_seconds: float, ticks: int, spent: np.ndarray) -> None:
+def _settle(env: TaskEnv, policy: Policy, recorder: VideoRecorder | None) -> None:
+    """:data:`SETTLE` seconds holding where the policy left the arm (no more planning), before scoring."""
+    hold = policy.hold()
+    settle_until = env.time + SETTLE
+    while env.time < settle_until:
+        env.step(hold.q, None, hold.gripper)
+        if recorder is not None:
+            recorder.tick(env, "")
+
+
+def _refresh_moved(env: TaskEnv, policy: Policy, sent: dict[str, np.ndarray]) -> None:
+    """Tell the policy the poses of the obstacles that moved since it was last told (``sent``)."""
+    for name, before in sent.items():
+        pose = env.obstacle_pose(name)
+        if np.abs(pose[:3] - before[:3]).max() > MOVED:  # at rest, nothing to refresh
+            policy.move_obstacle(name, pose)
+            sent[name] = pose
+
+
+def _fill_timings(rec: EpisodeRecord, policy: Policy, sim_seconds: float, ticks: int, spent: list[float]) -> None:
     """The record's steps, simulated time, ticks and latencies (coarse, fine, the loop's parts)."""
     rec.steps = [asdict(s) for s in policy.steps]
     rec.sim_seconds = round(sim_seconds, 3)
@@ -186,7 +201,7 @@ def _fill_timings(rec: EpisodeRecord, policy: Policy, sim_seconds: float, ticks:
     rec.coarse_calls = len(lat.coarse_ms)
     rec.coarse_ms_per_call = round(float(np.mean(lat.coarse_ms)), 3) if lat.coarse_ms else 0.0
     rec.fine_us_per_tick = round(float(np.median(lat.fine_us)), 2) if lat.fine_us else 0.0
-    rec.loop_us_per_tick = {k: round(1e6 * float(s) / max(ticks, 1), 2) for k, s in zip(LOOP_PARTS, spent, strict=True)}
+    rec.loop_us_per_tick = {k: round(1e6 * s / max(ticks, 1), 2) for k, s in zip(LOOP_PARTS, spent, strict=True)}
 
 
 def run_guarded(

@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 
 from clapmpc.errors import ClapmpcError, UnknownNameError
-from clapmpc.eval.parallel import BACKENDS, run_jobs
+from clapmpc.eval.parallel import check_backend, run_jobs
 from clapmpc.eval.planners import check_planner, init_worker, worker
 
 EPISODES_FILE = "episodes.jsonl"
@@ -51,8 +51,7 @@ class EvalConfig:
 
     def __post_init__(self) -> None:
         check_planner(self.planner, self.checkpoint)
-        if self.backend not in BACKENDS:
-            raise UnknownNameError("parallel backend", self.backend, BACKENDS)
+        check_backend(self.backend)
         if self.refiner not in REFINERS:
             raise UnknownNameError("refiner", self.refiner, list(REFINERS))
         for level in self.levels:
@@ -102,23 +101,23 @@ def plan_jobs(config: EvalConfig, out: Path) -> list[Job]:
 
 
 # -- worker side ----------------------------------------------------------------------------
+_config: list[EvalConfig] = []  # this worker's evaluation settings
+
+
 def _init_worker(config: EvalConfig) -> None:
     init_worker(config.robot, config.planner, config.checkpoint)
-    worker()["config"] = config
+    _config[:] = [config]
 
 
 def _run_job(job: Job) -> dict[str, Any]:
-    from clapmpc.eval.episode import run_guarded
     from clapmpc.sim.task_spec import find_family
 
-    w = worker()
     if job.video:
         Path(job.video).parent.mkdir(parents=True, exist_ok=True)
     seed = SEED_STRIDE * (job.seed + 1) + job.index
     family = find_family(job.task)
-    rec = run_guarded(family, w["robot"], job.variation, seed, w["planner"], w["planner_name"], video=job.video)
-    out = rec.to_json()
-    out.update(level=job.level, eval_seed=job.seed, index=job.index, refiner=w["config"].refiner)
+    out = worker().episode(family, job.variation, seed, video=job.video).to_json()
+    out.update(level=job.level, eval_seed=job.seed, index=job.index, refiner=_config[0].refiner)
     return out
 
 

@@ -108,6 +108,17 @@ def _ray_jobs(
 BACKENDS = {"process": _process_jobs, "ray": _ray_jobs}
 
 
+def check_backend(name: str) -> str:
+    """``name``, if it is one of :data:`BACKENDS`.
+
+    Raises:
+        UnknownNameError: it is not (the message lists the backends).
+    """
+    if name not in BACKENDS:
+        raise UnknownNameError("parallel backend", name, BACKENDS)
+    return name
+
+
 def run_jobs(
     fn: Callable[[J], R],
     jobs: Sequence[J],
@@ -132,8 +143,7 @@ def run_jobs(
     An exception ``fn`` raises ends the run (the job function decides which errors are an
     episode's failure and which are the run's).
     """
-    if backend not in BACKENDS:
-        raise UnknownNameError("parallel backend", backend, BACKENDS)
+    check_backend(backend)
     if workers < 1:
         raise ClapmpcError(f"workers must be at least 1, got {workers}")
     if not jobs:

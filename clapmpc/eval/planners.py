@@ -8,12 +8,17 @@ one module and one line in :data:`PLANNERS`.
 
 from __future__ import annotations
 
-from typing import Any
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
 
-from clapmpc.errors import ClapmpcError
+from clapmpc.errors import ClapmpcError, UsageError
 from clapmpc.policy.planner import CoarsePlanner, PlannerFactory
 from clapmpc.registry import Registry
 from clapmpc.robot.model import RobotModel
+
+if TYPE_CHECKING:
+    from clapmpc.eval.episode import EpisodeRecord
+    from clapmpc.sim.task_spec import TaskFamily
 
 PLANNERS = Registry(
     "planner",
@@ -57,18 +62,40 @@ def planner_factory(name: str, checkpoint: str, robot: RobotModel) -> PlannerFac
     return shared
 
 
-_worker: dict[str, Any] = {}
+@dataclass
+class Worker:
+    """What one worker loaded once (:func:`init_worker`): the robot and its planner factory."""
+
+    robot: RobotModel
+    planner_name: str
+    planner: PlannerFactory
+
+    def episode(self, family: TaskFamily, variation: int, seed: int, **kw: Any) -> EpisodeRecord:
+        """One guarded episode (an error inside it is a failed record) with this worker's robot and planner."""
+        from clapmpc.eval.episode import run_guarded
+
+        return run_guarded(family, self.robot, variation, seed, self.planner, self.planner_name, **kw)
+
+
+_worker: Worker | None = None
 
 
 def init_worker(robot: str, planner: str, checkpoint: str = "") -> None:
     """Load the robot and the planner once per worker (the parallel seam's ``init``); see :func:`worker`."""
     import torch
 
+    global _worker
     torch.set_num_threads(1)  # one episode per worker: threads would only fight each other
     model = RobotModel.from_name(robot)
-    _worker.update(robot=model, planner_name=planner, planner=planner_factory(planner, checkpoint, model))
+    _worker = Worker(model, planner, planner_factory(planner, checkpoint, model))
 
 
-def worker() -> dict[str, Any]:
-    """What :func:`init_worker` loaded in this process: ``robot``, ``planner`` (a factory), ``planner_name``."""
+def worker() -> Worker:
+    """What :func:`init_worker` loaded in this process.
+
+    Raises:
+        UsageError: :func:`init_worker` has not run here.
+    """
+    if _worker is None:
+        raise UsageError("no worker state: the parallel seam's init (init_worker) has not run in this process")
     return _worker
