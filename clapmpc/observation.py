@@ -40,7 +40,8 @@ class Observation:
         dq: arm joint velocities [rad/s].
         gripper: gripper opening width [m].
         instruction: the task instruction in natural language.
-        cameras: calibrated views by name (may be empty on ticks where nothing is rendered).
+        cameras: the fixed calibrated views by name (may be empty on ticks where nothing is rendered).
+        wrist: the wrist camera's view, on ticks where a refiner asked for it (else None).
     """
 
     q: np.ndarray
@@ -48,3 +49,4 @@ class Observation:
     gripper: float
     instruction: str
     cameras: dict[str, Camera] = field(default_factory=dict)
+    wrist: Camera | None = None

@@ -32,6 +32,12 @@ console = Console(width=None if sys.stdout.isatty() else 140)
 RobotOption = Annotated[str, typer.Option("--robot", help="robot name or robot.toml")]
 PlannerOption = Annotated[str, typer.Option("--planner", help="a registered planner: oracle, learned, tokens")]
 CheckpointOption = Annotated[str, typer.Option("--checkpoint", help="learned planner folder")]
+RefinerOption = Annotated[
+    str, typer.Option("--refiner", help="the fine stage's refiner: qp, residual, diffusion, diffusion_unfiltered")
+]
+RefinerCheckpointOption = Annotated[
+    str, typer.Option("--refiner-checkpoint", help="learned refiner folder (clapmpc train refiner)")
+]
 WorkersOption = Annotated[int, typer.Option("--workers", min=1, help="episodes run in this many workers")]
 BackendOption = Annotated[str, typer.Option("--backend", help="the parallel backend: process or ray")]
 AddressOption = Annotated[

@@ -12,6 +12,8 @@ from clapmpc.cli.app import (
     BackendOption,
     CheckpointOption,
     PlannerOption,
+    RefinerCheckpointOption,
+    RefinerOption,
     RobotOption,
     WorkersOption,
     app,
@@ -28,7 +30,8 @@ def eval_cmd(
     levels: Annotated[str, typer.Option("--levels", help="comma-separated levels")] = "L1,L2,L3,L4",
     planner: PlannerOption = "oracle",
     checkpoint: CheckpointOption = "",
-    refiner: Annotated[str, typer.Option("--refiner", help="qp")] = "qp",
+    refiner: RefinerOption = "qp",
+    refiner_checkpoint: RefinerCheckpointOption = "",
     robot: RobotOption = "panda",
     episodes: Annotated[int, typer.Option("--episodes", min=1, help="per task, level and seed")] = 5,
     seeds: Annotated[int, typer.Option("--seeds", min=1)] = 1,
@@ -49,6 +52,7 @@ def eval_cmd(
         planner=planner,
         checkpoint=checkpoint,
         refiner=refiner,
+        refiner_checkpoint=refiner_checkpoint,
         robot=robot,
         episodes=episodes,
         seeds=seeds,
@@ -63,6 +67,7 @@ def eval_cmd(
     lat = summary["latency"]
     console.print(
         f"coarse {lat['coarse_ms_per_call']:.2f} ms per call, fine {lat['fine_us_per_tick']:.1f} µs per tick, "
+        f"refiner {lat['refiner']} {lat['refiner_ms_per_call']:.2f} ms per call ({lat['refiner_calls']} calls), "
         f"real-time factor {summary['realtime_factor']:.2f}; {out / 'summary.json'}"
     )
 

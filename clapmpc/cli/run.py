@@ -8,7 +8,16 @@ from typing import Annotated
 import typer
 from rich.table import Table
 
-from clapmpc.cli.app import CheckpointOption, PlannerOption, RobotOption, app, console, write_json
+from clapmpc.cli.app import (
+    CheckpointOption,
+    PlannerOption,
+    RefinerCheckpointOption,
+    RefinerOption,
+    RobotOption,
+    app,
+    console,
+    write_json,
+)
 
 
 @app.command("run")
@@ -17,6 +26,8 @@ def run(
     robot: RobotOption = "panda",
     planner: PlannerOption = "oracle",
     checkpoint: CheckpointOption = "",
+    refiner: RefinerOption = "qp",
+    refiner_checkpoint: RefinerCheckpointOption = "",
     episodes: Annotated[int, typer.Option("--episodes", min=1)] = 1,
     level: Annotated[str, typer.Option("--level", help="L1, L2, L3 or L4")] = "L1",
     seed: Annotated[int, typer.Option("--seed", help="first seed")] = 0,
@@ -26,6 +37,7 @@ def run(
     """Run episodes of a task with a planner and the fine stage; print success and timings."""
     from clapmpc.eval.episode import run_episode
     from clapmpc.eval.planners import planner_factory
+    from clapmpc.policy.refiners import load_refiner
     from clapmpc.robot.model import RobotModel
     from clapmpc.sim.task_spec import find_family
 
@@ -33,11 +45,12 @@ def run(
     variations = family.variations_at(level)
     model = RobotModel.from_name(robot)
     factory = planner_factory(planner, checkpoint, model)
+    fine_refiner = load_refiner(refiner, refiner_checkpoint, model)
     table = Table("episode", "variation", "seed", "success", "failure", "sim s", "wall s", "instruction")
     records = []
     for k in range(episodes):
         var, s = variations[k % len(variations)], seed + k
-        res = run_episode(family, model, var, s, factory, video=video if k == 0 else None)
+        res = run_episode(family, model, var, s, factory, video=video if k == 0 else None, refiner=fine_refiner)
         records.append(res.to_json())
         table.add_row(
             str(k),

@@ -28,8 +28,14 @@ def open_demos(path: str | Path) -> h5py.File:
         f = h5py.File(path, "r")
     except OSError as exc:
         raise DatasetError(f"{path}: not a readable HDF5 file ({exc})") from None
-    if S.DATA not in f or f[S.DATA].attrs.get("format_version") != S.FORMAT_VERSION:
+    version = f[S.DATA].attrs.get("format_version") if S.DATA in f else None
+    if version != S.FORMAT_VERSION:
         f.close()
+        if isinstance(version, (int, np.integer)) and version < S.FORMAT_VERSION:
+            raise DatasetError(
+                f"{path}: demonstration format {int(version)} has no dense tracks or wrist frames "
+                f"(format {S.FORMAT_VERSION} expected); collect it again with `clapmpc collect`"
+            )
         raise DatasetError(f"{path}: not a clapmpc demonstration file (format {S.FORMAT_VERSION} expected)")
     return f
 

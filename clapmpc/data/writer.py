@@ -46,6 +46,13 @@ class DemoWriter:
         except OSError as exc:
             raise DatasetError(f"{self.path}: cannot open as HDF5 ({exc})") from None
         data = self.file.require_group(S.DATA)
+        version = data.attrs.get("format_version", S.FORMAT_VERSION)
+        if version != S.FORMAT_VERSION:
+            self.file.close()
+            raise DatasetError(
+                f"{self.path}: holds demonstrations of format {version}, not {S.FORMAT_VERSION}; "
+                "write to a new file (episodes of two formats never share one)"
+            )
         if "robot" in data.attrs and data.attrs["robot"] != robot:
             raise DatasetError(f"{self.path}: holds demonstrations of {data.attrs['robot']!r}, not {robot!r}")
         data.attrs["robot"], data.attrs["format_version"] = robot, S.FORMAT_VERSION
@@ -58,8 +65,16 @@ class DemoWriter:
         return {int(k.removeprefix(S.DEMO_PREFIX)) for k in self.data if k.startswith(S.DEMO_PREFIX)}
 
     def write(
-        self, index: int, attrs: dict[str, object], keyframes: list[KeyFrame], proprio: dict[str, np.ndarray]
+        self,
+        index: int,
+        attrs: dict[str, object],
+        keyframes: list[KeyFrame],
+        proprio: dict[str, np.ndarray],
+        waypoints: list[str] | None = None,
+        wrist: dict[str, np.ndarray] | None = None,
     ) -> None:
+        """Write episode ``index`` whole: its key frames, its dense tracks (``proprio``, with the
+        ``waypoints`` label list the track's indices point into) and its wrist frames."""
         tmp = f"{S.TMP_PREFIX}{index}"
         if tmp in self.data:
             del self.data[tmp]
@@ -72,6 +87,12 @@ class DemoWriter:
         p = g.create_group(S.PROPRIO)
         for key, value in proprio.items():
             p[key] = value
+        p.attrs[S.WAYPOINTS_ATTR] = json.dumps(list(waypoints or []))
+        if wrist:
+            w = g.create_group(S.WRIST)
+            for key, value in wrist.items():
+                big = key in ("rgb", "depth")
+                w.create_dataset(key, data=value, **({"compression": "gzip", "compression_opts": 1} if big else {}))
         self.data.move(tmp, f"{S.DEMO_PREFIX}{index}")
         self.file.flush()
 

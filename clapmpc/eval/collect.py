@@ -2,7 +2,8 @@
 
 Each demonstration is an episode of :func:`clapmpc.eval.episode.run_episode` with the oracle
 planner, its key frames (observation with the cameras, the oracle's intent as the label, the
-memory of completed steps) and its proprioception at :data:`~clapmpc.schema.demo.PROPRIO_HZ`.
+memory of completed steps), its dense tracks at :data:`~clapmpc.schema.demo.PROPRIO_HZ` and the wrist
+camera at :data:`~clapmpc.schema.demo.WRIST_HZ` during approach segments.
 Episodes run on the parallel seam; only this process writes, one whole episode at a time.
 """
 
@@ -36,7 +37,7 @@ class DemoJob:
 def _record(job: DemoJob) -> EpisodeRecord:
     from clapmpc.sim.task_spec import find_family
 
-    recording = Recording(keyframes=True, proprio_hz=S.PROPRIO_HZ)
+    recording = Recording(keyframes=True, proprio_hz=S.PROPRIO_HZ, wrist_hz=S.WRIST_HZ)
     return worker().episode(find_family(job.task), job.variation, job.seed, recording=recording)
 
 
@@ -87,7 +88,7 @@ def collect(
             }
             if rec.error:
                 attrs["error"] = rec.error
-            writer.write(job.index, attrs, rec.keyframes, rec.proprio)
+            writer.write(job.index, attrs, rec.keyframes, rec.proprio, rec.waypoint_labels, rec.wrist)
             successes += rec.success
             if progress:
                 progress(job.index + 1, episodes, rec.success)

@@ -20,6 +20,9 @@ import numpy as np
 
 from clapmpc.data.keyframe import KeyFrame
 from clapmpc.errors import SpecError, UnknownNameError
+from clapmpc.eval.dense_track import KEYFRAME, DenseTrack
+from clapmpc.eval.motion import MotionWatch
+from clapmpc.fine.refiner import Refiner
 from clapmpc.intent import Intent, Primitive
 from clapmpc.observation import Observation
 from clapmpc.policy.base import POLICIES, Policy
@@ -50,11 +53,14 @@ class Recording:
 
     Attributes:
         keyframes: every planner call's observation (cameras rendered), intent and memory.
-        proprio_hz: sample the arm's joints and the gripper at this rate [Hz]; 0: not at all.
+        proprio_hz: sample the dense tracks (joints, gripper, TCP, active intent and waypoint) at
+            this rate [Hz]; 0: not at all.
+        wrist_hz: render the wrist camera at this rate during the approach segments [Hz]; 0: never.
     """
 
     keyframes: bool = False
     proprio_hz: float = 0.0
+    wrist_hz: float = 0.0
 
 
 @dataclass
@@ -68,6 +74,7 @@ class EpisodeRecord:
     robot: str
     planner: str
     instruction: str
+    refiner: str = "qp"
     success: bool = False
     failure: str | None = None
     steps: list[dict[str, Any]] = field(default_factory=list)
@@ -76,12 +83,20 @@ class EpisodeRecord:
     coarse_ms_per_call: float = 0.0
     coarse_calls: int = 0
     fine_us_per_tick: float = 0.0
+    refiner_ms_per_call: float = 0.0
+    refiner_calls: int = 0
     ticks: int = 0
+    jerk_rms: float = 0.0  # [m/s³] of the TCP (see clapmpc.eval.motion)
+    min_clearance_mm: float | None = None
+    penetrations_over_1mm: int = 0
     video: str | None = None
     error: str | None = None  # the message, when an error ended the episode
     loop_us_per_tick: dict[str, float] = field(default_factory=dict)  # the loop's parts (see LOOP_PARTS) [µs]
     keyframes: list[KeyFrame] = field(default_factory=list, repr=False, metadata=_NOT_IN_JSON)
     proprio: dict[str, np.ndarray] = field(default_factory=dict, repr=False, metadata=_NOT_IN_JSON)
+    waypoint_labels: list[str] = field(default_factory=list, repr=False, metadata=_NOT_IN_JSON)
+    wrist: dict[str, np.ndarray] = field(default_factory=dict, repr=False, metadata=_NOT_IN_JSON)
+    tcp_path: np.ndarray | None = field(default=None, repr=False, metadata=_NOT_IN_JSON)
     segments: dict[str, list[int]] = field(default_factory=dict, repr=False, metadata=_NOT_IN_JSON)
 
     def to_json(self) -> dict[str, Any]:
@@ -105,6 +120,7 @@ def run_episode(
     video: str | Path | None = None,
     recording: Recording | None = None,
     policy: str = "coarse_to_fine",
+    refiner: Refiner | None = None,
 ) -> EpisodeRecord:
     """Run one episode of ``family`` (variation, seed) with the planner ``planner(env)`` gives.
 
@@ -118,6 +134,7 @@ def run_episode(
         video: write an MP4 of the episode here.
         recording: what to keep beyond the record (key frames, proprioception).
         policy: the registered policy that runs the planner (:data:`clapmpc.policy.base.POLICIES`).
+        refiner: the fine stage's refiner (default: ``qp``, none); see :mod:`clapmpc.policy.refiners`.
 
     Deterministic: the same arguments give the same record, timings aside.
     """
@@ -129,18 +146,21 @@ def run_episode(
     if recording.keyframes:
         coarse = _KeyframeTap(coarse, rec.keyframes)
         rec.segments = env.segments()
-    runner: Policy = POLICIES.load(policy)(robot, coarse, config, env.obstacles(), dt=env.dt)
+    runner: Policy = POLICIES.load(policy)(robot, coarse, config, env.obstacles(), dt=env.dt, refiner=refiner)
+    rec.refiner = refiner.name if refiner is not None else "qp"
     runner.reset(env.task.instruction, env.sim.q_arm, env.gripper_width())
     sent = {name: env.obstacle_pose(name) for name in env.moving_obstacles()}  # what the policy was told
     recorder = None if video is None else VideoRecorder(env, video)
-    proprio = _ProprioTrack(recording.proprio_hz, env.dt)
+    dense = DenseTrack(env, recording.proprio_hz, recording.wrist_hz)
+    motion = MotionWatch(env)
     grasped = _GraspJudge(env)
     ticks = 0
     spent = [0.0] * len(LOOP_PARTS)  # [s] per part, over the ticks (plain floats: no array per tick)
     clock = time.perf_counter
     while env.time < family.horizon and not runner.done:
         t0 = clock()
-        obs = env.observe(cameras=runner.needs_cameras or (recording.keyframes and runner.plans_next))
+        obs = env.observe(cameras=runner.needs_cameras or (recording.keyframes and runner.plans_next),
+                          wrist=runner.needs_wrist)  # fmt: skip
         t1 = clock()
         action = runner.act(obs)
         t2 = clock()
@@ -150,7 +170,8 @@ def run_episode(
         if ticks % OBSTACLE_UPDATE_EVERY == 0:
             _refresh_moved(env, runner, sent)
         t4 = clock()
-        proprio.tick(env, ticks)
+        dense.tick(ticks, action)
+        motion.tick(ticks, action)
         grasped.watch(runner)
         if recorder is not None:
             recorder.tick(env, action.intent.step_text if action.intent is not None else "")
@@ -168,7 +189,10 @@ def run_episode(
     if not rec.success:
         rec.failure = grasped.verdict or _failure(runner, env.time >= family.horizon)
     _fill_timings(rec, runner, env.time, ticks, spent)
-    rec.proprio = proprio.arrays()
+    for key, value in motion.metrics().items():
+        setattr(rec, key, value)
+    rec.tcp_path = motion.path()
+    rec.proprio, rec.wrist, rec.waypoint_labels = dense.arrays(), dense.wrist_arrays(), dense.labels
     rec.wall_seconds = round(time.perf_counter() - started, 3)
     return rec
 
@@ -201,6 +225,8 @@ def _fill_timings(rec: EpisodeRecord, policy: Policy, sim_seconds: float, ticks:
     rec.coarse_calls = len(lat.coarse_ms)
     rec.coarse_ms_per_call = round(float(np.mean(lat.coarse_ms)), 3) if lat.coarse_ms else 0.0
     rec.fine_us_per_tick = round(float(np.median(lat.fine_us)), 2) if lat.fine_us else 0.0
+    rec.refiner_calls = len(lat.refiner_ms)
+    rec.refiner_ms_per_call = round(float(np.mean(lat.refiner_ms)), 3) if lat.refiner_ms else 0.0
     rec.loop_us_per_tick = {k: round(1e6 * s / max(ticks, 1), 2) for k, s in zip(LOOP_PARTS, spent, strict=True)}
 
 
@@ -252,26 +278,9 @@ class _KeyframeTap:
     def _keep(self, obs: Observation, out: Intent | list[Intent] | None) -> Intent | list[Intent] | None:
         memory = list(getattr(self.inner, "memory", []))
         for intent in [] if out is None else [out] if isinstance(out, Intent) else out:
+            intent.metadata[KEYFRAME] = len(self.sink)  # the dense tracks name the active intent by it
             self.sink.append(KeyFrame(obs, intent, memory))
         return out
-
-
-class _ProprioTrack:
-    """The arm's joints, their velocities and the gripper width, every ``1 / hz`` seconds."""
-
-    def __init__(self, hz: float, dt: float):
-        self.every = max(1, round(1.0 / (hz * dt))) if hz else 0
-        self.track: dict[str, list[Any]] = {"t": [], "q": [], "dq": [], "gripper": []}
-
-    def tick(self, env: TaskEnv, ticks: int) -> None:
-        if self.every and ticks % self.every == 0:
-            self.track["t"].append(env.time)
-            self.track["q"].append(env.sim.q_arm)
-            self.track["dq"].append(env.sim.data.qvel[env.robot.arm.mj_dof].copy())
-            self.track["gripper"].append(env.gripper_width())
-
-    def arrays(self) -> dict[str, np.ndarray]:
-        return {k: np.asarray(v, dtype=float) for k, v in self.track.items()} if self.every else {}
 
 
 class _GraspJudge:

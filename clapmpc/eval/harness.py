@@ -24,11 +24,11 @@ import numpy as np
 from clapmpc.errors import ClapmpcError, UnknownNameError
 from clapmpc.eval.parallel import check_backend, run_jobs
 from clapmpc.eval.planners import check_planner, init_worker, worker
+from clapmpc.policy.refiners import check_refiner
 
 EPISODES_FILE = "episodes.jsonl"
 SUMMARY_FILE = "summary.json"
 LEVELS = ("L1", "L2", "L3", "L4")
-REFINERS = ("qp",)
 UNCOMPARED = ("workers", "videos", "backend")  # settings a run may resume with other values of
 SEED_STRIDE = 1000
 
@@ -42,6 +42,7 @@ class EvalConfig:
     planner: str = "oracle"
     checkpoint: str = ""
     refiner: str = "qp"
+    refiner_checkpoint: str = ""
     robot: str = "panda"
     episodes: int = 5  # per (task, level, seed)
     seeds: int = 1
@@ -52,8 +53,7 @@ class EvalConfig:
     def __post_init__(self) -> None:
         check_planner(self.planner, self.checkpoint)
         check_backend(self.backend)
-        if self.refiner not in REFINERS:
-            raise UnknownNameError("refiner", self.refiner, list(REFINERS))
+        check_refiner(self.refiner, self.refiner_checkpoint)
         for level in self.levels:
             if level not in LEVELS:
                 raise UnknownNameError("level", level, list(LEVELS))
@@ -105,7 +105,7 @@ _config: list[EvalConfig] = []  # this worker's evaluation settings
 
 
 def _init_worker(config: EvalConfig) -> None:
-    init_worker(config.robot, config.planner, config.checkpoint)
+    init_worker(config.robot, config.planner, config.checkpoint, config.refiner, config.refiner_checkpoint)
     _config[:] = [config]
 
 
@@ -117,7 +117,7 @@ def _run_job(job: Job) -> dict[str, Any]:
     seed = SEED_STRIDE * (job.seed + 1) + job.index
     family = find_family(job.task)
     out = worker().episode(family, job.variation, seed, video=job.video).to_json()
-    out.update(level=job.level, eval_seed=job.seed, index=job.index, refiner=_config[0].refiner)
+    out.update(level=job.level, eval_seed=job.seed, index=job.index)
     return out
 
 
@@ -224,6 +224,8 @@ def summarize(records: list[dict[str, Any]], config: EvalConfig) -> dict[str, An
     calls = sum(int(r["coarse_calls"]) for r in records)
     coarse_ms = sum(float(r["coarse_ms_per_call"]) * int(r["coarse_calls"]) for r in records) / max(calls, 1)
     fine = [float(r["fine_us_per_tick"]) for r in records if r["ticks"]]
+    refiner_calls = sum(int(r.get("refiner_calls", 0)) for r in records)
+    refiner_ms = sum(float(r.get("refiner_ms_per_call", 0.0)) * int(r.get("refiner_calls", 0)) for r in records)
     wall = sum(float(r["wall_seconds"]) for r in records)
     return {
         "config": asdict(config),
@@ -232,6 +234,9 @@ def summarize(records: list[dict[str, Any]], config: EvalConfig) -> dict[str, An
         "latency": {
             "coarse_ms_per_call": round(coarse_ms, 3),
             "fine_us_per_tick": round(float(np.median(fine)), 2) if fine else 0.0,
+            "refiner": config.refiner,
+            "refiner_ms_per_call": round(refiner_ms / max(refiner_calls, 1), 3),
+            "refiner_calls": refiner_calls,
         },
         "realtime_factor": round(sum(float(r["sim_seconds"]) for r in records) / wall, 3) if wall else 0.0,
         "episodes": len(records),

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 from clapmpc.errors import ClapmpcError, UsageError
+from clapmpc.fine.refiner import Refiner
 from clapmpc.policy.planner import CoarsePlanner, PlannerFactory
 from clapmpc.registry import Registry
 from clapmpc.robot.model import RobotModel
@@ -64,30 +65,35 @@ def planner_factory(name: str, checkpoint: str, robot: RobotModel) -> PlannerFac
 
 @dataclass
 class Worker:
-    """What one worker loaded once (:func:`init_worker`): the robot and its planner factory."""
+    """What one worker loaded once (:func:`init_worker`): the robot, its planner factory and its refiner."""
 
     robot: RobotModel
     planner_name: str
     planner: PlannerFactory
+    refiner: Refiner | None = None
 
     def episode(self, family: TaskFamily, variation: int, seed: int, **kw: Any) -> EpisodeRecord:
-        """One guarded episode (an error inside it is a failed record) with this worker's robot and planner."""
+        """One guarded episode (an error inside it is a failed record) with this worker's robot, planner, refiner."""
         from clapmpc.eval.episode import run_guarded
 
+        kw.setdefault("refiner", self.refiner)
         return run_guarded(family, self.robot, variation, seed, self.planner, self.planner_name, **kw)
 
 
 _worker: Worker | None = None
 
 
-def init_worker(robot: str, planner: str, checkpoint: str = "") -> None:
-    """Load the robot and the planner once per worker (the parallel seam's ``init``); see :func:`worker`."""
+def init_worker(robot: str, planner: str, checkpoint: str = "", refiner: str = "qp", refiner_checkpoint: str = "") -> None:
+    """Load the robot, the planner and the refiner once per worker (the parallel seam's ``init``); see :func:`worker`."""
     import torch
+
+    from clapmpc.policy.refiners import load_refiner
 
     global _worker
     torch.set_num_threads(1)  # one episode per worker: threads would only fight each other
     model = RobotModel.from_name(robot)
-    _worker = Worker(model, planner, planner_factory(planner, checkpoint, model))
+    learned = load_refiner(refiner, refiner_checkpoint, model)
+    _worker = Worker(model, planner, planner_factory(planner, checkpoint, model), learned)
 
 
 def worker() -> Worker:

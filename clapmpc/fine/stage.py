@@ -1,6 +1,11 @@
 """The fine stage: an intent in, joint targets out, every control tick.
 
-    intent ──expand──► waypoints ──ruckig──► reference pose + twist ──IK backend──► q̇ ──► q
+    intent ──expand──► waypoints ──refiner──► refined waypoints ──ruckig──► reference pose + twist
+        ──IK backend──► q̇ ──► q
+
+The refiner (:mod:`clapmpc.fine.refiner`; ``qp``: none) is asked on the approach segments of the
+contact primitives at its own rate; what it returns moves the waypoints (and, for a chunk, the
+reference's way there), and the QP with its limits and collision rows still tracks every pose.
 
 The IK integrates its own commanded configuration (clipped to the joint limits, so the command
 never leaves them); the robot's position servos follow it. Status each tick: ``tracking``,
@@ -12,7 +17,8 @@ reach or its joint limits), ``infeasible`` (the constrained QP had no solution: 
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+import time
+from dataclasses import dataclass, field, replace
 from enum import StrEnum
 
 import numpy as np
@@ -24,6 +30,7 @@ from clapmpc.fine.backends import IKConfig, IKTarget, make_backend
 from clapmpc.fine.collision import CollisionModel
 from clapmpc.fine.obstacles import Obstacle
 from clapmpc.fine.reference import JointReference, PoseReference
+from clapmpc.fine.refiner import LocalObservation, QPRefiner, Refiner, RefinerInput, correction, refined_labels
 from clapmpc.geometry.se3 import pose_error
 from clapmpc.intent import Intent
 from clapmpc.robot.model import RobotModel
@@ -72,17 +79,27 @@ class FineConfig:
     stall_progress: float = 2e-4  # [m] progress that counts within stall_time
     rotation_tolerance: float = np.deg2rad(0.5)  # [rad] for the final waypoint
     via_rotation_tolerance: float = np.deg2rad(3.0)  # [rad] for the waypoints before it
+    refine_until: float = 0.01  # [m] a refined waypoint this close to the TCP is committed: no more calls
+    max_refinement: float = 0.10  # [m] a refinement that moves a waypoint farther is refused (TargetError)
 
 
 class FineStage:
     """Tracks intents on one robot at control rate (see the module docstring)."""
 
     def __init__(
-        self, robot: RobotModel, obstacles: Sequence[Obstacle] = (), config: FineConfig | None = None, dt: float = 0.002
+        self,
+        robot: RobotModel,
+        obstacles: Sequence[Obstacle] = (),
+        config: FineConfig | None = None,
+        dt: float = 0.002,
+        refiner: Refiner | None = None,
     ):
         self.robot = robot
         self.config = config = config or FineConfig()
         self.dt = dt
+        self.refiner: Refiner = refiner or QPRefiner()
+        self.refiner_ms: list[float] = []  # the wall time of every refiner call [ms]
+        self._obstacle_names = tuple(o.name for o in obstacles)
         self.backend = make_backend(config.backend, robot, obstacles, config.ik, config.solver)
         self._probe = CollisionModel(robot, obstacles, self_collision=config.ik.self_collision)
         tcp = robot.spec.tcp
@@ -100,7 +117,7 @@ class FineStage:
         self.reset(robot.home)
 
     def __repr__(self) -> str:
-        return f"FineStage(robot={self.robot.name!r}, backend={self.backend!r}, dt={self.dt})"
+        return f"FineStage(robot={self.robot.name!r}, backend={self.backend!r}, refiner={self.refiner!r}, dt={self.dt})"
 
     # -- lifecycle ------------------------------------------------------------------------
     def reset(self, q: np.ndarray, gripper_width: float | None = None) -> None:
@@ -113,12 +130,16 @@ class FineStage:
         self.reference.reset(self.robot.tcp_pose(self.q, self.gripper))
         self.intent: Intent | None = None
         self.waypoints: list[Waypoint] = []
+        self._expanded: list[Waypoint] = []  # the waypoints before any refinement
         self.index = 0
         self.status = Status.IDLE
+        self._refined: tuple[str, ...] = ()
+        self.refiner_ms.clear()
         self._contacts: tuple[str, ...] | None = None
         self._set_contacts(())
 
     def set_obstacles(self, obstacles: Sequence[Obstacle]) -> None:
+        self._obstacle_names = tuple(o.name for o in obstacles)
         self.backend.set_obstacles(obstacles)
         self._backend_gripper = float("nan")  # a rebuilt backend holds its default width
         self._set_backend_gripper(self.gripper)
@@ -157,12 +178,30 @@ class FineStage:
             return self.waypoints
         T_now = self.robot.tcp_pose(self.q, self.gripper)
         self.waypoints = expand(intent, T_now, self.open_width, self.robot.gripper is not None)
+        self._expanded = list(self.waypoints)
+        self._refined = refined_labels(intent) if self.refiner.rate_hz > 0 else ()
+        self.refiner.reset()
         self._start(0)
         return self.waypoints
 
     # -- per tick -------------------------------------------------------------------------
-    def step(self, state: RobotState | None = None, dt: float | None = None) -> Command:
-        """One control tick: advance the reference, solve the IK, integrate the command."""
+    @property
+    def refiner_due(self) -> bool:
+        """Will the next :meth:`step` call the refiner? (Then it takes the local observation, if it needs one.)"""
+        if not self._refined or self.status is not Status.TRACKING or self._hold_left is not None:
+            return False
+        if self.waypoints[self.index].label not in self._refined or self._committed:
+            return False
+        return self.elapsed >= self._refine_at
+
+    def step(
+        self, state: RobotState | None = None, dt: float | None = None, local: LocalObservation | None = None
+    ) -> Command:
+        """One control tick: ask the refiner if due, advance the reference, solve the IK, integrate the command.
+
+        Raises:
+            TargetError: the refiner returned a malformed or too large refinement.
+        """
         dt = self.dt if dt is None else dt
         if state is not None and state.gripper_width is not None:
             self._set_backend_gripper(state.gripper_width)
@@ -171,6 +210,10 @@ class FineStage:
             return self._command(float("inf"))
         if self.intent is not None and self.intent.q_target is not None:
             return self._joint_step(dt)
+        if self.refiner_due:
+            self._refine(state, local)
+        if self._chunk is not None:
+            self._follow_chunk()
         T_ref, twist = self.reference.step()
         result = self.backend.solve(self.q, self.dq, IKTarget(T_ref, twist), dt)
         self.dq = result.dq
@@ -203,6 +246,65 @@ class FineStage:
         self._hold_left: float | None = None
         self._best_error = np.inf
         self._since_progress = 0.0
+        self._refine_at = self.elapsed  # the first call comes at once
+        self._committed = False
+        self._chunk: tuple[np.ndarray, float, float, int] | None = None  # (poses, spacing, start, index tracked)
+
+    def _refine(self, state: RobotState | None, local: LocalObservation | None) -> None:
+        """Ask the refiner about the waypoint tracked; move it (and the later ones) where it says."""
+        assert self.intent is not None
+        q = self.q if state is None else np.asarray(state.q, dtype=float)
+        dq = self.dq if state is None or state.dq is None else np.asarray(state.dq, dtype=float)
+        width = self.gripper if state is None or state.gripper_width is None else float(state.gripper_width)
+        i = self.index
+        base = self._expanded[i]
+        key = self._expanded[min(self._key_index(), len(self._expanded) - 1)]
+        T_tcp = self.robot.tcp_pose(q, width)
+        inp = RefinerInput(self.intent, base.label, base.T_world_tcp, key.T_world_tcp, T_tcp, q, dq, width, local,
+                           self.elapsed)  # fmt: skip
+        t0 = time.perf_counter()
+        ref = self.refiner.refine(inp)
+        self.refiner_ms.append((time.perf_counter() - t0) * 1e3)
+        self._refine_at = self.elapsed + 1.0 / self.refiner.rate_hz
+        if ref is None:
+            return
+        ref.validate()
+        C = correction(base.T_world_tcp, ref.poses[-1])
+        shift = float(np.linalg.norm(C[:3, :3] @ base.T_world_tcp[:3, 3] + C[:3, 3] - base.T_world_tcp[:3, 3]))
+        if shift > self.config.max_refinement:
+            raise TargetError(
+                f"refiner {self.refiner.name!r} moved the {base.label} waypoint by {shift:.3f} m; "
+                f"at most {self.config.max_refinement} m is allowed (FineConfig.max_refinement)"
+            )
+        for j in range(i, len(self.waypoints)):
+            self.waypoints[j] = replace(self._expanded[j], T_world_tcp=C @ self._expanded[j].T_world_tcp)
+        width_ref = float(ref.gripper[-1])
+        if np.isfinite(width_ref) and self.waypoints[i].gripper_width is not None:
+            closed = self.robot.spec.gripper.closed_width if self.robot.spec.gripper is not None else 0.0
+            self.waypoints[i] = replace(self.waypoints[i], gripper_width=float(np.clip(width_ref, closed, self.open_width)))
+        if not ref.collision:  # the unfiltered ablation: the hand ignores the obstacles on this segment
+            self._set_contacts(self._obstacle_names)
+        target = self.waypoints[i].T_world_tcp
+        self._committed = float(np.linalg.norm(T_tcp[:3, 3] - target[:3, 3])) < self.config.refine_until
+        if len(ref.poses) > 1:
+            self._chunk = (np.asarray(ref.poses, dtype=float), float(ref.spacing), self.elapsed, -1)
+        else:
+            self._chunk = None
+            self.reference.set_target(target)
+
+    def _key_index(self) -> int:
+        """Index of the intent's key waypoint (the last refined label) among the expanded waypoints."""
+        labels = [w.label for w in self._expanded]
+        return labels.index(self._refined[-1]) if self._refined and self._refined[-1] in labels else 0
+
+    def _follow_chunk(self) -> None:
+        """Re-target the reference along the chunk: pose k from k spacings after the call; then the waypoint."""
+        assert self._chunk is not None
+        poses, spacing, start, tracked = self._chunk
+        k = min(len(poses) - 1, int((self.elapsed - start) / spacing))
+        if k != tracked:
+            self.reference.set_target(poses[k] if k < len(poses) - 1 else self.waypoints[self.index].T_world_tcp)
+            self._chunk = (poses, spacing, start, k)
 
     def _near_obstacle(self) -> bool:
         """Is anything watched within the influence distance? (Asked once, when the arm stalls.)"""

@@ -3,7 +3,8 @@
 A policy turns observations into joint targets, one control tick at a time. The episode loop
 (:mod:`clapmpc.eval.episode`) drives any registered policy through :class:`Policy`; a new policy
 (a flat one, say) is one module with a class of this shape and one line in :data:`POLICIES`,
-built as ``cls(robot, planner, config, obstacles, dt=dt)``.
+built as ``cls(robot, planner, config, obstacles, dt=dt, refiner=refiner)`` (a
+:class:`~clapmpc.fine.refiner.Refiner` or None).
 """
 
 from __future__ import annotations
@@ -33,6 +34,8 @@ class Action:
         status: the fine stage's status this tick.
         intent: the intent being tracked (None before the first plan or after the last).
         forward_kinematics: arm joints and gripper width → the TCP pose (see :attr:`T_world_tcp`).
+        label: the fine stage's waypoint being tracked ("pre-grasp", "grasp" …; "" when idle).
+        min_distance: the fine stage's closest watched pair this tick [m] (inf: none within reach).
     """
 
     q: np.ndarray
@@ -41,6 +44,8 @@ class Action:
     status: Status
     intent: Intent | None
     forward_kinematics: Callable[[np.ndarray, float | None], np.ndarray] = field(repr=False)
+    label: str = ""
+    min_distance: float = float("inf")
 
     @cached_property
     def T_world_tcp(self) -> np.ndarray:
@@ -64,10 +69,11 @@ class StepRecord:
 
 @dataclass
 class Latency:
-    """Per-stage timings: coarse [ms per call], fine [µs per tick]."""
+    """Per-stage timings: coarse [ms per call], fine [µs per tick], refiner [ms per call]."""
 
     coarse_ms: list[float] = field(default_factory=list)
     fine_us: list[float] = field(default_factory=list)
+    refiner_ms: list[float] = field(default_factory=list)
 
 
 @runtime_checkable
@@ -102,3 +108,6 @@ class Policy(Protocol):
 
     @property
     def needs_cameras(self) -> bool: ...
+
+    @property
+    def needs_wrist(self) -> bool: ...

@@ -23,6 +23,7 @@ import numpy as np
 
 from clapmpc.errors import ConfigError, PlannerError, TargetError
 from clapmpc.fine.obstacles import Obstacle
+from clapmpc.fine.refiner import LocalObservation, Refiner
 from clapmpc.fine.stage import FineConfig, FineStage, RobotState, Status
 from clapmpc.intent import Intent, IntentBuffer, Primitive
 from clapmpc.observation import Observation
@@ -33,7 +34,20 @@ from clapmpc.robot.model import RobotModel
 CONTACT_PRIMITIVES = (Primitive.GRASP, Primitive.PLACE, Primitive.RELEASE, Primitive.PUSH, Primitive.PULL,
                       Primitive.PRESS)  # fmt: skip
 SUPPORT_SIZE = 0.4  # [m] obstacles with a side longer than this are supports, never auto-allowed
+LOCAL_HALF = 0.12  # [m] half the side of the cube around the target that a refiner's local cloud covers
 GRIPPER_SLACK = 0.005  # [m] fingers closed this much short of open hold something
+
+
+def _fused(obs: Observation) -> tuple[np.ndarray, np.ndarray]:
+    """The fixed cameras' fused cloud in the workspace: world points [m] and their colours (uint8)."""
+    from clapmpc.geometry.pointcloud import fuse_cameras
+    from clapmpc.geometry.workspace import DEFAULT_WORKSPACE
+
+    cloud = fuse_cameras(obs.cameras, DEFAULT_WORKSPACE)
+    valid = cloud.valid[0].numpy()
+    xyz = cloud.xyz[0].numpy()[valid].astype(float)
+    rgb = (cloud.rgb[0].numpy()[valid] * 255).round().astype(np.uint8)
+    return xyz, rgb
 
 
 def _extent(o: Obstacle) -> tuple[float, ...]:
@@ -111,7 +125,9 @@ class CoarseToFinePolicy:
     """See the module docstring.
 
     Without a ``config``, a planner that says how often it wants to be asked again
-    (``replan_seconds``, token mode) gets ``plan_every`` from it.
+    (``replan_seconds``, token mode) gets ``plan_every`` from it. A ``refiner`` (default: ``qp``,
+    none) refines the approach segments inside the fine stage; one that reads a local observation
+    gets the planning ticks' fused cloud around the target and the wrist camera when it is due.
     """
 
     name = "coarse_to_fine"
@@ -123,6 +139,7 @@ class CoarseToFinePolicy:
         config: PolicyConfig | None = None,
         obstacles: Sequence[Obstacle] = (),
         dt: float = 0.002,
+        refiner: Refiner | None = None,
     ):
         self.robot = robot
         self.planner = planner
@@ -131,7 +148,8 @@ class CoarseToFinePolicy:
             config = PolicyConfig(plan_every=max(1, round(period / dt))) if period else PolicyConfig()
         self.config = config
         self.dt = dt
-        self.fine = FineStage(robot, obstacles, config.fine, dt=dt)
+        self.fine = FineStage(robot, obstacles, config.fine, dt=dt, refiner=refiner)
+        self.refiner = self.fine.refiner
         self._obstacles: dict[str, Obstacle] = {o.name: o for o in obstacles}
         self.buffer = IntentBuffer(config.buffer_capacity)
         self.latency = Latency()
@@ -151,7 +169,8 @@ class CoarseToFinePolicy:
         self.phase = Phase.RUNNING
         self.steps: list[StepRecord] = []
         self.failure: str | None = None
-        self.latency = Latency()
+        self.latency = Latency(refiner_ms=self.fine.refiner_ms)
+        self._cloud: tuple[np.ndarray, np.ndarray] | None = None  # the last planning tick's fused cloud
         self._attempt = 0
         self._ticks = 0
         self._since_plan = 0
@@ -177,16 +196,20 @@ class CoarseToFinePolicy:
         runs); leave them empty on the others to save rendering.
         """
         if self.phase is Phase.RUNNING and self._plan_due():
+            if self.refiner.needs_local and obs.cameras:
+                self._cloud = _fused(obs)
             self._run_planner(obs)
+        local = self._local(obs) if self.refiner.needs_local and self.fine.refiner_due else None
         t0 = time.perf_counter()
-        cmd = self.fine.step(RobotState(obs.q, obs.dq, obs.gripper))
+        cmd = self.fine.step(RobotState(obs.q, obs.dq, obs.gripper), local=local)
         self.latency.fine_us.append((time.perf_counter() - t0) * 1e6)
         self._ticks += 1
         self._since_plan += 1
         if self.current is not None:
             self._intent_time += self.dt
             self._after_step(cmd.status)
-        return Action(cmd.q, cmd.dq, cmd.gripper_width, cmd.status, self.current, self.robot.tcp_pose)
+        return Action(cmd.q, cmd.dq, cmd.gripper_width, cmd.status, self.current, self.robot.tcp_pose, cmd.label,
+                      cmd.min_distance)  # fmt: skip
 
     def hold(self) -> Action:
         """The command that holds the arm where the fine stage left it (after the episode)."""
@@ -200,14 +223,30 @@ class CoarseToFinePolicy:
 
     @property
     def needs_cameras(self) -> bool:
-        """Will the next :meth:`act` call a planner that reads images (so the observation must carry them)?"""
-        return self.plans_next and getattr(self.planner, "uses_cameras", True)
+        """Will the next :meth:`act` call a planner (or keep a cloud for a refiner) that reads images?"""
+        return self.plans_next and (getattr(self.planner, "uses_cameras", True) or self.refiner.needs_local)
+
+    @property
+    def needs_wrist(self) -> bool:
+        """Will the next :meth:`act` call a refiner that reads the wrist camera (``Observation.wrist``)?"""
+        return self.refiner.needs_local and self.fine.refiner_due
 
     @property
     def done(self) -> bool:
         return self.phase is not Phase.RUNNING
 
     # -- internals ------------------------------------------------------------------------
+    def _local(self, obs: Observation) -> LocalObservation:
+        """The planning tick's cloud inside the cube around the intent's target, and the wrist camera now."""
+        assert self.current is not None
+        center = np.asarray(self.current.T_world_tcp, dtype=float)[:3, 3]
+        if self._cloud is None:
+            points, colors = np.zeros((0, 3)), np.zeros((0, 3), dtype=np.uint8)
+        else:
+            inside = np.all(np.abs(self._cloud[0] - center) <= LOCAL_HALF, axis=1)
+            points, colors = self._cloud[0][inside], self._cloud[1][inside]
+        return LocalObservation(points, colors, center, obs.wrist)
+
     def _plan_due(self) -> bool:
         if self._need_plan:
             return True

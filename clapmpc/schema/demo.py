@@ -14,13 +14,23 @@
                                           referred (the entity the step names, "" for a retract)
                                           datasets: T_world_tcp (4, 4), gripper_width (NaN: keep),
                                           approach (3,), direction (3,), distance, roi (2, 3)
-    /data/demo_<i>/proprio/t, q, dq, gripper                  the trajectory at PROPRIO_HZ
+    /data/demo_<i>/proprio/t, q, dq, gripper                  the trajectory at PROPRIO_HZ (dense tracks):
+                           .../T_world_tcp (T, 4, 4)             the TCP pose at the measured joints
+                           .../keyframe (T,) int32               the key frame whose intent is active (−1: none)
+                           .../waypoint (T,) int16               index into the group's ``waypoints`` attr
+                                                                 (JSON list of waypoint labels; −1: none)
+    /data/demo_<i>/wrist/t (M,), sample (M,) int32               the wrist camera at WRIST_HZ during the approach
+                                                                 segments (sample: the proprio index then)
+                         .../rgb (M, h, w, 3) uint8, depth (M, h, w) float32 [m], K (3, 3), T_world_cam (M, 4, 4)
 
 An episode is written under a temporary name and renamed once complete, so a file never holds
 half an episode under a ``demo_`` name.
+
+Format 3 added the dense tracks (TCP pose, active key frame and waypoint per sample) and the
+wrist camera; files of format 2 are refused (collect them again: ``clapmpc collect``).
 """
 
-FORMAT_VERSION = 2
+FORMAT_VERSION = 3
 DATA = "data"
 DEMO_PREFIX = "demo_"
 TMP_PREFIX = "_partial_demo_"
@@ -32,4 +42,9 @@ PROPRIO = "proprio"
 PROPRIO_HZ = 50
 CAMERA_KEYS = ("rgb", "depth", "segmentation", "K", "T_world_cam")
 PROPRIO_KEYS = ("q", "dq", "gripper")
+DENSE_KEYS = ("T_world_tcp", "keyframe", "waypoint")
+WAYPOINTS_ATTR = "waypoints"
+WRIST = "wrist"
+WRIST_HZ = 10
+WRIST_KEYS = ("t", "sample", "rgb", "depth", "K", "T_world_cam")
 INTENT_ARRAYS = ("T_world_tcp", "gripper_width", "approach", "direction", "distance", "roi")

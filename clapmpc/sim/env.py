@@ -13,6 +13,7 @@ import numpy as np
 from clapmpc.fine.obstacles import Obstacle
 from clapmpc.observation import Observation
 from clapmpc.robot.model import RobotModel
+from clapmpc.robot.mujoco_model import WRIST_CAMERA
 from clapmpc.robot.mujoco_robot import MujocoRobot
 from clapmpc.sim.cameras import render_cameras
 from clapmpc.sim.scene import TABLE_CENTER_X, TABLE_SIZE
@@ -20,6 +21,7 @@ from clapmpc.sim.task import TaskInstance, instantiate
 from clapmpc.sim.task_spec import TaskFamily, parse_predicate
 
 LIFT_MARGIN = 0.005  # [m]
+WRIST_RESOLUTION = (64, 64)  # (height, width) of the wrist camera's images
 ENTITY_PREFIXES = ("obj/", "container/", "button/", "cabinet/")
 
 
@@ -80,7 +82,8 @@ class TaskEnv:
     def gripper_width(self) -> float:
         return self.sim.gripper_width if self.robot.gripper is not None else 0.0
 
-    def observe(self, cameras: bool = False) -> Observation:
+    def observe(self, cameras: bool = False, wrist: bool = False) -> Observation:
+        """Proprioception and the instruction; the fixed cameras and the wrist camera when asked (and present)."""
         obs = Observation(
             self.sim.q_arm,
             self.sim.data.qvel[self.robot.arm.mj_dof].copy(),
@@ -89,7 +92,14 @@ class TaskEnv:
         )
         if cameras:
             obs.cameras = render_cameras(self.model, self.sim.data, self.task.scene.cameras)
+        if wrist and self.has_wrist_camera:
+            view = render_cameras(self.model, self.sim.data, (WRIST_CAMERA,), WRIST_RESOLUTION)
+            obs.wrist = view[WRIST_CAMERA]
         return obs
+
+    @property
+    def has_wrist_camera(self) -> bool:
+        return self.robot.spec.wrist_camera is not None
 
     def entity_key(self, name: str) -> str:
         """The scene prefix of a task entity: ``obj/item``, ``container/bin``, ``button/b``, ``cabinet/c``."""

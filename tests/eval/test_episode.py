@@ -58,3 +58,44 @@ def test_a_spec_error_is_the_runs(panda: RobotModel) -> None:
 
     with pytest.raises(TaskSpecError, match="no such entity"):
         run_guarded(find_family("press_button"), panda, 0, 0, bad, "broken")
+
+
+class _LookingRefiner:
+    """Reads the local observation at every call and changes nothing: counts what it was given."""
+
+    name = "looking"
+    rate_hz = 10.0
+    needs_local = True
+
+    def __init__(self) -> None:
+        self.inputs: list[object] = []
+
+    def reset(self) -> None: ...
+
+    def refine(self, inp: object) -> None:
+        self.inputs.append(inp)
+
+
+def test_a_refiner_gets_the_local_observation_and_its_calls_are_recorded(panda: RobotModel) -> None:
+    refiner = _LookingRefiner()
+    rec = run_episode(find_family("press_button"), panda, 0, 0, planner_factory("oracle", "", panda), refiner=refiner)
+    assert rec.success and rec.refiner == "looking"
+    assert rec.refiner_calls == len(refiner.inputs) >= 2 and rec.refiner_ms_per_call >= 0.0
+    local = refiner.inputs[-1].local  # type: ignore[attr-defined]
+    assert local is not None and local.wrist is not None and local.wrist.depth.shape == (64, 64)
+    assert len(local.points) > 50  # the planning tick's fused cloud around the button
+    assert np.all(np.abs(local.points - local.center) <= 0.12 + 1e-9)
+    assert rec.to_json()["refiner_calls"] == rec.refiner_calls and rec.penetrations_over_1mm == 0
+
+
+def test_dense_tracks_name_the_active_intent_and_waypoint(panda: RobotModel) -> None:
+    rec = run_episode(find_family("press_button"), panda, 0, 1, planner_factory("oracle", "", panda),
+                      recording=Recording(keyframes=True, proprio_hz=50, wrist_hz=10))  # fmt: skip
+    p = rec.proprio
+    assert p["T_world_tcp"].shape == (len(p["t"]), 4, 4)
+    assert set(np.unique(p["keyframe"])) <= {-1, *range(len(rec.keyframes))}
+    pressed = [rec.waypoint_labels[w] for w, k in zip(p["waypoint"], p["keyframe"], strict=True) if k == 0 and w >= 0]
+    assert {"above", "press"} <= set(pressed)
+    w = rec.wrist
+    assert len(w["t"]) >= 3 and w["rgb"].shape[1:] == (64, 64, 3)
+    assert all(rec.waypoint_labels[p["waypoint"][s]] in ("above", "press") for s in w["sample"])
