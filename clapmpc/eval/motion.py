@@ -28,7 +28,8 @@ class MotionWatch:
         self.tcp: list[np.ndarray] = []
         self.clearance = float("inf")
         self.penetrations = 0
-        self._robot = set(env.segments().get("robot", []))
+        self._robot = np.zeros(env.model.ngeom, dtype=bool)
+        self._robot[env.segments().get("robot", [])] = True
         self._touching: set[tuple[int, int]] = set()
         self._names = [env.model.geom(g).name for g in range(env.model.ngeom)]
 
@@ -37,17 +38,17 @@ class MotionWatch:
         if ticks % self.every:
             return
         self.tcp.append(self.env.sim.tcp_pose()[:3, 3].copy())
-        allowed = set(action.intent.allowed_contacts) if action.intent is not None else set()
-        data = self.env.sim.data
+        contact = self.env.sim.data.contact  # the arrays of this tick's ncon contacts
+        geom, deep = contact.geom, contact.dist < -PENETRATION
+        robot = self._robot[geom]
+        pairs = geom[deep & (robot[:, 0] != robot[:, 1])]
         now: set[tuple[int, int]] = set()
-        for c in data.contact[: data.ncon]:
-            a, b = int(c.geom1), int(c.geom2)
-            if (a in self._robot) == (b in self._robot) or c.dist > -PENETRATION:
-                continue
-            other = b if a in self._robot else a
-            if self._names[other] in allowed:
-                continue
-            now.add((min(a, b), max(a, b)))
+        if len(pairs):
+            allowed = set(action.intent.allowed_contacts) if action.intent is not None else set()
+            for a, b in pairs.tolist():
+                other = b if self._robot[a] else a
+                if self._names[other] not in allowed:
+                    now.add((min(a, b), max(a, b)))
         self.penetrations += len(now - self._touching)
         self._touching = now
 
