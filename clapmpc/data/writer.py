@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
 import h5py
@@ -11,6 +12,18 @@ import numpy as np
 from clapmpc.data.keyframe import KeyFrame
 from clapmpc.errors import DatasetError
 from clapmpc.schema import demo as S
+
+
+def _create(path: Path, header: dict[str, str]) -> None:
+    """A new, empty demonstration file with its header, created under a temporary name and renamed."""
+    tmp = path.with_name(f".{path.name}.creating")
+    with h5py.File(tmp, "w") as f:
+        data = f.create_group(S.DATA)
+        data.attrs["format_version"] = S.FORMAT_VERSION
+        for key, value in header.items():
+            if value:
+                data.attrs[key] = value
+    os.replace(tmp, path)
 
 
 def _write_keyframe(group: h5py.Group, kf: KeyFrame) -> None:
@@ -36,29 +49,43 @@ def _write_keyframe(group: h5py.Group, kf: KeyFrame) -> None:
 
 
 class DemoWriter:
-    """Append episodes to a demonstration file; episodes are atomic and resumable."""
+    """Append episodes to a demonstration file; episodes are atomic and resumable.
 
-    def __init__(self, path: str | Path, robot: str):
+    A new file is created complete (its header written under a temporary name, then renamed),
+    so a collection killed at any moment leaves a file it can resume, or none. ``task`` and
+    ``level`` (when given) are recorded in the header, and resuming a file of another robot,
+    task, level or format is refused.
+    """
+
+    def __init__(self, path: str | Path, robot: str, task: str = "", level: str = ""):
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
+        if not self.path.exists():
+            _create(self.path, {"robot": robot, "task": task, "level": level})
         try:
             self.file = h5py.File(self.path, "a")
         except OSError as exc:
-            raise DatasetError(f"{self.path}: cannot open as HDF5 ({exc})") from None
-        data = self.file.require_group(S.DATA)
-        version = data.attrs.get("format_version", S.FORMAT_VERSION)
-        if version != S.FORMAT_VERSION:
+            raise DatasetError(f"{self.path}: cannot open as HDF5 ({exc}); write to a new file") from None
+        data = self.file.get(S.DATA)
+        if data is None or "format_version" not in data.attrs:
             self.file.close()
-            raise DatasetError(
-                f"{self.path}: holds demonstrations of format {version}, not {S.FORMAT_VERSION}; "
-                "write to a new file (episodes of two formats never share one)"
-            )
-        if "robot" in data.attrs and data.attrs["robot"] != robot:
-            raise DatasetError(f"{self.path}: holds demonstrations of {data.attrs['robot']!r}, not {robot!r}")
-        data.attrs["robot"], data.attrs["format_version"] = robot, S.FORMAT_VERSION
+            raise DatasetError(f"{self.path}: not a clapmpc demonstration file; write to a new file")
+        self._check(data.attrs, {"format_version": S.FORMAT_VERSION, "robot": robot, "task": task, "level": level})
         for name in [k for k in data if k.startswith(S.TMP_PREFIX)]:  # an interrupted episode: drop it
             del data[name]
         self.data = data
+
+    def _check(self, attrs: h5py.AttributeManager, wanted: dict[str, object]) -> None:
+        for key, value in wanted.items():
+            held = attrs.get(key, "")
+            held = held.decode() if isinstance(held, bytes) else held.item() if isinstance(held, np.generic) else held
+            if value != "" and held != "" and held != value:
+                self.file.close()
+                shown = (held, value) if key == "format_version" else (repr(held), repr(value))
+                raise DatasetError(
+                    f"{self.path}: holds demonstrations with {key} {shown[0]}, not {shown[1]}; "
+                    "write to a new file (one file holds one robot, task, level and format)"
+                )
 
     def done(self) -> set[int]:
         """Indices of the episodes already in the file."""

@@ -68,7 +68,7 @@ def collect(
     family = find_family(family_name)
     variations = family.variations_at(level)
     find_spec(robot_name)  # an unknown robot fails here, before any file is touched
-    writer = DemoWriter(out, robot_name)
+    writer = DemoWriter(out, robot_name, family.family, level)
     done = writer.done()
     todo = [i for i in range(episodes) if i not in done]
     if stop_after is not None:

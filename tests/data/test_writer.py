@@ -125,3 +125,37 @@ def test_robot_mismatch(demos: Path, tmp_path: Path) -> None:
     copy.write_bytes(demos.read_bytes())
     with pytest.raises(DatasetError, match="not 'ur5'"):
         collect("put_on", "ur5", "L1", 4, copy)
+
+
+def test_resuming_another_task_or_level_or_format_is_refused(demos: Path, tmp_path: Path) -> None:
+    copy = tmp_path / "copy.h5"
+    copy.write_bytes(demos.read_bytes())
+    with pytest.raises(DatasetError, match="task 'put_on', not 'put_in_bin'"):
+        collect("put_in_bin", "panda", "L1", 4, copy)
+    with pytest.raises(DatasetError, match="level 'L1', not 'L2'"):
+        collect("put_on", "panda", "L2", 4, copy)
+    with h5py.File(copy, "a") as f:
+        f[S.DATA].attrs["format_version"] = 2
+    with pytest.raises(DatasetError, match="format_version 2, not 3"):
+        collect("put_on", "panda", "L1", 4, copy)
+    with pytest.raises(DatasetError, match="format 2 has no dense tracks.*clapmpc collect"):
+        open_demos(copy)
+
+
+def test_a_new_file_appears_only_with_its_header(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A kill while the file is created leaves no file (the next collection starts afresh)."""
+    import clapmpc.data.writer as writer
+
+    path = tmp_path / "new.h5"
+
+    def killed(src: object, dst: object) -> None:
+        raise KeyboardInterrupt  # the moment between the header and the rename
+
+    monkeypatch.setattr(writer.os, "replace", killed)
+    with pytest.raises(KeyboardInterrupt):
+        writer.DemoWriter(path, "panda", "press_button", "L1")
+    assert not path.exists()
+    monkeypatch.undo()
+    w = writer.DemoWriter(path, "panda", "press_button", "L1")
+    assert w.done() == set() and w.data.attrs["task"] == "press_button"
+    w.close()
