@@ -47,9 +47,9 @@ class DenseTrack:
         if label and label not in self.labels:
             self.labels.append(label)
         tr["waypoint"].append(self.labels.index(label) if label else -1)
-        if self.wrist_every and ticks % self.wrist_every == 0 and intent is not None and env.has_wrist_camera:
-            if label in refined_labels(intent):
-                self._wrist(len(tr["t"]) - 1)
+        due = self.wrist_every and ticks % self.wrist_every == 0 and env.has_wrist_camera
+        if due and intent is not None and label in refined_labels(intent):
+            self._wrist(len(tr["t"]) - 1)
 
     def _wrist(self, sample: int) -> None:
         cam = self.env.observe(wrist=True).wrist

@@ -83,8 +83,13 @@ class Worker:
 _worker: Worker | None = None
 
 
-def init_worker(robot: str, planner: str, checkpoint: str = "", refiner: str = "qp", refiner_checkpoint: str = "") -> None:
-    """Load the robot, the planner and the refiner once per worker (the parallel seam's ``init``); see :func:`worker`."""
+def init_worker(
+    robot: str, planner: str, checkpoint: str = "", refiner: str = "qp", refiner_checkpoint: str = ""
+) -> None:
+    """Load the robot, the planner and the refiner once per worker (the parallel seam's ``init``).
+
+    See :func:`worker`.
+    """
     import torch
 
     from clapmpc.policy.refiners import load_refiner

@@ -16,8 +16,8 @@ reach or its joint limits), ``infeasible`` (the constrained QP had no solution: 
 
 from __future__ import annotations
 
-from collections.abc import Sequence
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from enum import StrEnum
 
@@ -281,7 +281,8 @@ class FineStage:
         width_ref = float(ref.gripper[-1])
         if np.isfinite(width_ref) and self.waypoints[i].gripper_width is not None:
             closed = self.robot.spec.gripper.closed_width if self.robot.spec.gripper is not None else 0.0
-            self.waypoints[i] = replace(self.waypoints[i], gripper_width=float(np.clip(width_ref, closed, self.open_width)))
+            width_ref = float(np.clip(width_ref, closed, self.open_width))
+            self.waypoints[i] = replace(self.waypoints[i], gripper_width=width_ref)
         if not ref.collision:  # the unfiltered ablation: the hand ignores the obstacles on this segment
             self._set_contacts(self._obstacle_names)
         target = self.waypoints[i].T_world_tcp

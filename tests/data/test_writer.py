@@ -138,7 +138,7 @@ def test_resuming_another_task_or_level_or_format_is_refused(demos: Path, tmp_pa
         f[S.DATA].attrs["format_version"] = 2
     with pytest.raises(DatasetError, match="format_version 2, not 3"):
         collect("put_on", "panda", "L1", 4, copy)
-    with pytest.raises(DatasetError, match="format 2 has no dense tracks.*clapmpc collect"):
+    with pytest.raises(DatasetError, match=r"format 2 has no dense tracks.*clapmpc collect"):
         open_demos(copy)
 
 
