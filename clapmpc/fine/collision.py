@@ -10,10 +10,12 @@ becomes one row ``G q̇ ≤ h`` with ``G = nᵀ (J_p1 − J_p2)`` and ``h = γ (
 approach an obstacle at most at speed ``γ (d − d_safe)``, so it slows down smoothly and stops
 at ``d_safe``.
 
-Speed: distances are computed in one C++ call (``computeDistances``) over the *active* pairs;
-a broad phase re-activates every pair only every ``refresh_every`` ticks, and keeps active the
-pairs that could come within the influence distance before the next refresh. Point Jacobians
-are built for all near pairs at once from the world-frame joint Jacobians (``v_p = v + ω × p``).
+Speed: distances are computed in one C++ call (``computeDistances``) over the *active* pairs.
+A rolling broad phase checks every enabled pair once every ``refresh_every`` ticks — a
+``1 / refresh_every`` slice of them per tick, so no tick pays for all pairs at once — and keeps
+active the pairs that could come within the influence distance before their next check. Point
+Jacobians are built for all near pairs at once from the world-frame joint Jacobians
+(``v_p = v + ω × p``).
 """
 
 from __future__ import annotations
@@ -61,7 +63,7 @@ class CollisionModel:
         safety_distance: the distance the damper stops at [m].
         gain: the damper's γ [1/s]; approach speed ≤ γ (d − d_safe).
         self_collision: also constrain the spec's self-collision pairs.
-        refresh_every: ticks between two full (all pairs) distance computations.
+        refresh_every: ticks between two checks of one pair by the rolling broad phase.
         max_point_speed: bound on how fast any robot point moves [m/s], for the broad phase.
         per_link_pair: one row per (link, link or obstacle), from its closest geometry pair
             (a link made of several shapes, a finger of four boxes, say, gives one row, not four).
@@ -148,6 +150,7 @@ class CollisionModel:
         self._refresh_pending = True
         self._active_idx = np.zeros(0, dtype=np.int64)
         self._active_results: list[Any] = []  # coal DistanceResult views
+        self._slices: list[np.ndarray] = []  # the rolling broad phase's slices of the enabled pairs
         self._empty = CollisionRows(np.zeros((0, len(arm_v))), np.zeros(0), np.zeros(0), np.zeros(0, dtype=int))
 
     def _label(self, geom_id: int) -> str:
@@ -182,8 +185,7 @@ class CollisionModel:
         mask = self._active | (self._enabled & self._involves[gid])
         if (mask != self._active).any():
             self._set_active(mask)
-            self._active_idx = np.flatnonzero(self._active).astype(np.int64)
-            self._active_results = [self._results[k] for k in self._active_idx]
+            self._lists()
 
     def allow_contacts(self, obstacles: Iterable[str] = (), links: Iterable[str] | None = None) -> None:
         """Let ``links`` (default: the gripper's) touch ``obstacles``; every other pair stays on."""
@@ -214,10 +216,15 @@ class CollisionModel:
         """
         gd = self.gdata
         pin.updateGeometryPlacements(self.model, data, self.geom, gd)
-        if self._refresh_pending or self._ticks % self.refresh_every == 0:
+        if self._refresh_pending:
             self._refresh(dt)
+            checked = None
+        else:
+            checked = self._slice_in()
         self._ticks += 1
         pin.computeDistances(self.geom, gd)
+        if checked is not None and len(checked):
+            self._slice_out(checked, dt)
         n_active = len(self._active_results)
         if n_active == 0:
             return self._empty
@@ -231,15 +238,45 @@ class CollisionModel:
         return self._rows_for(pairs[:k], dist[:k], data, near, n_self > 0, smallest)
 
     def _refresh(self, dt: float) -> None:
-        """Broad phase: keep active the pairs that can come within reach before the next refresh."""
+        """Full broad phase (after the pairs changed): keep active the pairs that can come within reach."""
         self._set_active(self._enabled)
         pin.computeDistances(self.geom, self.gdata)
         d = np.array([r.min_distance for r in self._results])
-        margin = self.influence_distance + self.max_point_speed * self.refresh_every * dt
-        self._set_active(self._enabled & (d < margin))
+        self._set_active(self._enabled & (d < self._margin(dt)))
+        self._lists()
+        enabled = np.flatnonzero(self._enabled).astype(np.int64)
+        self._slices = [enabled[k :: self.refresh_every] for k in range(self.refresh_every)]
+        self._refresh_pending = False
+
+    def _margin(self, dt: float) -> float:
+        """How far a pair may be and still come within the influence distance before its next check [m]."""
+        return self.influence_distance + self.max_point_speed * self.refresh_every * dt
+
+    def _slice_in(self) -> np.ndarray:
+        """This tick's slice of the rolling broad phase, activated so its distances are computed."""
+        checked = self._slices[self._ticks % self.refresh_every]
+        off = checked[~self._active[checked]]
+        if len(off):
+            for k in off.tolist():
+                self.gdata.activateCollisionPair(k)
+            self._active[off] = True
+            self._lists()
+        return checked
+
+    def _slice_out(self, checked: np.ndarray, dt: float) -> None:
+        """Deactivate the pairs of the slice that cannot come within reach before their next check."""
+        results = self._results
+        d = np.fromiter([results[k].min_distance for k in checked.tolist()], np.float64, len(checked))
+        far = checked[d >= self._margin(dt)]
+        if len(far):
+            for k in far.tolist():
+                self.gdata.deactivateCollisionPair(k)
+            self._active[far] = False
+            self._lists()
+
+    def _lists(self) -> None:
         self._active_idx = np.flatnonzero(self._active).astype(np.int64)
         self._active_results = [self._results[k] for k in self._active_idx]
-        self._refresh_pending = False
 
     def _set_active(self, mask: np.ndarray) -> None:
         for k in np.flatnonzero(mask != self._active):

@@ -153,3 +153,31 @@ def test_point_cloud_piece_matches_the_box_it_samples(panda: RobotModel) -> None
     np.testing.assert_allclose(d_piece, d_box, atol=1e-6)
     with pytest.raises(ClapmpcError, match="finite N×3"):
         Obstacle.from_points("bad", np.array([[0.0, np.nan, 0.0]] * 4))
+
+
+def test_the_rolling_broad_phase_misses_no_near_pair(panda: RobotModel) -> None:
+    """Along a path at the broad phase's speed bound, every pair within the influence distance gives a row,
+    exactly as with every pair checked every tick."""
+    table = Obstacle.box(*TABLE_ARGS)
+    box = Obstacle.box("box", (0.08, 0.08, 0.08), (0.5, 0.0, 0.2))
+    rolling = CollisionModel(panda, [table, box])
+    every_tick = CollisionModel(panda, [table, box], refresh_every=1)
+    data = panda.model.createData()
+    dt = 0.002
+    rng = np.random.default_rng(7)
+    q = panda.home.copy()
+    v = rng.normal(size=panda.dof)
+    rows_seen = 0
+    for tick in range(600):
+        if tick % 100 == 0:
+            v = rng.normal(size=panda.dof)
+        pin.computeJointJacobians(panda.model, data, panda.full_q(q))
+        pin.updateFramePlacements(panda.model, data)
+        J = pin.getFrameJacobian(panda.model, data, panda.tcp_frame_id, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
+        speed = np.linalg.norm(J[:3, panda.arm.pin_v] @ v)
+        step = v * (1.0 / max(speed, 1e-9))  # the TCP at 1 m/s (the bound is 1.5 m/s for every point)
+        a, b = rolling.rows(data, dt), every_tick.rows(data, dt)
+        assert sorted(a.pairs.tolist()) == sorted(b.pairs.tolist()), tick
+        rows_seen += len(a.pairs)
+        q = np.clip(q + step * dt, panda.lower, panda.upper)
+    assert rows_seen > 0
