@@ -34,7 +34,7 @@ from clapmpc.sim.task_spec import TaskFamily
 from clapmpc.sim.video import VideoRecorder
 
 OBSTACLE_UPDATE_EVERY = 10  # ticks between updates of the moving obstacles' poses
-MOVED = 1e-6  # [m] (and rotation-matrix entries): an obstacle that moved less since its last update is left as it is
+MOVED = 1e-4  # [m] (and rotation-matrix entries): an obstacle that moved less since its last update is left as it is
 SETTLE = 0.5  # [s] of simulation after the policy is done, before success is checked
 CLOSED_ON_NOTHING = 0.003  # [m] a gripper this closed after a grasp holds nothing
 GRASPED_WITHIN = 0.04  # [m] an object this close to the TCP after a grasp is the one grasped

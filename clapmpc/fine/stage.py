@@ -35,6 +35,8 @@ from clapmpc.geometry.se3 import pose_error
 from clapmpc.intent import Intent
 from clapmpc.robot.model import RobotModel
 
+GRIPPER_RESOLUTION = 1e-4  # [m] finger moves smaller than this leave the collision model's fingers where they are
+
 
 class Status(StrEnum):
     IDLE = "idle"
@@ -319,7 +321,8 @@ class FineStage:
         return self.intent.allowed_contacts if self.waypoints[self.index].contact else ()
 
     def _set_backend_gripper(self, width: float) -> None:
-        if width != self._backend_gripper:  # at rest the measured width repeats: nothing to move
+        # the measured width wobbles by micrometres every tick: move the fingers only when it really changed
+        if not abs(width - self._backend_gripper) <= GRIPPER_RESOLUTION:
             self.backend.set_gripper(width)
             self._backend_gripper = width
 

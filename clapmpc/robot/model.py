@@ -57,6 +57,7 @@ class RobotModel:
     jerk_limits: np.ndarray
     home: np.ndarray
     T_world_base: Array = field(default_factory=lambda: np.eye(4))
+    _last_gripper: tuple[float, np.ndarray] | None = field(default=None, init=False, repr=False, compare=False)
 
     @classmethod
     def from_name(cls, name: str) -> RobotModel:
@@ -147,7 +148,12 @@ class RobotModel:
     def gripper_joint_values(self, width: float) -> np.ndarray:
         """Every gripper joint's position for a width [m] (mimic offsets included)."""
         assert self.spec.gripper is not None
-        return self.gripper_multipliers * self.spec.gripper.joint_value(width) + self.gripper_offsets
+        last = self._last_gripper
+        if last is not None and last[0] == width:  # asked again and again for the same width each tick
+            return last[1].copy()
+        values = self.gripper_multipliers * self.spec.gripper.joint_value(width) + self.gripper_offsets
+        self._last_gripper = (width, values)
+        return values.copy()
 
     def tcp_pose(self, q_arm: np.ndarray, gripper_width: float | None = None) -> Array:
         """World pose of the TCP (4×4) at arm configuration ``q_arm``."""
