@@ -14,7 +14,8 @@ a refiner never commands joints.
 
 A refiner is asked only on the *approach segments* of the contact primitives (the motion onto
 the intent's target: the grasp, the place, the press, the start of a push, the grasp of a handle
-and the leg before each), every ``1 / rate_hz`` seconds while one is tracked.
+and the leg before each), and on the short reaches of token mode (intents that carry macro
+tokens), every ``1 / rate_hz`` seconds while one is tracked.
 """
 
 from __future__ import annotations
@@ -170,6 +171,8 @@ def refined_labels(intent: Intent) -> tuple[str, ...]:
     """Labels of the waypoints of ``intent`` a refiner is asked about (none for a joint move)."""
     if intent.q_target is not None:
         return ()
+    if intent.primitive is Primitive.REACH and intent.tokens:  # a token-mode step (Libra-VLA's System 1 refines it)
+        return ("reach",)
     return APPROACH_LABELS.get(intent.primitive, ())
 
 

@@ -295,7 +295,8 @@ class TokenPlanner:
         T_now = self.robot.tcp_pose(obs.q, obs.gripper)
         proprio = torch.as_tensor(tcp_proprio(T_now, obs.gripper))[None]
         pred = self.model.predict(views.normalized(), views.valid, [obs.instruction or self.instruction], proprio)
-        moves = np.asarray(self.codec.decode(pred.tokens[0].numpy()), dtype=float)  # (H, A)
+        tokens = pred.tokens[0].numpy()  # (H, A) bin indices
+        moves = np.asarray(self.codec.decode(tokens), dtype=float)  # (H, A)
         steps = np.cumsum(moves, axis=0)
         out = []
         for h in range(self.horizon):
@@ -303,7 +304,8 @@ class TokenPlanner:
             T[:3, 3] += steps[h, :3]
             width = float(np.clip(obs.gripper + steps[h, 3], 0.0, 0.08)) if moves.shape[1] > 3 else None
             out.append(Intent(Primitive.REACH, T, gripper_width=width, step_text=f"token chunk {h + 1}/{self.horizon}",
-                              timeout=2 * self.chunk_seconds + 0.5, confidence=float(pred.confidence[0])))  # fmt: skip
+                              timeout=2 * self.chunk_seconds + 0.5, confidence=float(pred.confidence[0]),
+                              tokens=tuple(int(t) for t in tokens[h])))  # fmt: skip
         return out
 
     def replan(self, obs: Observation) -> list[Intent]:
