@@ -31,6 +31,7 @@ MODULES = [
     "matplotlib",
     "safetensors",
     "gymnasium",
+    "diffusers",
     "pytest",
     "hypothesis",
 ]

@@ -1,14 +1,19 @@
-"""`clapmpc train`: train and score the learned coarse planner's models."""
+"""`clapmpc train`: train and score the learned coarse planner's models, and train the learned refiners."""
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
-from typing import Annotated, Any
+from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 from rich.table import Table
 
 from clapmpc.cli.app import console, train_app, write_json
+
+if TYPE_CHECKING:
+    from clapmpc.coarse.train import ProgressFn
 
 
 @train_app.command("coarse")
@@ -22,11 +27,51 @@ def train_coarse_cmd(
     seed: Annotated[int, typer.Option("--seed")] = 0,
 ) -> None:
     """Train one coarse model on L1 demonstrations (progress, TensorBoard, validation, resume)."""
-    from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
-
     from clapmpc.coarse.train import TrainSettings, train_coarse
 
     settings = TrainSettings(steps=steps, batch_size=batch_size, lr=lr, seed=seed)
+    with _progress_bar(model) as show:
+        result = train_coarse(data, model, out, settings, show)
+    shown = {k: round(v, 4) for k, v in result["metrics"].items() if k.startswith("val/")}
+    console.print(f"{model}: {result['step']} steps; {shown}; checkpoint in {out}")
+
+
+@train_app.command("refiner")
+def train_refiner_cmd(
+    kind: Annotated[str, typer.Option("--kind", help="residual or diffusion")],
+    data: Annotated[str, typer.Option("--data", help="format-3 demonstration file(s) or folder(s), comma-separated")],
+    out: Annotated[Path, typer.Option("--out", help="refiner checkpoint folder (both refiners may share it); resumes")],
+    coarse: Annotated[
+        Path | None, typer.Option("--coarse", help="learned planner folder whose targets the refiner learns to correct")
+    ] = None,
+    steps: Annotated[int | None, typer.Option("--steps", min=1, help="default: the model's")] = None,
+    batch_size: Annotated[int | None, typer.Option("--batch-size", min=1)] = None,
+    lr: Annotated[float | None, typer.Option("--lr")] = None,
+    seed: Annotated[int, typer.Option("--seed")] = 0,
+    augment: Annotated[int, typer.Option("--augment", min=0, help="bootstrapped targets per key frame")] = 3,
+    curriculum: Annotated[
+        bool, typer.Option("--curriculum", help="diffusion: mix in predicted targets as training goes on")
+    ] = False,
+    curriculum_max: Annotated[float, typer.Option("--curriculum-max", min=0.0, max=1.0)] = 0.5,
+) -> None:
+    """Train a learned refiner on dense demonstrations (coarse targets first; progress, TensorBoard, resume)."""
+    from clapmpc.coarse.refiner_data import RefinerOptions
+    from clapmpc.coarse.train import TrainSettings
+    from clapmpc.policy.refiner_training import train_refiner
+
+    settings = TrainSettings(steps=steps, batch_size=batch_size, lr=lr, seed=seed)
+    options = RefinerOptions(augment=augment, curriculum=curriculum, curriculum_max=curriculum_max)
+    with _progress_bar(kind) as show:
+        result = train_refiner(data, kind, coarse, out, settings, show, options)
+    shown = {k: round(v, 4) for k, v in result["metrics"].items() if k.startswith("val/")}
+    console.print(f"{kind}: {result['step']} steps; {shown}; checkpoint in {out}")
+
+
+@contextmanager
+def _progress_bar(name: str) -> Iterator[ProgressFn]:
+    """A rich progress bar per phase (``coarse``, ``prepare``, ``train``) with the loss and validation loss."""
+    from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+
     columns = (TextColumn("{task.description}"), BarColumn(), TextColumn("{task.completed}/{task.total}"),
                TimeRemainingColumn(), TextColumn("{task.fields[info]}"))  # fmt: skip
     with Progress(*columns, console=console) as bar:
@@ -34,13 +79,11 @@ def train_coarse_cmd(
 
         def show(phase: str, done: int, total: int, metrics: dict[str, float]) -> None:
             if phase not in jobs:
-                jobs[phase] = bar.add_task(f"{model}: {phase}", total=total, info="")
+                jobs[phase] = bar.add_task(f"{name}: {phase}", total=total, info="")
             keys = [k for k in ("loss", "val/loss") if k in metrics]
             bar.update(jobs[phase], completed=done, info=" ".join(f"{k} {metrics[k]:.3f}" for k in keys))
 
-        result = train_coarse(data, model, out, settings, show)
-    shown = {k: round(v, 4) for k, v in result["metrics"].items() if k.startswith("val/")}
-    console.print(f"{model}: {result['step']} steps; {shown}; checkpoint in {out}")
+        yield show
 
 
 @train_app.command("score")

@@ -23,6 +23,8 @@ MODELS = Registry(
         "keypoint_zoom": "clapmpc.coarse.keypoint:ZoomKeypointModel",
         "mask": "clapmpc.coarse.mask_grasp:MaskGraspModel",
         "tokens": "clapmpc.coarse.macro_tokens:MacroTokenModel",
+        "residual": "clapmpc.coarse.refiner_residual:ResidualRefinerNet",
+        "diffusion": "clapmpc.coarse.refiner_diffusion:DiffusionRefinerNet",
     },
 )
 

@@ -9,7 +9,9 @@ very batches the uninterrupted one would have.
 
 Every registered model trains through the one loop, :func:`train_model`: the model class builds
 itself and its data (``training_data``) and names its defaults (``train_defaults``), see
-:mod:`clapmpc.coarse.contract`.
+:mod:`clapmpc.coarse.contract`. The learned refiners (``residual``, ``diffusion``) are registered
+models too; ``clapmpc train refiner`` (:mod:`clapmpc.policy.refiner_training`) adds the coarse
+stage's targets to their folder and calls :func:`train_coarse`.
 """
 
 from __future__ import annotations

@@ -22,6 +22,14 @@ Targets:
     GRASP: (B, 4, S, S) float: quality [0, 1], cos 2θ, sin 2θ, width / max_width [0, 1] (mask).
     GRASP_WEIGHT: (B, S, S) float ≥ 0, where the grasp maps are supervised (mask).
     TOKENS: (B, H, A) long, macro token ids in [0, N); -1 = ignore (tokens).
+
+The learned refiners (:mod:`clapmpc.coarse.refiner_inputs`) read a local map and an intent vector:
+    LOCAL_MAP: (B, 5, M, M) float, the top-down map around the input target (refiners).
+    INTENT: (B, F) float, TCP and key pose relative to each other, primitive and waypoint (refiners).
+    RESIDUAL: (B, 5) float, key pose correction dx, dy, dz [m], dyaw [rad], dwidth [m]; a NaN
+        dwidth is not supervised (residual).
+    CHUNK: (B, H, 5) float, the next H TCP states dx, dy, dz [m], dyaw [rad] from the current TCP
+        and the gripper width [m] (diffusion).
 """
 
 from __future__ import annotations
@@ -45,3 +53,8 @@ TOKENS = "tokens"
 
 IGNORE_INDEX = -1
 """Class target that is not supervised (``YAW_BIN``, ``TOKENS``)."""
+
+LOCAL_MAP = "local_map"
+INTENT = "intent"
+RESIDUAL = "residual"
+CHUNK = "chunk"

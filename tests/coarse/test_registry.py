@@ -15,7 +15,7 @@ from clapmpc.coarse.contract import TrainDefaults
 from clapmpc.coarse.registry import MODELS, config_class, model_class
 from clapmpc.coarse.train import TrainSettings
 from clapmpc.errors import ClapmpcError, UnknownNameError
-from tests.coarse import test_keypoint, test_macro_tokens, test_mask_grasp
+from tests.coarse import refiner_batches, test_keypoint, test_macro_tokens, test_mask_grasp
 from tests.coarse.synthetic_views import (
     TINY,
     scenes,
@@ -34,6 +34,14 @@ def _planner() -> tuple[nn.Module, dict[str, Any]]:
     return model, model.make_batch(examples)
 
 
+def _refiner(cls_name: str) -> Callable[[], tuple[nn.Module, dict[str, Any]]]:
+    def build() -> tuple[nn.Module, dict[str, Any]]:
+        config = refiner_batches.SMALL_RESIDUAL if cls_name == "residual" else refiner_batches.SMALL_DIFFUSION
+        return model_class(cls_name)(config), refiner_batches.toy_batch(2)
+
+    return build
+
+
 def _view_model(cls_name: str, module: Any) -> Callable[[], tuple[nn.Module, dict[str, Any]]]:
     def build() -> tuple[nn.Module, dict[str, Any]]:
         return model_class(cls_name)(module.SMALL), scenes(1, size=32, seed=5)
@@ -48,6 +56,8 @@ EXAMPLES: dict[str, Callable[[], tuple[nn.Module, dict[str, Any]]]] = {
     "keypoint_zoom": _view_model("keypoint_zoom", test_keypoint),
     "mask": _view_model("mask", test_mask_grasp),
     "tokens": _view_model("tokens", test_macro_tokens),
+    "residual": _refiner("residual"),
+    "diffusion": _refiner("diffusion"),
 }
 
 
@@ -93,7 +103,8 @@ def test_training_contract(name: str) -> None:
 
 
 def test_unknown_name_lists_the_valid_ones() -> None:
-    with pytest.raises(UnknownNameError, match="available: keypoint, keypoint_zoom, mask, planner, tokens"):
+    names = "diffusion, keypoint, keypoint_zoom, mask, planner, residual, tokens"
+    with pytest.raises(UnknownNameError, match=f"available: {names}"):
         model_class("heatmap")
 
 

@@ -67,6 +67,8 @@ def test_bad_configuration() -> None:
         EvalConfig(levels=("L9",))
     with pytest.raises(ClapmpcError, match="checkpoint"):
         EvalConfig(planner="learned")
+    with pytest.raises(ClapmpcError, match="--refiner-checkpoint"):
+        EvalConfig(refiner="residual")
 
 
 def test_report_has_the_tables_and_plots(run_dir: Path) -> None:
