@@ -138,8 +138,7 @@ def run_episode(
 
     Deterministic: the same arguments give the same record, timings aside.
     """
-    started = time.perf_counter()
-    recording = recording or Recording()
+    started, recording = time.perf_counter(), recording or Recording()
     env = TaskEnv(family, robot, variation, seed)
     coarse = planner(env)
     rec = EpisodeRecord(family.family, variation, env.task.level, seed, robot.name, coarse.name, env.task.instruction)
@@ -147,16 +146,15 @@ def run_episode(
         coarse = _KeyframeTap(coarse, rec.keyframes)
         rec.segments = env.segments()
     runner: Policy = POLICIES.load(policy)(robot, coarse, config, env.obstacles(), dt=env.dt, refiner=refiner)
-    rec.refiner = refiner.name if refiner is not None else "qp"
+    rec.refiner = "qp" if refiner is None else refiner.name
     runner.reset(env.task.instruction, env.sim.q_arm, env.gripper_width())
     sent = {name: env.obstacle_pose(name) for name in env.moving_obstacles()}  # what the policy was told
     recorder = None if video is None else VideoRecorder(env, video)
     dense = DenseTrack(env, recording.proprio_hz, recording.wrist_hz)
     motion = MotionWatch(env)
     grasped = _GraspJudge(env)
-    ticks = 0
+    ticks, clock = 0, time.perf_counter
     spent = [0.0] * len(LOOP_PARTS)  # [s] per part, over the ticks (plain floats: no array per tick)
-    clock = time.perf_counter
     while env.time < family.horizon and not runner.done:
         t0 = clock()
         obs = env.observe(cameras=runner.needs_cameras or (recording.keyframes and runner.plans_next),
@@ -189,12 +187,17 @@ def run_episode(
     if not rec.success:
         rec.failure = grasped.verdict or _failure(runner, env.time >= family.horizon)
     _fill_timings(rec, runner, env.time, ticks, spent)
+    _fill_tracks(rec, motion, dense)
+    rec.wall_seconds = round(time.perf_counter() - started, 3)
+    return rec
+
+
+def _fill_tracks(rec: EpisodeRecord, motion: MotionWatch, dense: DenseTrack) -> None:
+    """The record's motion metrics, TCP path and dense tracks."""
     for key, value in motion.metrics().items():
         setattr(rec, key, value)
     rec.tcp_path = motion.path()
     rec.proprio, rec.wrist, rec.waypoint_labels = dense.arrays(), dense.wrist_arrays(), dense.labels
-    rec.wall_seconds = round(time.perf_counter() - started, 3)
-    return rec
 
 
 def _settle(env: TaskEnv, policy: Policy, recorder: VideoRecorder | None) -> None:
