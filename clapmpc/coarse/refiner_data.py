@@ -5,7 +5,8 @@ For each successful demonstration, each key frame whose primitive is refined
 approach segments up to the key pose:
 
 * the *demonstrated key pose* is the TCP pose at the last sample of the key label's segment
-  (where the demonstration acted);
+  (where the demonstration acted), at the commanded height for a press, push or pull (contact
+  stops the TCP short of what the demonstration asked for);
 * *input targets* (the key pose a refiner is handed): the demonstrated one itself (``GT``, what the
   diffusion model is conditioned on early in its curriculum), the coarse stage's prediction for that
   key frame (``COARSE``, from ``<out>/coarse_targets.json`` when present, see
@@ -14,7 +15,7 @@ approach segments up to the key pose:
   plus small Gaussian noise (``AUG``; a Gaussian error when no coarse error was measured);
 * the *residual label*: demonstrated key pose − input target (position, yaw modulo π), and the
   width the demonstration reached at the key pose minus the intent's commanded one (NaN, not
-  supervised, where the intent keeps the width);
+  supervised, where the intent keeps the width or closes on whatever is there);
 * the *chunk* (diffusion): the next H TCP states at ``spacing`` seconds, held at the key pose,
   relative to the TCP now.
 
@@ -47,7 +48,7 @@ from clapmpc.errors import ConfigError, DatasetError
 from clapmpc.geometry.se3 import rz
 from clapmpc.schema import batch as K
 
-CACHE_VERSION = 2
+CACHE_VERSION = 3
 COARSE_TARGETS = "coarse_targets.json"
 """File in a refiner's checkpoint folder with the coarse stage's targets for each demonstrated key frame."""
 OPTIONS = "{name}_options.json"

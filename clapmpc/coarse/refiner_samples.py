@@ -27,6 +27,8 @@ from clapmpc.schema import demo as S
 GT, COARSE, AUG = 0, 1, 2
 """Kinds of input target of a row: the demonstrated key pose, the coarse stage's, a bootstrapped one."""
 CROP = 0.15  # [m] half the side of the cube around the key pose that the fixed cloud is cropped to
+PRESSING = ("press", "push", "pull")
+"""Primitives whose key pose is in contact with something that resists."""
 WRIST_GAP = 10  # [samples] a wrist frame farther from a sample than this is not used for it
 
 
@@ -101,6 +103,7 @@ def plan_keyframes(f: h5py.File, demo: str, track: DenseTrack, coarse: dict[str,
             intent = group[name][S.INTENT]
             primitive, text = str(intent.attrs["primitive"]), str(intent.attrs["step_text"])
             commanded = float(intent["gripper_width"][()])
+            target = np.asarray(intent["T_world_tcp"][()], dtype=float)[:3, 3]
         except (KeyError, ValueError, TypeError) as exc:
             raise DatasetError(f"{f.filename}: {demo}/keyframes/{name} has no readable intent ({exc})") from None
         if primitive not in REFINED_LABELS:
@@ -119,13 +122,26 @@ def plan_keyframes(f: h5py.File, demo: str, track: DenseTrack, coarse: dict[str,
                 primitive=primitive,
                 step_text=text,
                 key_index=key_index,
-                key_pose=track.T_world_tcp[key_index].copy(),
+                key_pose=_key_pose(track.T_world_tcp[key_index], target, primitive),
                 commanded=commanded,
                 reached=float(track.gripper[key_index]),
                 approach=approach[approach <= key_index],
                 coarse=_coarse_pose(coarse.get(name)),
             )
         )
+    return out
+
+
+def _key_pose(T_tcp: np.ndarray, target: np.ndarray, primitive: str) -> np.ndarray:
+    """The demonstrated key pose: the TCP's there, at the commanded depth where contact stopped it short.
+
+    A press, push or pull meets something that resists (a button's spring, a drawer, a handle), so
+    the TCP comes to rest short of the commanded target along the approach: the command's height is
+    what the demonstration asked for, and what a refiner must reproduce.
+    """
+    out = np.array(T_tcp, dtype=float)
+    if primitive in PRESSING:
+        out[2, 3] = target[2]
     return out
 
 
@@ -175,7 +191,9 @@ class DemoSamples:
         if plan.step_text not in self.texts:
             self.texts.append(plan.step_text)
         text = self.texts.index(plan.step_text)
-        dw = plan.reached - plan.commanded if np.isfinite(plan.commanded) else np.nan
+        # a width to close on whatever is there (a grasp's 0) is no width to learn: not supervised
+        closes_on = plan.primitive in ("grasp", "pull") and np.isfinite(plan.commanded) and plan.commanded < plan.reached
+        dw = plan.reached - plan.commanded if np.isfinite(plan.commanded) and not closes_on else np.nan
         for i in plan.approach[:: self.stride].tolist():
             j = wrist.nearest(i)
             camera = wrist.camera(j) if j is not None and abs(int(wrist.sample[j]) - i) <= WRIST_GAP else None

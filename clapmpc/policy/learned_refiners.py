@@ -42,11 +42,13 @@ from clapmpc.coarse.refiner_residual import ResidualRefinerNet
 from clapmpc.errors import CheckpointError
 from clapmpc.fine.refiner import APPROACH_LABELS, Refinement, RefinerInput, correction
 from clapmpc.geometry.se3 import rz
+from clapmpc.intent import Primitive
 from clapmpc.robot.model import RobotModel
 
 DEFAULT_OPEN = 0.08  # [m] the gripper's opening when the robot has no gripper spec
 TOOL_ALONG_Z = 0.7  # |R[2, 2]| below this: the tool does not point along z, and no yaw is corrected
 REST = 0.003  # [m] a chunk whose last two states are closer than this comes to rest
+RESISTED = (Primitive.PRESS, Primitive.PUSH, Primitive.PULL)  # their key pose meets something that resists
 KEY_RADIUS = 0.05  # [m] … and its rest is taken for the key pose only this close to the expanded one
 
 
@@ -211,7 +213,9 @@ class DiffusionRefiner(_LearnedRefiner):
         for h, dyaw in enumerate(c[:, 3]):
             poses[h, :3, :3] = rz(float(dyaw)) @ now[:3, :3]
         key = np.asarray(inp.key_pose, dtype=float)
-        end = poses[-2]
+        end = poses[-2].copy()
+        if inp.intent.primitive in RESISTED:  # contact stops the TCP short: the depth stays the command's
+            end[2, 3] = key[2, 3]
         rests = np.linalg.norm(c[-1, :3] - c[-2, :3]) < REST
         C = correction(key, end) if rests and np.linalg.norm(end[:3, 3] - key[:3, 3]) < KEY_RADIUS else np.eye(4)
         poses[-1] = C @ np.asarray(inp.waypoint_pose, dtype=float)

@@ -57,7 +57,7 @@ def test_rows_hold_the_targets_labels_and_chunks(demos: Path) -> None:
     assert torch.all(res[t["kind"] == GT][:, :4] == 0)
     assert torch.allclose(res[t["kind"] == COARSE][:, :3], -torch.tensor(SHIFT, dtype=torch.float32), atol=1e-6)
     grasp = t["primitive"] == PRIMITIVES.index("grasp")
-    assert torch.allclose(res[grasp][:, 4], torch.tensor(0.005), atol=1e-6)  # reached 0.04, commanded 0.035
+    assert torch.isnan(res[grasp][:, 4]).all()  # closed on the block (reached 0.04, commanded 0.035): no width label
     assert torch.isnan(res[~grasp][:, 4]).all()  # the place keeps its width: not supervised
     aug = res[t["kind"] == AUG]
     assert (aug[:, :3].abs().max() < 0.05) and ((aug[:, :3] + torch.tensor(SHIFT)).norm(dim=-1) < 0.02).all()
@@ -131,3 +131,14 @@ def test_files_without_refined_key_frames_and_bad_coarse_files(tmp_path: Path) -
     (tmp_path / "coarse_targets.json").write_text("{not json")
     with pytest.raises(DatasetError, match=r"coarse_targets\.json: not a coarse-targets file"):
         read_coarse_targets(tmp_path)
+
+
+def test_a_pressed_key_pose_keeps_the_commanded_depth() -> None:
+    """A button's spring stops the TCP short of the command: the label is the command's depth, not where it stopped."""
+    from clapmpc.coarse.refiner_samples import _key_pose
+
+    T = np.eye(4)
+    T[:3, 3] = [0.5, 0.1, 0.06]  # where the TCP came to rest on the button
+    commanded = np.array([0.51, 0.1, 0.05])
+    np.testing.assert_allclose(_key_pose(T, commanded, "press")[:3, 3], [0.5, 0.1, 0.05])
+    np.testing.assert_allclose(_key_pose(T, commanded, "grasp")[:3, 3], [0.5, 0.1, 0.06])  # free space: where it acted
