@@ -192,8 +192,9 @@ class DemoSamples:
             self.texts.append(plan.step_text)
         text = self.texts.index(plan.step_text)
         # a width to close on whatever is there (a grasp's 0) is no width to learn: not supervised
-        closes_on = plan.primitive in ("grasp", "pull") and np.isfinite(plan.commanded) and plan.commanded < plan.reached
-        dw = plan.reached - plan.commanded if np.isfinite(plan.commanded) and not closes_on else np.nan
+        commanded = np.isfinite(plan.commanded)
+        closes_on = plan.primitive in ("grasp", "pull") and commanded and plan.commanded < plan.reached
+        dw = plan.reached - plan.commanded if commanded and not closes_on else np.nan
         for i in plan.approach[:: self.stride].tolist():
             j = wrist.nearest(i)
             camera = wrist.camera(j) if j is not None and abs(int(wrist.sample[j]) - i) <= WRIST_GAP else None

@@ -248,7 +248,10 @@ def run_guarded(
         raise
     except Exception as exc:  # a planner or solver error ends this episode, not the run
         level = family.variations[variation].level
-        return EpisodeRecord.failed(exc, family.family, variation, level, seed, robot.name, planner_name)
+        rec = EpisodeRecord.failed(exc, family.family, variation, level, seed, robot.name, planner_name)
+        refiner = kw.get("refiner")
+        rec.refiner = "qp" if refiner is None else refiner.name
+        return rec
 
 
 def _failure(policy: Policy, out_of_time: bool) -> str:

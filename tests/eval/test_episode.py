@@ -49,7 +49,10 @@ def test_an_error_inside_an_episode_is_a_failed_record(panda: RobotModel) -> Non
     rec = run_guarded(find_family("press_button"), panda, 0, 0, lambda env: _Broken(), "broken")
     assert isinstance(rec, EpisodeRecord) and not rec.success
     assert rec.failure == "error" and rec.error == "RuntimeError: the planner fell over"
-    assert rec.level == "L1" and rec.planner == "broken"
+    assert rec.level == "L1" and rec.planner == "broken" and rec.refiner == "qp"
+    looked = run_guarded(find_family("press_button"), panda, 0, 0, lambda env: _Broken(), "broken",
+                         refiner=_LookingRefiner())  # fmt: skip
+    assert looked.failure == "error" and looked.refiner == "looking"  # the record names the refiner that ran
 
 
 def test_a_spec_error_is_the_runs(panda: RobotModel) -> None:
