@@ -1,9 +1,9 @@
-"""`clapmpc bench`: the fine-stage, oracle, perception and scaling benchmarks (a table, optionally JSON)."""
+"""`clapmpc bench`: the fine-stage, oracle, perception, scaling and refiner benchmarks (a table, optionally JSON)."""
 
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 from rich.table import Table
@@ -11,6 +11,9 @@ from rich.table import Table
 from clapmpc.cli.app import (
     AddressOption,
     BackendOption,
+    CheckpointOption,
+    PlannerOption,
+    RefinerCheckpointOption,
     RobotOption,
     WorkersOption,
     bench_app,
@@ -20,6 +23,8 @@ from clapmpc.cli.app import (
     write_json,
 )
 from clapmpc.errors import ClapmpcError
+
+ALL_REFINERS = "qp,residual,diffusion,diffusion_unfiltered"
 
 
 @bench_app.command("fine")
@@ -195,3 +200,45 @@ def bench_tick(
     )
     if json_path is not None:
         write_json(json_path, report_json(report))
+
+
+@bench_app.command("refiners")
+def bench_refiners_cmd(
+    out: Annotated[Path, typer.Option("--out", help="bench folder (one evaluation per refiner inside); resumes")],
+    checkpoint: CheckpointOption = "",
+    refiner_checkpoint: RefinerCheckpointOption = "",
+    planner: PlannerOption = "learned",
+    tasks: Annotated[str, typer.Option("--tasks", help="comma-separated families (default: all)")] = "",
+    levels: Annotated[str, typer.Option("--levels", help="comma-separated levels")] = "L1,L2,L3,L4",
+    episodes: Annotated[int, typer.Option("--episodes", min=1, help="per task, level and seed")] = 5,
+    seeds: Annotated[int, typer.Option("--seeds", min=1)] = 1,
+    refiners: Annotated[str, typer.Option("--refiners", help="comma-separated refiners")] = ALL_REFINERS,
+    robot: RobotOption = "panda",
+    workers: WorkersOption = 2,
+    backend: BackendOption = "process",
+    address: AddressOption = "",
+) -> None:
+    """Every refiner (qp, residual, diffusion, diffusion_unfiltered) with one planner, on the same episodes."""
+    from rich.progress import Progress
+
+    from clapmpc.eval.bench_refiners import bench_refiners
+    from clapmpc.eval.report_refiners import rich_table
+
+    backend = parallel_backend(backend, address)
+    with Progress(console=console) as bar:
+        jobs: dict[str, Any] = {}
+
+        def show(name: str, done: int, total: int) -> None:
+            if name not in jobs:
+                jobs[name] = bar.add_task(name, total=total)
+            bar.update(jobs[name], completed=done, total=total)
+
+        result = bench_refiners(checkpoint, refiner_checkpoint, split_list(tasks), split_list(levels), episodes,
+                                seeds, out, workers, backend, planner, robot, show, split_list(refiners))  # fmt: skip
+    console.print(rich_table(result))
+    console.print(
+        f"world: {result['world']} (the fine stage's collision rows from the simulator's obstacles)\n"
+        f"wrote {out / 'refiners.json'}, {out / 'overlay.json'}, {out / 'refiners.md'}, {out / 'refiners.html'}; "
+        f"episodes in {out}/<refiner>/episodes.jsonl",
+        highlight=False,
+    )

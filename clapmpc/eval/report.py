@@ -123,7 +123,14 @@ def _html_table(rows: list[list[str]]) -> str:
 
 
 def write_report(run_dir: Path) -> tuple[Path, Path]:
-    """Write ``report.md`` and ``report.html`` (and the plots they show) into ``run_dir``."""
+    """Write ``report.md`` and ``report.html`` (and the plots they show) into ``run_dir``.
+
+    With a refiner bench there (``refiners.json``), its report too, and its table in this one.
+    """
+    from clapmpc.eval.report_refiners import has_bench, write_refiner_report, write_refiner_section
+
+    if has_bench(run_dir) and not (run_dir / SUMMARY_FILE).is_file():
+        return write_refiner_report(run_dir)  # a refiner bench's folder alone
     summary, records = load_run(run_dir)
     figs = _plots(summary, records, run_dir)
     t = tables(summary)
@@ -142,6 +149,8 @@ def write_report(run_dir: Path) -> tuple[Path, Path]:
     md += ["## Success per task (%, mean ± std over seeds)", "", _md_table(t["tasks"]), ""]
     md += ["## Latency", "", _md_table(t["latency"]), ""]
     md += [f"![{f.stem}]({f.name})" for f in figs] + [""]
+    refiner_md, refiner_html = write_refiner_section(run_dir)  # nothing without a refiner bench
+    md += refiner_md
     if rel:
         md += ["## Sample videos", ""] + [f"- [{r}]({r})" for r in rel] + [""]
     md_path = run_dir / "report.md"
@@ -153,6 +162,7 @@ def write_report(run_dir: Path) -> tuple[Path, Path]:
     body += ["<h2>Success per task (%, mean ± std over seeds)</h2>", _html_table(t["tasks"])]
     body += ["<h2>Latency</h2>", _html_table(t["latency"])]
     body += [f'<p><img src="{html.escape(f.name)}" alt="{html.escape(f.stem)}"></p>' for f in figs]
+    body += refiner_html
     if rel:
         body += ["<h2>Sample videos</h2>"]
         body += [f'<p>{html.escape(r)}<br><video src="{html.escape(r)}" controls width="480"></video></p>' for r in rel]
