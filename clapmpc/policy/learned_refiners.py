@@ -9,6 +9,9 @@ refined key pose).
 * :class:`ResidualRefiner` (``residual``, 10 Hz): ``C`` a bounded translation and turn about the
   world z (the tool's tilt kept) predicted by the network; ``Refinement(poses=(1, 4, 4))``, with
   the gripper width corrected on the key waypoint where the intent commands one (NaN otherwise).
+  It re-evaluates the correction on the leg before the key pose (the pre-grasp, the pose above);
+  on the final leg it keeps the last one (a correction that moved at every call near contact
+  kept the TCP from settling), unless the intent starts there.
 * :class:`DiffusionRefiner` (``diffusion``, a chunk every 0.2 s): the H sampled states as world
   TCP poses 0.1 s apart (the current TCP moved by each state and turned by its yaw about the world
   z), with their widths, then the tracked waypoint moved by ``C``: the correction of the key pose to
@@ -130,6 +133,7 @@ class ResidualRefiner(_LearnedRefiner):
     def __init__(self, model: ResidualRefinerNet, robot: RobotModel):
         super().__init__(model, robot)
         self.bounds = np.asarray(model.config.bounds, dtype=float)
+        self._corrected = False
 
     @classmethod
     def load(cls, directory: str | Path, robot: RobotModel) -> ResidualRefiner:
@@ -144,9 +148,16 @@ class ResidualRefiner(_LearnedRefiner):
         c = self.model.config
         return f"ResidualRefiner(max_shift={c.max_shift}, max_yaw_deg={c.max_yaw_deg}, max_width={c.max_width})"
 
+    def reset(self) -> None:
+        super().reset()
+        self._corrected = False  # this intent's waypoints already carry a correction
+
     def refine(self, inp: RefinerInput) -> Refinement | None:
+        if self._corrected and self._on_key(inp):
+            return None  # on the final leg to the key pose the last correction holds: no jitter at contact
         if not self._inputs(inp):
             return None
+        self._corrected = True
         with one_thread(), torch.inference_mode():
             delta = self.model.correction(self._map, self._intent, self._sentence(inp.intent.step_text))[0]
         d = np.clip(np.nan_to_num(delta.numpy().astype(float)), -self.bounds, self.bounds)

@@ -85,6 +85,7 @@ def test_the_residual_refinement_is_valid_and_bounded_for_any_input(checkpoint: 
     threads = torch.get_num_threads()
     moved = []
     for inp in _inputs() + _inputs(width=None):
+        refiner.reset()  # each as the first call of an intent
         out = refiner.refine(inp)
         assert out is not None
         out.validate()
@@ -179,3 +180,14 @@ def test_the_run_time_refiners_load_no_simulator_data_or_training_code() -> None
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "[]"
+
+
+def test_the_residual_holds_its_correction_on_the_final_leg(checkpoint: Path, panda: RobotModel) -> None:
+    """Re-evaluated on the leg before the key pose; on the final leg the last correction holds."""
+    refiner = ResidualRefiner.load(checkpoint, panda)
+    approach, _, on_key, *_ = _inputs()
+    refiner.reset()
+    assert refiner.refine(approach) is not None and refiner.refine(approach) is not None  # closed loop on the approach
+    assert refiner.refine(on_key) is None  # the final leg: the waypoints keep the last correction
+    refiner.reset()  # a new intent that starts on its final leg gets one correction there
+    assert refiner.refine(on_key) is not None and refiner.refine(on_key) is None
