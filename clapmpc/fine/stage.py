@@ -82,6 +82,7 @@ class FineConfig:
     rotation_tolerance: float = np.deg2rad(0.5)  # [rad] for the final waypoint
     via_rotation_tolerance: float = np.deg2rad(3.0)  # [rad] for the waypoints before it
     refine_until: float = 0.01  # [m] a refined waypoint this close to the TCP is committed: no more calls
+    refine_for: float = 3.0  # [s] a refiner steers one segment at most this long; then its last target holds
     max_refinement: float = 0.10  # [m] a refinement that moves a waypoint farther is refused (TargetError)
 
 
@@ -194,7 +195,7 @@ class FineStage:
             return False
         if self.waypoints[self.index].label not in self._refined or self._committed:
             return False
-        return self.elapsed >= self._refine_at
+        return self._refine_at <= self.elapsed < self._refine_stop
 
     def step(
         self, state: RobotState | None = None, dt: float | None = None, local: LocalObservation | None = None
@@ -249,6 +250,7 @@ class FineStage:
         self._best_error = np.inf
         self._since_progress = 0.0
         self._refine_at = self.elapsed  # the first call comes at once
+        self._refine_stop = self.elapsed + self.config.refine_for
         self._committed = False
         self._chunk: tuple[np.ndarray, float, float, int] | None = None  # (poses, spacing, start, index tracked)
 

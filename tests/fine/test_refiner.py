@@ -8,7 +8,7 @@ import pytest
 from clapmpc.errors import TargetError
 from clapmpc.fine.obstacles import Obstacle
 from clapmpc.fine.refiner import QPRefiner, Refinement, RefinerInput, correction, refined_labels
-from clapmpc.fine.stage import FineStage, RobotState, Status
+from clapmpc.fine.stage import FineConfig, FineStage, RobotState, Status
 from clapmpc.geometry.se3 import TCP_DOWN, rz
 from clapmpc.intent import Intent, Primitive
 from clapmpc.robot.model import RobotModel
@@ -153,3 +153,28 @@ def test_joint_moves_and_reaches_are_not_refined(panda: RobotModel) -> None:
     for _ in range(50):
         stage.step()
     assert refiner.calls == []
+
+
+class WanderingRefiner(ShiftRefiner):
+    """Never settles: every call sends the waypoint 8 cm from where the last one did (it does not converge)."""
+
+    rate_hz = 20.0
+
+    def refine(self, inp: RefinerInput) -> Refinement:
+        self.calls.append(inp)
+        P = inp.waypoint_pose.copy()
+        P[0, 3] += 0.04 * (-1) ** len(self.calls)
+        return Refinement(P[None])
+
+
+def test_a_refiner_that_never_settles_steers_a_segment_for_a_bounded_time(panda: RobotModel) -> None:
+    refiner = WanderingRefiner((0.0, 0.0, 0.0))
+    stage = FineStage(panda, config=FineConfig(refine_for=0.5), refiner=refiner)
+    stage.set_intent(_grasp())
+    for _ in range(8000):
+        stage.step()
+        if stage.status is Status.REACHED:
+            break
+    assert stage.status is Status.REACHED  # each segment ends on the refiner's last target
+    per_segment = stage.config.refine_for * refiner.rate_hz + 1
+    assert len(refiner.calls) <= 2 * per_segment
