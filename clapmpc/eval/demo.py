@@ -57,7 +57,7 @@ FULL = DemoPlan(
     demos_per_variation=8,
     steps={"planner": 300, "keypoint": 1000, "keypoint_zoom": 600, "mask": 300},
     episodes=4,
-    refiner_steps={"residual": 500, "diffusion": 1500},  # the diffusion model needs ~1500 steps to reach ~2 cm
+    refiner_steps={"residual": 400, "diffusion": 1200},  # at 300 steps the diffusion chunks err by 4–5 cm
     refiner_episodes=1,
 )
 QUICK = DemoPlan(
