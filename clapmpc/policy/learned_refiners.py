@@ -9,6 +9,8 @@ refined key pose).
 * :class:`ResidualRefiner` (``residual``, 10 Hz): ``C`` a bounded translation and turn about the
   world z (the tool's tilt kept) predicted by the network; ``Refinement(poses=(1, 4, 4))``, with
   the gripper width corrected on the key waypoint where the intent commands one (NaN otherwise).
+  It corrects grasps and places, the primitives its validation measures (on pulls at unseen
+  handles it did harm: 5/8 against 8/8 on L3), and leaves the others to the QP.
   It re-evaluates the correction on the leg before the key pose (the pre-grasp, the pose above);
   on the final leg it keeps the last one (a correction that moved at every call near contact
   kept the TCP from settling), unless the intent starts there.
@@ -40,7 +42,14 @@ import torch
 
 from clapmpc.coarse.checkpoint import load_model
 from clapmpc.coarse.refiner_diffusion import DiffusionRefinerNet
-from clapmpc.coarse.refiner_inputs import INTENT_DIM, MAP_CHANNELS, MAP_SIZE, RefinerFeatures, refiner_features
+from clapmpc.coarse.refiner_inputs import (
+    INTENT_DIM,
+    KEY_PRIMITIVES,
+    MAP_CHANNELS,
+    MAP_SIZE,
+    RefinerFeatures,
+    refiner_features,
+)
 from clapmpc.coarse.refiner_residual import ResidualRefinerNet
 from clapmpc.errors import CheckpointError
 from clapmpc.fine.refiner import APPROACH_LABELS, Refinement, RefinerInput, correction
@@ -153,6 +162,8 @@ class ResidualRefiner(_LearnedRefiner):
         self._corrected = False  # this intent's waypoints already carry a correction
 
     def refine(self, inp: RefinerInput) -> Refinement | None:
+        if inp.intent.primitive.value not in KEY_PRIMITIVES:
+            return None  # validated on grasps and places only; on unseen handles and buttons it did harm
         if self._corrected and self._on_key(inp):
             return None  # on the final leg to the key pose the last correction holds: no jitter at contact
         if not self._inputs(inp):

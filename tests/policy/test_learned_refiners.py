@@ -191,3 +191,14 @@ def test_the_residual_holds_its_correction_on_the_final_leg(checkpoint: Path, pa
     assert refiner.refine(on_key) is None  # the final leg: the waypoints keep the last correction
     refiner.reset()  # a new intent that starts on its final leg gets one correction there
     assert refiner.refine(on_key) is not None and refiner.refine(on_key) is None
+
+
+def test_the_residual_leaves_presses_pushes_and_pulls_to_the_qp(checkpoint: Path, panda: RobotModel) -> None:
+    refiner = ResidualRefiner.load(checkpoint, panda)
+    approach = _inputs()[0]
+    for primitive in (Primitive.PRESS, Primitive.PULL, Primitive.PUSH):
+        refiner.reset()
+        intent = dataclasses.replace(approach.intent, primitive=primitive, direction=(1.0, 0.0, 0.0))
+        assert refiner.refine(dataclasses.replace(approach, intent=intent)) is None
+    refiner.reset()
+    assert refiner.refine(approach) is not None  # a grasp is corrected
