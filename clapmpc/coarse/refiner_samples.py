@@ -21,7 +21,7 @@ from clapmpc.coarse.refiner_inputs import (
 from clapmpc.data.dense import DenseTrack, WristFrames
 from clapmpc.errors import ClapmpcError, DatasetError
 from clapmpc.geometry.pointcloud import fuse_cameras
-from clapmpc.geometry.se3 import rz
+from clapmpc.geometry.se3 import yaw_correction
 from clapmpc.schema import demo as S
 
 GT, COARSE, AUG = 0, 1, 2
@@ -68,15 +68,6 @@ def pose_error(key: np.ndarray, other: np.ndarray) -> np.ndarray:
     """(4,) ``other`` − ``key``: position [m] and yaw modulo π [rad] (0 for a tool not pointing along z)."""
     d = float(wrap(yaw_of(other) - yaw_of(key), np.pi)) if abs(key[2, 2]) >= 0.7 else 0.0
     return np.array([*(other[:3, 3] - key[:3, 3]), d])
-
-
-def rigid_correction(key: np.ndarray, other: np.ndarray) -> np.ndarray:
-    """(4, 4) the translation and turn about the world z that takes ``key`` to ``other`` (no turn off-axis)."""
-    d = float(wrap(yaw_of(other) - yaw_of(key))) if abs(key[2, 2]) >= 0.7 and abs(other[2, 2]) >= 0.7 else 0.0
-    C = np.eye(4)
-    C[:3, :3] = rz(d)
-    C[:3, 3] = other[:3, 3] - C[:3, :3] @ key[:3, 3]
-    return C
 
 
 def _coarse_pose(entry: Any) -> np.ndarray | None:
@@ -203,7 +194,7 @@ class DemoSamples:
             cloud = local_cloud(points, colors, camera, T, width)  # refiner_features, its cloud shared by the targets
             for kind, target in plan.targets:
                 feat = features(*cloud, T, width, target, plan.primitive, track.label(i))
-                shifted = rigid_correction(plan.key_pose, target) @ T  # as if the TCP had followed the target
+                shifted = yaw_correction(plan.key_pose, target) @ T  # as if the TCP had followed the target
                 r = self.rows
                 r["local_map"].append(feat.local_map.astype(np.float16))
                 r["intent"].append(feat.intent)

@@ -27,6 +27,7 @@ import numpy as np
 
 from clapmpc.errors import TargetError
 from clapmpc.geometry.se3 import Array
+from clapmpc.geometry.se3 import yaw_correction as correction  # noqa: F401  (the seam's name for it)
 from clapmpc.intent import Intent, Primitive
 from clapmpc.observation import Camera
 
@@ -174,21 +175,3 @@ def refined_labels(intent: Intent) -> tuple[str, ...]:
     if intent.primitive is Primitive.REACH and intent.tokens:  # a token-mode step (Libra-VLA's System 1 refines it)
         return ("reach",)
     return APPROACH_LABELS.get(intent.primitive, ())
-
-
-def correction(key_pose: Array, refined: Array) -> Array:
-    """The rigid correction ``C`` (a translation and a turn about the world z) with ``C · key ≈ refined``.
-
-    Only yaw is corrected: the tool stays as the primitive points it (down for a top grasp).
-    """
-    key, ref = np.asarray(key_pose, dtype=float), np.asarray(refined, dtype=float)
-    yaw_key = np.arctan2(key[1, 0], key[0, 0])
-    yaw_ref = np.arctan2(ref[1, 0], ref[0, 0])
-    if abs(key[2, 2]) < 0.7 or abs(ref[2, 2]) < 0.7:  # a tool not pointing along z: yaw is meaningless
-        yaw_ref = yaw_key
-    dyaw = float(np.angle(np.exp(1j * (yaw_ref - yaw_key))))
-    c, s = np.cos(dyaw), np.sin(dyaw)
-    C = np.eye(4)
-    C[:3, :3] = [[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]
-    C[:3, 3] = ref[:3, 3] - C[:3, :3] @ key[:3, 3]
-    return C

@@ -86,3 +86,23 @@ def pose_error(T_a: Array, T_b: Array) -> tuple[float, float]:
     """Position [m] and rotation [rad] distance between two poses."""
     x, y, z = (T_a[:3, 3] - T_b[:3, 3]).tolist()
     return math.sqrt(x * x + y * y + z * z), rotation_angle(T_a[:3, :3].T @ T_b[:3, :3])
+
+
+TOOL_ALONG_Z = 0.7  # |R[2, 2]| below this: the tool does not point along z, and a yaw means nothing
+
+
+def yaw_correction(key: Array, refined: Array) -> Array:
+    """The rigid correction ``C`` (a translation and a turn about the world z) with ``C · key ≈ refined``.
+
+    Only yaw is corrected: the tool stays as ``key`` points it (down for a top grasp); when either
+    pose's tool does not point along z, only the translation is.
+    """
+    key, refined = np.asarray(key, dtype=float), np.asarray(refined, dtype=float)
+    dyaw = 0.0
+    if abs(key[2, 2]) >= TOOL_ALONG_Z and abs(refined[2, 2]) >= TOOL_ALONG_Z:
+        d = math.atan2(refined[1, 0], refined[0, 0]) - math.atan2(key[1, 0], key[0, 0])
+        dyaw = (d + math.pi) % (2 * math.pi) - math.pi
+    C = np.eye(4)
+    C[:3, :3] = rz(dyaw)
+    C[:3, 3] = refined[:3, 3] - C[:3, :3] @ key[:3, 3]
+    return C

@@ -53,12 +53,11 @@ from clapmpc.coarse.refiner_inputs import (
 from clapmpc.coarse.refiner_residual import ResidualRefinerNet
 from clapmpc.errors import CheckpointError
 from clapmpc.fine.refiner import APPROACH_LABELS, Refinement, RefinerInput, correction
-from clapmpc.geometry.se3 import rz
+from clapmpc.geometry.se3 import TOOL_ALONG_Z, rz
 from clapmpc.intent import Primitive
 from clapmpc.robot.model import RobotModel
 
 DEFAULT_OPEN = 0.08  # [m] the gripper's opening when the robot has no gripper spec
-TOOL_ALONG_Z = 0.7  # |R[2, 2]| below this: the tool does not point along z, and no yaw is corrected
 REST = 0.003  # [m] a chunk whose last two states are closer than this comes to rest
 RESISTED = (Primitive.PRESS, Primitive.PUSH, Primitive.PULL)  # their key pose meets something that resists
 KEY_RADIUS = 0.05  # [m] … and its rest is taken for the key pose only this close to the expanded one
