@@ -29,7 +29,16 @@ from typing import Any
 import numpy as np
 
 from clapmpc.errors import CheckpointError, ClapmpcError
-from clapmpc.eval.harness import LEVELS, SEED_STRIDE, EvalConfig, Job, plan_jobs, read_records, run_eval
+from clapmpc.eval.harness import (
+    LEVELS,
+    SEED_STRIDE,
+    EvalConfig,
+    Job,
+    plan_jobs,
+    read_records,
+    run_eval,
+    write_json_atomic,
+)
 from clapmpc.eval.planners import planner_factory
 from clapmpc.fine.refiner import Refiner
 from clapmpc.policy.planner import PlannerFactory
@@ -270,10 +279,3 @@ def bench_command(
         args += ["--refiners", ",".join(refiners)]
     args += ["--robot", robot, "--workers", str(workers), "--backend", backend, "--out", str(out)]
     return shlex.join(args)
-
-
-def write_json_atomic(path: Path, payload: Any) -> None:
-    """``payload`` as JSON at ``path``, through a temporary file renamed over it."""
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(json.dumps(payload, indent=2))
-    tmp.replace(path)

@@ -154,10 +154,15 @@ def run_eval(
         r for r in read_records(out) if (r["task"], r["level"], r["eval_seed"], r["index"]) in {j.key for j in jobs}
     ]
     summary = summarize(records, config)
-    tmp = out / (SUMMARY_FILE + ".tmp")
-    tmp.write_text(json.dumps(summary, indent=2))
-    tmp.replace(out / SUMMARY_FILE)
+    write_json_atomic(out / SUMMARY_FILE, summary)
     return summary
+
+
+def write_json_atomic(path: Path, payload: Any) -> None:
+    """``payload`` as JSON at ``path``, through a temporary file renamed over it."""
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(json.dumps(payload, indent=2))
+    tmp.replace(path)
 
 
 def _emit(sink: Any, record: dict[str, Any], progress: Callable[..., None] | None, k: int, n: int) -> None:
