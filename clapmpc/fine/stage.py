@@ -8,82 +8,41 @@ contact primitives at its own rate; what it returns moves the waypoints (and, fo
 reference's way there), and the QP with its limits and collision rows still tracks every pose.
 
 The IK integrates its own commanded configuration (clipped to the joint limits, so the command
-never leaves them); the robot's position servos follow it. Status each tick: ``tracking``,
-``reached`` (every waypoint done), ``blocked`` (stalled against an obstacle, or past the
-intent's timeout), ``unreachable`` (stalled with no obstacle in the way: outside the arm's
-reach or its joint limits), ``infeasible`` (the constrained QP had no solution: braking).
+never leaves them); the robot's position servos follow it. When the measured joints fall more than
+``FineConfig.resync_error`` behind (a lagging servo, a push, a contact holding the arm), the command
+re-synchronizes: it restarts from the measured state, and the reference restarts at rest from the
+measured TCP pose towards the same target, so the command never winds up far ahead of the arm.
+
+Status each tick: ``tracking``, ``reached`` (every waypoint done), ``blocked`` (stalled against
+an obstacle, or past the intent's timeout), ``unreachable`` (stalled with no obstacle in the way:
+outside the arm's reach or its joint limits), ``infeasible`` (the constrained QP had no solution:
+braking). An arm held back (resyncing) without measured progress for ``stall_time`` stalls too.
 """
 
 from __future__ import annotations
 
-import time
 from collections.abc import Sequence
-from dataclasses import dataclass, field, replace
-from enum import StrEnum
 
 import numpy as np
 import pinocchio as pin
 
-from clapmpc.errors import TargetError
+from clapmpc.errors import ConfigError, TargetError
 from clapmpc.fine.alignment import Waypoint, expand
-from clapmpc.fine.backends import IKConfig, IKTarget, make_backend
+from clapmpc.fine.backends import IKTarget, make_backend
 from clapmpc.fine.collision import CollisionModel
+from clapmpc.fine.interface import Command, FineConfig, RobotState, Status
 from clapmpc.fine.obstacles import Obstacle
 from clapmpc.fine.reference import JointReference, PoseReference
-from clapmpc.fine.refiner import LocalObservation, QPRefiner, Refiner, RefinerInput, correction, refined_labels
+from clapmpc.fine.refiner import LocalObservation, QPRefiner, Refiner
+from clapmpc.fine.resync import ArmSync
+from clapmpc.fine.steering import Steering
 from clapmpc.geometry.se3 import pose_error
 from clapmpc.intent import Intent
 from clapmpc.robot.model import RobotModel
 
+__all__ = ["GRIPPER_RESOLUTION", "Command", "FineConfig", "FineStage", "RobotState", "Status"]
+
 GRIPPER_RESOLUTION = 1e-4  # [m] finger moves smaller than this leave the collision model's fingers where they are
-
-
-class Status(StrEnum):
-    IDLE = "idle"
-    TRACKING = "tracking"
-    REACHED = "reached"
-    BLOCKED = "blocked"
-    UNREACHABLE = "unreachable"
-    INFEASIBLE = "infeasible"
-
-
-@dataclass
-class RobotState:
-    """What the fine stage reads from the robot: arm joints [rad], velocities [rad/s], gripper [m]."""
-
-    q: np.ndarray
-    dq: np.ndarray | None = None
-    gripper_width: float | None = None
-
-
-@dataclass
-class Command:
-    """What the fine stage sends: joint targets, their velocity (feed-forward), gripper width."""
-
-    q: np.ndarray
-    dq: np.ndarray
-    gripper_width: float | None
-    status: Status
-    waypoint: int = 0
-    label: str = ""
-    min_distance: float = float("inf")
-
-
-@dataclass(frozen=True)
-class FineConfig:
-    """Settings of the fine stage (the IK's own are in ``ik``)."""
-
-    backend: str = "pinocchio"
-    solver: str = "daqp"
-    ik: IKConfig = field(default_factory=IKConfig)
-    workspace_factor: float = 1.25  # targets farther than this × the arm's reach are rejected
-    stall_time: float = 0.5  # [s] without progress before blocked/unreachable
-    stall_progress: float = 2e-4  # [m] progress that counts within stall_time
-    rotation_tolerance: float = np.deg2rad(0.5)  # [rad] for the final waypoint
-    via_rotation_tolerance: float = np.deg2rad(3.0)  # [rad] for the waypoints before it
-    refine_until: float = 0.01  # [m] a refined waypoint this close to the TCP is committed: no more calls
-    refine_for: float = 3.0  # [s] a refiner steers one segment at most this long; then its last target holds
-    max_refinement: float = 0.10  # [m] a refinement that moves a waypoint farther is refused (TargetError)
 
 
 class FineStage:
@@ -101,7 +60,9 @@ class FineStage:
         self.config = config = config or FineConfig()
         self.dt = dt
         self.refiner: Refiner = refiner or QPRefiner()
-        self.refiner_ms: list[float] = []  # the wall time of every refiner call [ms]
+        self._steering = Steering(robot, self.refiner, config)
+        self.refiner_ms = self._steering.refiner_ms  # the wall time of every refiner call [ms]
+        self._sync = ArmSync(robot, config)
         self._obstacle_names = tuple(o.name for o in obstacles)
         self.backend = make_backend(config.backend, robot, obstacles, config.ik, config.solver)
         self._probe = CollisionModel(robot, obstacles, self_collision=config.ik.self_collision)
@@ -133,11 +94,10 @@ class FineStage:
         self.reference.reset(self.robot.tcp_pose(self.q, self.gripper))
         self.intent: Intent | None = None
         self.waypoints: list[Waypoint] = []
-        self._expanded: list[Waypoint] = []  # the waypoints before any refinement
         self.index = 0
         self.status = Status.IDLE
-        self._refined: tuple[str, ...] = ()
-        self.refiner_ms.clear()
+        self._sync.reset()
+        self._steering.clear()
         self._contacts: tuple[str, ...] | None = None
         self._set_contacts(())
 
@@ -154,6 +114,21 @@ class FineStage:
         """Move an obstacle (one being carried, say) without rebuilding anything."""
         self.backend.move_obstacle(name, T_world_obstacle)
         self._probe.move_obstacle(name, T_world_obstacle)
+
+    def attach(self, held: Obstacle | None) -> bool:
+        """Carry ``held`` (pose relative to the TCP) as part of the hand, or nothing; False if the backend cannot.
+
+        A held object's pairs with the obstacles are watched like the links' (a carried block
+        keeps clear of a drawer's wall by itself); it may touch what the fingers may.
+        """
+        try:
+            self.backend.attach(held)
+        except ConfigError:
+            return False
+        self._probe.attach(held)
+        self._contacts = None
+        self._set_contacts(self._wanted_contacts())
+        return True
 
     def set_intent(self, intent: Intent) -> list[Waypoint]:
         """Validate ``intent``, expand it into waypoints and start on the first.
@@ -178,32 +153,36 @@ class FineStage:
             self._joint_ref.set_target(q_target)  # raises TargetError outside the joint limits
             self.waypoints = [Waypoint(self.robot.tcp_pose(q_target, self.gripper), None, 0.0, False, "joint move")]
             self.index, self.status, self.elapsed = 0, Status.TRACKING, 0.0
+            self._sync.reset_held()
             return self.waypoints
         T_now = self.robot.tcp_pose(self.q, self.gripper)
         self.waypoints = expand(intent, T_now, self.open_width, self.robot.gripper is not None)
-        self._expanded = list(self.waypoints)
-        self._refined = refined_labels(intent) if self.refiner.rate_hz > 0 else ()
-        self.refiner.reset()
+        self._steering.begin(intent, self.waypoints)
         self._start(0)
         return self.waypoints
 
     # -- per tick -------------------------------------------------------------------------
     @property
+    def resyncs(self) -> int:
+        """How many ticks restarted the command from the measured state (since :meth:`reset`)."""
+        return self._sync.resyncs
+
+    @property
     def refiner_due(self) -> bool:
         """Will the next :meth:`step` call the refiner? (Then it takes the local observation, if it needs one.)"""
-        if not self._refined or self.status is not Status.TRACKING or self._hold_left is not None:
+        if not self._steering.refined or self.status is not Status.TRACKING or self._hold_left is not None:
             return False
-        if self.waypoints[self.index].label not in self._refined or self._committed:
-            return False
-        return self._refine_at <= self.elapsed < self._refine_stop
+        return self._steering.due(self.waypoints[self.index].label, self.elapsed)
 
     def step(
         self, state: RobotState | None = None, dt: float | None = None, local: LocalObservation | None = None
     ) -> Command:
-        """One control tick: ask the refiner if due, advance the reference, solve the IK, integrate the command.
+        """One control tick: resync if the arm fell behind, ask the refiner if due, advance the reference,
+        solve the IK, integrate the command.
 
         Raises:
             TargetError: the refiner returned a malformed or too large refinement.
+            ObservationError: ``state.q`` has the wrong length or a non-finite value.
         """
         dt = self.dt if dt is None else dt
         if state is not None and state.gripper_width is not None:
@@ -211,32 +190,71 @@ class FineStage:
         if self.status in (Status.IDLE, Status.REACHED) or not self.waypoints:
             self.dq[:] = 0.0
             return self._command(float("inf"))
+        resynced = state is not None and self._resync(state)
         if self.intent is not None and self.intent.q_target is not None:
-            return self._joint_step(dt)
+            return self._joint_step(dt, resynced)
         if self.refiner_due:
             self._refine(state, local)
-        if self._chunk is not None:
-            self._follow_chunk()
+        target = self._steering.chunk_target(self.elapsed, self.waypoints[self.index].T_world_tcp)
+        if target is not None:
+            self.reference.set_target(target)
         T_ref, twist = self.reference.step()
         result = self.backend.solve(self.q, self.dq, IKTarget(T_ref, twist), dt)
         self.dq = result.dq
         self.q = np.clip(self.q + self.dq * dt, self.robot.lower, self.robot.upper)
         self.elapsed += dt
-        self._update_status(result.feasible, dt)
-        return self._command(result.min_distance)
+        self._update_status(result.feasible, dt, resynced and self._sync.held_too_long(self.elapsed))
+        return self._command(result.min_distance, resynced)
 
-    def _joint_step(self, dt: float) -> Command:
+    def _joint_step(self, dt: float, resynced: bool) -> Command:
         q, dq = self._joint_ref.step()
         self.q, self.dq = np.clip(q, self.robot.lower, self.robot.upper), dq.copy()
         self.elapsed += dt
-        if self._joint_ref.finished:
+        if self.status in (Status.BLOCKED, Status.UNREACHABLE):
+            pass  # holding where it stopped until the next intent
+        elif resynced and self._sync.held_too_long(self.elapsed):
+            self.status = Status.BLOCKED if self._near_obstacle() else Status.UNREACHABLE
+            self._joint_ref.reset(self.q, self.dq)  # come to rest where the arm is held
+        elif self._joint_ref.finished:
             self.status = Status.REACHED
             self.reference.reset(self.robot.tcp_pose(self.q, self.gripper))
-        return self._command(float("inf"))
+        return self._command(float("inf"), resynced)
 
-    def _command(self, min_distance: float) -> Command:
+    def _command(self, min_distance: float, resynced: bool = False) -> Command:
         label = self.waypoints[self.index].label if self.waypoints else ""
-        return Command(self.q.copy(), self.dq.copy(), self.gripper, self.status, self.index, label, min_distance)
+        return Command(
+            self.q.copy(), self.dq.copy(), self.gripper, self.status, self.index, label, min_distance, resynced
+        )
+
+    # -- resync ---------------------------------------------------------------------------
+    def _resync(self, state: RobotState) -> bool:
+        """Restart the command from the measured state if it is more than ``resync_error`` away; True if it did.
+
+        The pose reference restarts at rest from the measured TCP pose (a joint move's from the
+        measured joints and velocity) towards the same target; a stopped stage, blocked or
+        unreachable, only holds where the arm is. Ticks that resync also keep the held-progress
+        bookkeeping of :class:`~clapmpc.fine.resync.ArmSync`.
+        """
+        restart = self._sync.restart_state(state.q, state.dq, self.q)
+        if restart is None:
+            return False
+        self.q, self.dq = restart
+        stopped = self.status in (Status.BLOCKED, Status.UNREACHABLE)
+        T_now = self.robot.tcp_pose(self.q, self.gripper)
+        wp = self.waypoints[self.index]
+        if self.intent is not None and self.intent.q_target is not None:
+            self._joint_ref.reset(self.q, self.dq)
+            if not stopped:
+                self._joint_ref.set_target(np.asarray(self.intent.q_target, dtype=float))
+        else:
+            self.reference.reset(T_now)
+            if not stopped and not self._steering.retarget_chunk():  # a chunk re-targets it along itself
+                self.reference.set_target(wp.T_world_tcp)
+            # the restarted reference is a new approach: the commanded-progress clock starts over
+            self._best_error = np.inf
+            self._since_progress = 0.0
+        self._sync.mark_progress(T_now, wp.T_world_tcp, self.elapsed)
+        return True
 
     # -- internals ------------------------------------------------------------------------
     def _start(self, index: int) -> None:
@@ -249,67 +267,22 @@ class FineStage:
         self._hold_left: float | None = None
         self._best_error = np.inf
         self._since_progress = 0.0
-        self._refine_at = self.elapsed  # the first call comes at once
-        self._refine_stop = self.elapsed + self.config.refine_for
-        self._committed = False
-        self._chunk: tuple[np.ndarray, float, float, int] | None = None  # (poses, spacing, start, index tracked)
+        self._sync.reset_held()
+        self._steering.start_segment(self.elapsed)
 
     def _refine(self, state: RobotState | None, local: LocalObservation | None) -> None:
-        """Ask the refiner about the waypoint tracked; move it (and the later ones) where it says."""
+        """Ask the refiner about the waypoint tracked (from the measured state, if any); steer where it says."""
         assert self.intent is not None
         q = self.q if state is None else np.asarray(state.q, dtype=float)
         dq = self.dq if state is None or state.dq is None else np.asarray(state.dq, dtype=float)
         width = self.gripper if state is None or state.gripper_width is None else float(state.gripper_width)
-        i = self.index
-        base = self._expanded[i]
-        key = self._expanded[min(self._key_index(), len(self._expanded) - 1)]
-        T_tcp = self.robot.tcp_pose(q, width)
-        inp = RefinerInput(self.intent, base.label, base.T_world_tcp, key.T_world_tcp, T_tcp, q, dq, width, local,
-                           self.elapsed)  # fmt: skip
-        t0 = time.perf_counter()
-        ref = self.refiner.refine(inp)
-        self.refiner_ms.append((time.perf_counter() - t0) * 1e3)
-        self._refine_at = self.elapsed + 1.0 / self.refiner.rate_hz
+        ref = self._steering.refine(self.intent, self.waypoints, self.index, (q, dq, width), local, self.elapsed)
         if ref is None:
             return
-        ref.validate()
-        C = correction(base.T_world_tcp, ref.poses[-1])
-        shift = float(np.linalg.norm(C[:3, :3] @ base.T_world_tcp[:3, 3] + C[:3, 3] - base.T_world_tcp[:3, 3]))
-        if shift > self.config.max_refinement:
-            raise TargetError(
-                f"refiner {self.refiner.name!r} moved the {base.label} waypoint by {shift:.3f} m; "
-                f"at most {self.config.max_refinement} m is allowed (FineConfig.max_refinement)"
-            )
-        for j in range(i, len(self.waypoints)):
-            self.waypoints[j] = replace(self._expanded[j], T_world_tcp=C @ self._expanded[j].T_world_tcp)
-        width_ref = float(ref.gripper[-1])
-        if np.isfinite(width_ref) and self.waypoints[i].gripper_width is not None:
-            closed = self.robot.spec.gripper.closed_width if self.robot.spec.gripper is not None else 0.0
-            width_ref = float(np.clip(width_ref, closed, self.open_width))
-            self.waypoints[i] = replace(self.waypoints[i], gripper_width=width_ref)
         if not ref.collision:  # the unfiltered ablation: the hand ignores the obstacles on this segment
             self._set_contacts(self._obstacle_names)
-        target = self.waypoints[i].T_world_tcp
-        self._committed = float(np.linalg.norm(T_tcp[:3, 3] - target[:3, 3])) < self.config.refine_until
-        if len(ref.poses) > 1:
-            self._chunk = (np.asarray(ref.poses, dtype=float), float(ref.spacing), self.elapsed, -1)
-        else:
-            self._chunk = None
-            self.reference.set_target(target)
-
-    def _key_index(self) -> int:
-        """Index of the intent's key waypoint (the last refined label) among the expanded waypoints."""
-        labels = [w.label for w in self._expanded]
-        return labels.index(self._refined[-1]) if self._refined and self._refined[-1] in labels else 0
-
-    def _follow_chunk(self) -> None:
-        """Re-target the reference along the chunk: pose k from k spacings after the call; then the waypoint."""
-        assert self._chunk is not None
-        poses, spacing, start, tracked = self._chunk
-        k = min(len(poses) - 1, int((self.elapsed - start) / spacing))
-        if k != tracked:
-            self.reference.set_target(poses[k] if k < len(poses) - 1 else self.waypoints[self.index].T_world_tcp)
-            self._chunk = (poses, spacing, start, k)
+        if self._steering.chunk is None:
+            self.reference.set_target(self.waypoints[self.index].T_world_tcp)
 
     def _near_obstacle(self) -> bool:
         """Is anything watched within the influence distance? (Asked once, when the arm stalls.)"""
@@ -333,7 +306,8 @@ class FineStage:
             self.backend.allow_contacts(names)
             self._contacts = names
 
-    def _update_status(self, feasible: bool, dt: float) -> None:
+    def _update_status(self, feasible: bool, dt: float, held: bool = False) -> None:
+        """Advance the waypoint, or report a stall; ``held``: resyncing without measured progress too long."""
         wp = self.waypoints[self.index]
         last = self.index == len(self.waypoints) - 1
         if self._hold_left is not None:  # pose reached: gripper set, waiting
@@ -369,7 +343,8 @@ class FineStage:
             self._since_progress += dt
         if self.status in (Status.BLOCKED, Status.UNREACHABLE):
             return  # holding where it stopped (see below) until the next intent
-        if (self.reference.finished and self._since_progress > self.config.stall_time) or timed_out:
+        stalled = self.reference.finished and self._since_progress > self.config.stall_time
+        if stalled or held or timed_out:
             self.status = Status.BLOCKED if timed_out or self._near_obstacle() else Status.UNREACHABLE
             # stop pushing towards a target it cannot reach: hold the current pose and come to rest
             self.reference.reset(self.robot.tcp_pose(self.q, self.gripper))

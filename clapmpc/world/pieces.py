@@ -1,0 +1,247 @@
+"""Occupied voxels → convex pieces that never cover space the cameras saw empty.
+
+    points ──voxelize──► occupancy grid ──connected components──► split until convex enough ──► hulls
+
+A connected component of occupied voxels is one piece if the convex hull of its voxels covers
+no voxel that a camera saw through (its depth there lies beyond the voxel): a block's hull is
+itself, while a bin's hull would fill its inside, where the cameras see the floor. Such a piece
+is split where its occupancy changes most along an axis (a wall ends, the floor begins), and
+each part is tried again. Space no camera saw (behind objects) does not split a piece.
+"""
+
+from __future__ import annotations
+
+import contextlib
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import ndimage
+from scipy.spatial import ConvexHull, QhullError
+
+from clapmpc.observation import Camera
+
+_CORNERS = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], dtype=float)
+_NEIGHBOURS = np.ones((3, 3, 3), dtype=bool)
+SPARSE_PROBE = 4096  # voxels in a piece's box above which its free space is probed at every other voxel
+
+
+@dataclass(frozen=True)
+class VoxelGrid:
+    """An axis-aligned grid of cubic voxels over the box ``lo``–``hi`` (world frame) [m]."""
+
+    lo: np.ndarray
+    hi: np.ndarray
+    resolution: float
+
+    @property
+    def shape(self) -> tuple[int, int, int]:
+        n = np.ceil((self.hi - self.lo) / self.resolution).astype(int)
+        return int(n[0]), int(n[1]), int(n[2])
+
+    def index(self, points: np.ndarray) -> np.ndarray:
+        """Voxel indices (N×3 int) of points inside the grid (the caller crops first)."""
+        return np.floor((points - self.lo) / self.resolution).astype(np.int64)
+
+    def centers(self, idx: np.ndarray) -> np.ndarray:
+        return self.lo + (np.asarray(idx, dtype=float) + 0.5) * self.resolution
+
+    def voxels(self, points: np.ndarray) -> np.ndarray:
+        """The distinct voxels (indices M×3) holding at least one of the points (those outside are ignored)."""
+        idx = self.index(points)
+        idx = idx[np.all((idx >= 0) & (idx < np.array(self.shape)), axis=1)]
+        if not len(idx):
+            return idx.reshape(0, 3)
+        flat = np.unique(np.ravel_multi_index(tuple(idx.T), self.shape))  # one integer per voxel: a fast sort
+        return np.stack(np.unravel_index(flat, self.shape), axis=1).astype(np.int64)
+
+    def occupancy(self, voxels: np.ndarray) -> np.ndarray:
+        """Boolean grid with ``voxels`` (indices M×3) set."""
+        grid = np.zeros(self.shape, dtype=bool)
+        grid[tuple(np.asarray(voxels).T)] = True
+        return grid
+
+
+def seen_free(centers: np.ndarray, cameras: Mapping[str, Camera], beyond: float) -> np.ndarray:
+    """Which points some camera saw through: its depth at their pixel lies more than ``beyond`` past them."""
+    free = np.zeros(len(centers), dtype=bool)
+    for cam in cameras.values():
+        T = np.asarray(cam.T_world_cam, dtype=float)
+        p = (centers - T[:3, 3]) @ T[:3, :3]  # camera frame (OpenCV: z forward)
+        z = p[:, 2]
+        front = z > 1e-3
+        uv = (p[front] @ np.asarray(cam.K, dtype=float).T)[:, :2] / z[front, None]
+        u, v = np.floor(uv[:, 0]).astype(int), np.floor(uv[:, 1]).astype(int)
+        h, w = cam.depth.shape
+        ok = (u >= 0) & (u < w) & (v >= 0) & (v < h)
+        rows = np.flatnonzero(front)[ok]
+        depth = np.asarray(cam.depth)[v[ok], u[ok]]
+        free[rows] |= (depth > 0) & (depth > z[rows] + beyond)
+    return free
+
+
+@dataclass(frozen=True)
+class PieceConfig:
+    """How far the decomposition goes.
+
+    Attributes:
+        min_voxels: components with fewer voxels are noise and dropped.
+        free_voxels: a piece's hull may cover this many seen-free voxels and still be accepted.
+        max_pieces: stop splitting once this many pieces exist (the rest keep their hulls).
+        max_depth: splits of one component at most.
+    """
+
+    min_voxels: int = 2
+    free_voxels: int = 2
+    max_pieces: int = 64
+    max_depth: int = 8
+
+
+def components(voxels: np.ndarray, min_voxels: int) -> list[np.ndarray]:
+    """The 26-connected components of a set of voxels (indices M×3), as index arrays, large ones first."""
+    if not len(voxels):
+        return []
+    lo = voxels.min(0)
+    local = voxels - lo
+    grid = np.zeros(tuple(local.max(0) + 1), dtype=bool)  # the voxels' bounding box only
+    grid[tuple(local.T)] = True
+    labels, n = ndimage.label(grid, structure=_NEIGHBOURS)
+    if n == 0:
+        return []
+    lab = labels[tuple(local.T)]
+    order = np.argsort(lab, kind="stable")
+    idx, lab = voxels[order], lab[order]
+    cuts = np.flatnonzero(np.diff(lab)) + 1
+    parts = [p for p in np.split(idx, cuts) if len(p) >= min_voxels]
+    return sorted(parts, key=len, reverse=True)
+
+
+class FreeSpace:
+    """What the cameras saw through, voxel by voxel, worked out once per voxel and kept.
+
+    Args:
+        grid: the voxel grid.
+        occupied: its occupancy (boolean grid).
+        cameras: the views the cloud came from.
+    """
+
+    def __init__(self, grid: VoxelGrid, occupied: np.ndarray, cameras: Mapping[str, Camera]):
+        self.grid = grid
+        self.occupied = occupied
+        self.cameras = dict(cameras)
+        self._state = np.full(grid.shape, -1, dtype=np.int8)  # −1 not asked yet, 0 unknown or occupied, 1 seen free
+
+    def free(self, idx: np.ndarray) -> np.ndarray:
+        """Which voxels (indices M×3) some camera saw through."""
+        key = tuple(idx.T)
+        state = self._state[key]
+        ask = state < 0
+        if ask.any():
+            state[ask] = seen_free(self.grid.centers(idx[ask]), self.cameras, self.grid.resolution)
+            self._state[tuple(idx[ask].T)] = state[ask]
+        return state == 1
+
+
+def decompose(voxels: np.ndarray, space: FreeSpace, config: PieceConfig) -> list[np.ndarray]:
+    """Split a component (voxel indices M×3) into parts whose hulls cover no seen-free space."""
+    out: list[np.ndarray] = []
+    todo = [(voxels, 0)]
+    while todo:
+        part, depth = todo.pop()
+        full = len(out) + len(todo) + 1 >= config.max_pieces
+        if depth >= config.max_depth or full or _convex_enough(part, space, config.free_voxels):
+            out.append(part)
+            continue
+        a, b = _split(part)
+        todo += [(a, depth + 1), (b, depth + 1)]
+    return out
+
+
+def _convex_enough(part: np.ndarray, space: FreeSpace, allowed: int) -> bool:
+    lo, hi = part.min(0), part.max(0)
+    if np.any(hi - lo < 1) or len(part) < 4:  # one voxel thick along an axis: a slab is convex
+        return True
+    # a large box is probed at every other voxel: a hull over real free space still covers many probes
+    step = 2 if int(np.prod(hi - lo + 1)) > SPARSE_PROBE else 1
+    window = ~space.occupied[lo[0] : hi[0] + 1 : step, lo[1] : hi[1] + 1 : step, lo[2] : hi[2] + 1 : step]
+    empty = np.argwhere(window) * step + lo
+    if len(empty) <= allowed:
+        return True
+    grid = space.grid
+    planes = _planes(grid.centers(extremes(part)))
+    if planes is None:  # flat: nothing inside it
+        return True
+    c = grid.centers(empty)
+    inside = np.all(c @ planes[:, :3].T + planes[:, 3] <= -0.25 * grid.resolution, axis=1)
+    if np.count_nonzero(inside) <= allowed:
+        return True
+    return int(np.count_nonzero(space.free(empty[inside]))) <= allowed
+
+
+def _planes(points: np.ndarray) -> np.ndarray | None:
+    """The distinct face planes (F×4: unit normal, offset) of the points' convex hull; None if flat."""
+    try:
+        eq = ConvexHull(points).equations
+    except QhullError:
+        return None
+    return np.unique(np.round(eq, 6), axis=0)  # a voxel hull's faces are split into many coplanar triangles
+
+
+def _split(part: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Two halves, cut where the voxel count per slice jumps most (else the longest axis's middle)."""
+    best: tuple[float, int, int] = (-1.0, 0, 0)  # (jump, axis, cut: the first slice of the second half)
+    lo = part.min(0)
+    for axis in range(3):
+        counts = np.bincount(part[:, axis] - lo[axis])
+        if len(counts) < 2:
+            continue
+        jumps = np.abs(np.diff(counts)).astype(float)
+        k = int(np.argmax(jumps))  # between slices k and k + 1: a wall ends, a floor begins
+        cut = k + 1
+        if jumps[k] > best[0]:
+            best = (float(jumps[k]), axis, cut)
+    jump, axis, cut = best
+    if jump <= 0:  # the same count in every slice: halve the longest axis
+        extent = part.max(0) - lo
+        axis = int(np.argmax(extent))
+        cut = int(extent[axis] // 2) + 1
+    first = part[:, axis] - lo[axis] < cut
+    return part[first], part[~first]
+
+
+def extremes(voxels: np.ndarray) -> np.ndarray:
+    """The voxels that are first or last along every axis-parallel line through them.
+
+    Every vertex of the voxels' convex hull is one (a voxel between two others on a line is not
+    a vertex), so the hull of these is the hull of all, from far fewer points.
+    """
+    v = np.asarray(voxels)
+    for axis in (2, 0, 1):
+        if len(v) < 8:
+            break
+        a, b = [k for k in range(3) if k != axis]
+        order = np.lexsort((v[:, axis], v[:, b], v[:, a]))
+        v = v[order]
+        line = v[:, [a, b]]
+        new = np.ones(len(v), dtype=bool)
+        new[1:] = np.any(line[1:] != line[:-1], axis=1)
+        last = np.roll(new, -1)
+        v = v[new | last]
+    return v
+
+
+def hull_vertices(voxels: np.ndarray, grid: VoxelGrid, grow: float) -> np.ndarray:
+    """The vertices of the convex hull of the voxels' cubes, each grown by ``grow`` [m] (world frame).
+
+    The hull of the cubes is the hull of the centres plus one cube (a Minkowski sum), so only the
+    voxels at the centres' hull vertices contribute corners.
+    """
+    centers = grid.centers(extremes(voxels))
+    with contextlib.suppress(QhullError, ValueError):  # fewer than 4 voxels, or all on a line: every one counts
+        centers = centers[ConvexHull(centers, qhull_options="QJ").vertices]
+    half = 0.5 * grid.resolution + grow
+    corners = (centers[:, None, :] + half * _CORNERS[None]).reshape(-1, 3)
+    try:
+        return corners[ConvexHull(corners).vertices]
+    except QhullError:  # cannot happen for cubes of positive size; keep every corner then
+        return corners

@@ -1,0 +1,102 @@
+"""Removing the robot (and what it holds) from a point cloud, with the robot model at the capture's q.
+
+Every collision geometry of the robot becomes a convex polytope in its link frame (the hull of a
+convex mesh's vertices, a box's corners, a cylinder's or sphere's bounding box), grown by a
+margin; a point inside any of them, at the configuration the cloud was captured at, is the
+robot's own and is dropped. A held object is a polytope fixed to the TCP (:class:`Polytope`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import coal
+import numpy as np
+import pinocchio as pin
+from scipy.spatial import ConvexHull
+
+from clapmpc.errors import PerceptionError
+from clapmpc.robot.model import RobotModel
+
+
+@dataclass(frozen=True)
+class Polytope:
+    """A convex region ``A x + b ≤ 0`` in a local frame, with its bounding sphere (centre, radius)."""
+
+    A: np.ndarray  # (F, 3) outward unit normals
+    b: np.ndarray  # (F,)
+    center: np.ndarray  # (3,)
+    radius: float
+
+    @classmethod
+    def hull(cls, vertices: np.ndarray, margin: float = 0.0) -> Polytope:
+        """The convex hull of ``vertices`` (local frame), grown by ``margin`` [m] along every face."""
+        v = np.asarray(vertices, dtype=float)
+        eq = ConvexHull(v, qhull_options="QJ").equations  # (F, 4): n·x + d ≤ 0 inside, n unit
+        center = 0.5 * (v.min(0) + v.max(0))
+        radius = float(np.linalg.norm(v - center, axis=1).max()) + margin
+        return cls(eq[:, :3].copy(), eq[:, 3] - margin, center, radius)
+
+    def inside(self, points_local: np.ndarray) -> np.ndarray:
+        """Which points (local frame, N×3) lie inside."""
+        return np.all(points_local @ self.A.T + self.b <= 0.0, axis=1)
+
+
+def geometry_vertices(geometry: coal.CollisionGeometry) -> np.ndarray:
+    """Vertices whose hull contains a coal geometry, in its own frame."""
+    if isinstance(geometry, coal.ConvexBase) and geometry.num_points >= 4:
+        return np.asarray(geometry.points(), dtype=float)
+    geometry.computeLocalAABB()
+    lo, hi = np.asarray(geometry.aabb_local.min_), np.asarray(geometry.aabb_local.max_)
+    corners = np.array([[x, y, z] for x in (0, 1) for y in (0, 1) for z in (0, 1)], dtype=float)
+    return lo + corners * (hi - lo)
+
+
+class SelfFilter:
+    """Drops the points on the robot's links at a given configuration (see the module docstring).
+
+    Args:
+        robot: the robot whose collision geometry is removed.
+        margin: how far beyond its geometry a point still counts as the robot's [m] (calibration
+            and depth error, the mesh's coarseness).
+    """
+
+    def __init__(self, robot: RobotModel, margin: float = 0.015):
+        if not margin >= 0.0:
+            raise PerceptionError(f"self-filter margin must be ≥ 0 m, got {margin}")
+        self.robot = robot
+        self.margin = margin
+        self._data = robot.model.createData()
+        self._links: list[tuple[int, pin.SE3, Polytope]] = []
+        for obj in robot.collision_model.geometryObjects:
+            poly = Polytope.hull(geometry_vertices(obj.geometry), margin)
+            self._links.append((int(obj.parentJoint), obj.placement, poly))
+
+    def keep(
+        self,
+        points: np.ndarray,
+        q_arm: np.ndarray,
+        gripper: float | None = None,
+        attached: Sequence[tuple[np.ndarray, Polytope]] = (),
+    ) -> np.ndarray:
+        """Mask of the points (world, N×3) that are not the robot at ``q_arm`` (nor ``attached``).
+
+        ``attached`` holds (world pose 4×4, polytope in that frame) pairs: a held object, say.
+        """
+        pts = np.asarray(points, dtype=float)
+        keep = np.ones(len(pts), dtype=bool)
+        if not len(pts):
+            return keep
+        model, data = self.robot.model, self._data
+        pin.forwardKinematics(model, data, self.robot.full_q(np.asarray(q_arm, dtype=float), gripper))
+        frames = [(data.oMi[j] * placement).homogeneous for j, placement, _ in self._links]
+        bodies = [(T, poly) for T, (_, _, poly) in zip(frames, self._links, strict=True)] + list(attached)
+        for T, poly in bodies:
+            R, t = T[:3, :3], T[:3, 3]
+            c = R @ poly.center + t
+            near = np.flatnonzero(np.einsum("ij,ij->i", pts - c, pts - c) <= poly.radius**2)
+            if len(near):
+                local = (pts[near] - t) @ R
+                keep[near[poly.inside(local)]] = False
+        return keep

@@ -1,0 +1,92 @@
+"""What the fine stage is given in each world, and that a perceived episode reads no simulator state."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import pytest
+
+from clapmpc.errors import UnknownNameError
+from clapmpc.eval.episode import run_episode
+from clapmpc.eval.planners import PLANNERS, world_for
+from clapmpc.geometry.se3 import TCP_DOWN
+from clapmpc.intent import Intent, Primitive
+from clapmpc.observation import Observation
+from clapmpc.policy.runtime import CoarseToFinePolicy
+from clapmpc.robot.model import RobotModel
+from clapmpc.sim.env import TaskEnv
+from clapmpc.sim.task_spec import find_family
+
+
+class _Reach:
+    """A planner that reads nothing of the simulator: one reach above the table, then done."""
+
+    name, uses_cameras = "reach", False
+
+    def __init__(self) -> None:
+        self.calls = 0
+
+    def reset(self, instruction: str) -> None:
+        self.calls = 0
+
+    def plan(self, obs: Observation) -> Intent | None:
+        self.calls += 1
+        if self.calls > 1:
+            return None
+        T = np.eye(4)
+        T[:3, :3], T[:3, 3] = TCP_DOWN, [0.45, 0.1, 0.25]
+        return Intent(Primitive.REACH, T)
+
+    replan = plan
+
+
+def _forbid(monkeypatch: pytest.MonkeyPatch) -> None:
+    def privileged(*args: Any, **kw: Any) -> None:
+        raise AssertionError("a privileged accessor was read")
+
+    for name in ("obstacles", "obstacle_pose", "moving_obstacles"):
+        monkeypatch.setattr(TaskEnv, name, privileged)
+
+
+def test_a_perceived_episode_reads_no_scene_geometry_and_names_nothing(
+    panda: RobotModel, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    seen: list[CoarseToFinePolicy] = []
+    original = CoarseToFinePolicy.__init__
+
+    def keep(self: CoarseToFinePolicy, *args: Any, **kw: Any) -> None:
+        original(self, *args, **kw)
+        seen.append(self)
+
+    monkeypatch.setattr(CoarseToFinePolicy, "__init__", keep)
+    _forbid(monkeypatch)
+    rec = run_episode(find_family("put_on"), panda, 0, 3, lambda env: _Reach(), world="perceived")
+    assert rec.error is None and rec.world == "perceived"
+    assert rec.world_updates >= 1 and rec.world_ms_per_update > 0
+    policy = seen[0]
+    assert policy.world is not None
+    names = list(policy.fine._probe.obstacles)
+    assert names and all(n.startswith(("fixture/", "perceived/")) for n in names)
+    assert any(n.startswith("perceived/") for n in names)  # the blocks were seen
+
+
+def test_a_table_world_has_the_fixtures_only(panda: RobotModel, monkeypatch: pytest.MonkeyPatch) -> None:
+    _forbid(monkeypatch)
+    rec = run_episode(find_family("put_on"), panda, 0, 3, lambda env: _Reach(), world="table")
+    assert rec.world == "table" and rec.world_updates == 0 and rec.error is None
+
+
+def test_the_privileged_world_is_the_simulators(panda: RobotModel, monkeypatch: pytest.MonkeyPatch) -> None:
+    _forbid(monkeypatch)
+    with pytest.raises(AssertionError, match="privileged accessor"):
+        run_episode(find_family("put_on"), panda, 0, 3, lambda env: _Reach(), world="privileged")
+
+
+def test_each_planner_has_its_default_world() -> None:
+    assert world_for(PLANNERS.load("oracle")) == "privileged"
+    assert world_for(PLANNERS.load("learned")) == "perceived"
+    assert world_for(PLANNERS.load("tokens")) == "perceived"
+    assert world_for(PLANNERS.load("oracle"), "table") == "table"
+    with pytest.raises(UnknownNameError, match="perceived, privileged, table"):
+        world_for(PLANNERS.load("oracle"), "magic")

@@ -1,0 +1,52 @@
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+
+from clapmpc.robot.model import RobotModel
+from clapmpc.world.self_filter import Polytope, SelfFilter, geometry_vertices
+
+
+def _surface_points(robot: RobotModel, q: np.ndarray, per_link: int = 60) -> np.ndarray:
+    """Points on the robot's collision geometry at ``q`` (its vertices, world frame)."""
+    data = robot.model.createData()
+    pin.forwardKinematics(robot.model, data, robot.full_q(q))
+    rng = np.random.default_rng(0)
+    out = []
+    for obj in robot.collision_model.geometryObjects:
+        v = geometry_vertices(obj.geometry)
+        v = v[rng.choice(len(v), min(per_link, len(v)), replace=False)]
+        T = (data.oMi[obj.parentJoint] * obj.placement).homogeneous
+        out.append(v @ T[:3, :3].T + T[:3, 3])
+    return np.concatenate(out)
+
+
+def test_the_arm_is_removed_and_the_scene_is_kept(robot: RobotModel) -> None:
+    rng = np.random.default_rng(1)
+    q = robot.random_configuration(rng)
+    arm = _surface_points(robot, q)
+    far = np.array([[0.6, 0.3, 0.05], [0.5, -0.3, 0.02], [0.9, 0.0, 0.3]])  # nowhere near the arm at home
+    f = SelfFilter(robot, margin=0.01)
+    keep = f.keep(np.concatenate([arm, far]), q)
+    assert not keep[: len(arm)].any()  # every point of the arm is gone
+    tcp = robot.tcp_pose(q)[:3, 3]
+    distant = np.linalg.norm(far - tcp, axis=1) > 0.3
+    assert keep[len(arm) :][distant].all()
+
+
+def test_the_filter_follows_the_configuration(panda: RobotModel) -> None:
+    f = SelfFilter(panda, margin=0.01)
+    arm_at_home = _surface_points(panda, panda.home)
+    moved = panda.home.copy()
+    moved[0] += 1.0  # the whole arm swings about its base
+    keep = f.keep(arm_at_home, moved)
+    assert keep.mean() > 0.3  # where the arm was is no longer the arm (the base stays)
+
+
+def test_an_attached_polytope_is_removed_too(panda: RobotModel) -> None:
+    box = Polytope.hull(np.array([[x, y, z] for x in (-0.02, 0.02) for y in (-0.02, 0.02) for z in (-0.02, 0.02)]))
+    T = np.eye(4)
+    T[:3, 3] = [0.7, 0.3, 0.2]
+    points = np.array([[0.7, 0.3, 0.2], [0.7, 0.3, 0.25]])
+    keep = SelfFilter(panda, margin=0.0).keep(points, panda.home, attached=[(T, box)])
+    assert keep.tolist() == [False, True]
