@@ -11,6 +11,11 @@ from typing import Any
 from clapmpc.errors import ClapmpcError
 from clapmpc.eval.harness import LEVELS, SUMMARY_FILE, read_records
 
+_CONTACTS_NOTE = (
+    "Unintended contacts: contacts of the robot, or of what it holds, with anything but the target of its "
+    "intent, judged from the simulator (clapmpc.eval.motion); depth and force: the worst episode's."
+)
+
 
 def load_run(run_dir: Path) -> tuple[dict[str, Any], list[dict[str, Any]]]:
     """The summary and the episode records of an evaluation folder."""
@@ -33,14 +38,32 @@ def _pct(cell: dict[str, Any] | None) -> str:
     return f"{100 * cell['success_mean']:.1f} ± {100 * cell['success_std']:.1f}"
 
 
+def _contact_cells(cell: dict[str, Any]) -> list[str]:
+    """Unintended contacts per episode and in all, the deepest [mm], the largest force [N] ("–": not in the summary)."""
+    if "unintended_contacts_total" not in cell:
+        return ["–", "–", "–"]
+    return [
+        f"{cell['unintended_contacts_mean']:.2f} / {cell['unintended_contacts_total']}",
+        f"{cell['deepest_penetration_mm_max']:.1f}",
+        f"{cell['largest_contact_force_n_max']:.1f}",
+    ]
+
+
+def world_line(summary: dict[str, Any]) -> str:
+    """``world: …``, what the fine stage avoided in the episodes, if the summary says; else empty."""
+    world = summary.get("world")
+    return f"world: {world}" if world else ""
+
+
 def tables(summary: dict[str, Any]) -> dict[str, list[list[str]]]:
     """The report's tables as rows of strings (the first row is the header)."""
     levels = [lv for lv in LEVELS if lv in summary["levels"]]
-    level_rows = [["level", "success %", "episodes", "failures"]]
+    level_rows = [["level", "success %", "episodes", "failures", "unintended contacts (mean / total)",
+                   "deepest penetration mm", "largest contact force N"]]  # fmt: skip
     for lv in levels:
         c = summary["levels"][lv]
         fails = ", ".join(f"{k} {v}" for k, v in sorted(c["failures"].items())) or "–"
-        level_rows.append([lv, _pct(c), str(c["episodes"]), fails])
+        level_rows.append([lv, _pct(c), str(c["episodes"]), fails, *_contact_cells(c)])
     task_rows = [["task", *levels]]
     for task, cells in sorted(summary["tasks"].items()):
         task_rows.append([task, *(_pct(cells.get(lv)) for lv in levels)])
@@ -142,7 +165,9 @@ def write_report(run_dir: Path) -> tuple[Path, Path]:
     )
     videos = [Path(v) for v in summary.get("videos", []) if Path(v).is_file()]
     rel = [os.path.relpath(v, run_dir) for v in videos]
-    md = [f"# {title}", "", setup, "", "## Success per level", "", _md_table(t["levels"]), ""]
+    world = world_line(summary)
+    md = [f"# {title}", "", setup, "", *([world, ""] if world else [])]
+    md += ["## Success per level", "", _md_table(t["levels"]), "", _CONTACTS_NOTE, ""]
     reference = _reference_rows(run_dir, summary)
     if reference:
         md += ["## Against the oracle planner (same episodes)", "", _md_table(reference), ""]
@@ -156,7 +181,8 @@ def write_report(run_dir: Path) -> tuple[Path, Path]:
     md_path = run_dir / "report.md"
     md_path.write_text("\n".join(md))
     body = [f"<h1>{html.escape(title)}</h1>", f"<p>{html.escape(setup)}</p>"]
-    body += ["<h2>Success per level</h2>", _html_table(t["levels"])]
+    body += [f"<p>{html.escape(world)}</p>"] if world else []
+    body += ["<h2>Success per level</h2>", _html_table(t["levels"]), f"<p>{html.escape(_CONTACTS_NOTE)}</p>"]
     if reference:
         body += ["<h2>Against the oracle planner (same episodes)</h2>", _html_table(reference)]
     body += ["<h2>Success per task (%, mean ± std over seeds)</h2>", _html_table(t["tasks"])]
@@ -193,5 +219,6 @@ def _reference_rows(run_dir: Path, summary: dict[str, Any]) -> list[list[str]]:
 
 
 def success_table_markdown(summary: dict[str, Any]) -> str:
-    """The level table alone, for printing."""
-    return _md_table(tables(summary)["levels"])
+    """The level table, for printing (after the world line, if the summary names the world)."""
+    world = world_line(summary)
+    return (f"{world}\n\n" if world else "") + _md_table(tables(summary)["levels"])
