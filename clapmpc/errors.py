@@ -43,6 +43,10 @@ class TaskSpecError(SpecError):
     """A task spec is invalid."""
 
 
+class CellSpecError(SpecError):
+    """A cell calibration file (the calibrated fixtures) that cannot be used."""
+
+
 class UnknownNameError(ClapmpcError):
     """A name (robot, task, backend, solver…) is not one of the available ones."""
 

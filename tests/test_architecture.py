@@ -19,6 +19,7 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ("robot",),
     ("intent", "tokens", "observation"),
     ("fine",),
+    ("world",),
     ("data",),
     ("coarse",),
     ("policy",),
@@ -93,7 +94,7 @@ def test_a_planted_violation_is_caught(tmp_path: Path) -> None:
     found = violations(tmp_path)
     assert any("fine/stage.py:2: fine (layer 4) imports sim" in f for f in found)
     assert any("coarse/x.py:1: coarse imports fine" in f for f in found)
-    assert any("sim/ok.py:2: sim (layer 8) imports eval" in f for f in found)
+    assert any("sim/ok.py:2: sim (layer 9) imports eval" in f for f in found)
     assert len(found) == 3
 
 
@@ -102,7 +103,7 @@ def test_learned_inference_loads_no_simulator_or_training_code() -> None:
     import sys
 
     code = (
-        "import sys, clapmpc.policy.learned, clapmpc.policy.runtime; "
+        "import sys, clapmpc.policy.learned, clapmpc.policy.runtime, clapmpc.world.perceived; "
         "print(sorted(m for m in sys.modules if m.startswith(('clapmpc.sim', 'clapmpc.eval'))"
         " or m in ('clapmpc.coarse.train', 'clapmpc.coarse.dataset')))"
     )

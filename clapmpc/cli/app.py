@@ -38,6 +38,14 @@ RefinerOption = Annotated[
 RefinerCheckpointOption = Annotated[
     str, typer.Option("--refiner-checkpoint", help="learned refiner folder (clapmpc train refiner)")
 ]
+WorldOption = Annotated[
+    str | None,
+    typer.Option(
+        "--world",
+        help="what the fine stage avoids: perceived (from the cameras; default for learned and tokens), "
+        "privileged (the simulator's scene; default for the oracle) or table (the calibrated fixtures only)",
+    ),
+]
 WorkersOption = Annotated[int, typer.Option("--workers", min=1, help="episodes run in this many workers")]
 BackendOption = Annotated[str, typer.Option("--backend", help="the parallel backend: process or ray")]
 AddressOption = Annotated[

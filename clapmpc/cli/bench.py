@@ -1,4 +1,4 @@
-"""`clapmpc bench`: the fine-stage, oracle, perception, scaling and refiner benchmarks (a table, optionally JSON)."""
+"""`clapmpc bench`: the fine, oracle, perception, world, scaling and refiner benchmarks (a table, optionally JSON)."""
 
 from __future__ import annotations
 
@@ -16,6 +16,7 @@ from clapmpc.cli.app import (
     RefinerCheckpointOption,
     RobotOption,
     WorkersOption,
+    WorldOption,
     bench_app,
     console,
     parallel_backend,
@@ -142,6 +143,99 @@ def bench_perception(
     run_bench(json_path, repeats)
 
 
+@bench_app.command("world")
+def bench_world(
+    families: Annotated[str, typer.Option("--families", help="comma-separated families (default: all)")] = "",
+    scenes: Annotated[int, typer.Option("--scenes", min=1, help="scenes per family (its levels in turn)")] = 3,
+    configs: Annotated[int, typer.Option("--configs", min=0, help="near-object configurations per scene")] = 30,
+    targets: Annotated[int, typer.Option("--targets", min=0, help="REACH runs into objects per scene")] = 2,
+    repeats: Annotated[int, typer.Option("--repeats", min=1, help="refreshes timed per scene")] = 3,
+    tick_seeds: Annotated[
+        int, typer.Option("--tick-seeds", min=0, help="oracle episodes per family for the tick comparison (0: none)")
+    ] = 1,
+    robot: RobotOption = "panda",
+    json_path: Annotated[Path | None, typer.Option("--json", help="also write the figures as JSON")] = None,
+) -> None:
+    """The perceived collision world: refresh time, distances against the true scene, true penetration.
+
+    Per family and over all: the world's refresh per planning tick (update + first build, one
+    torch thread) and its ratio to the cameras' fusion alone (same run); per (link, configuration)
+    near an object, whether the perceived distance is at most the true one + 1 voxel; the deepest
+    true penetration while the fine stage avoids the perceived world alone. Exits 1 when a target
+    is missed.
+    """
+    from rich import box
+
+    from clapmpc.eval.bench_world import NEAR, TIMEOUT, run_world_bench
+
+    with console.status("measuring") as status:
+        result = run_world_bench(split_list(families), scenes, configs, targets, repeats, robot,
+                                 progress=lambda msg: status.update(f"measuring {msg}"))  # fmt: skip
+        if tick_seeds:
+            from clapmpc.eval.bench_world_tick import tick_comparison
+            from clapmpc.robot.model import RobotModel
+
+            tick = tick_comparison(RobotModel.from_name(robot), seeds=tick_seeds,
+                                   progress=lambda msg: status.update(f"ticks: {msg}"))  # fmt: skip
+            result["tick"] = tick
+            result["targets"]["fine tick perceived <= 1.5 x privileged (same oracle episodes)"] = tick["target"]
+            result["command"] += f" --tick-seeds {tick_seeds}"
+
+    def num(value: float | None, fmt: str) -> str:
+        return "-" if value is None else format(value, fmt)
+
+    table = Table(
+        "family", "scenes", "update", "build", "refresh", "max", "× fuse", "fuse", "pieces", "samples", "≤ +1 vox",
+        "worst", "runs", "pen.", "ended",
+        title=f"clapmpc bench world ({robot}; {scenes} scenes per family, {configs} configurations, "
+        f"{targets} REACH runs per scene)",
+        box=box.SIMPLE_HEAD,
+        padding=(0, 1, 0, 0),
+        pad_edge=False,
+    )  # fmt: skip
+    for r in [*result["rows"], result["overall"]]:
+        ended = ", ".join(f"{k} {v}" for k, v in r["statuses"].items()) or "-"
+        table.add_row(
+            r["family"] if r["family"] != "all" else "[bold]all[/bold]", str(r["scenes"]),
+            num(r["update_ms_median"], ".1f"), num(r["build_ms_median"], ".1f"), num(r["refresh_ms_median"], ".1f"),
+            num(r["refresh_ms_max"], ".1f"), num(r["refresh_ratio_to_fuse"], ".2f"), num(r["fuse_ms_median"], ".1f"),
+            f"{num(r['pieces_median'], '.0f')}/{r['pieces_max']}", str(r["samples"]), f"{r['within_fraction']:.1%}",
+            num(r["worst_excess_mm"], ".1f"), str(r["runs"]), num(r["max_penetration_mm"], ".2f"), ended,
+        )  # fmt: skip
+    console.print(table)
+    console.print(
+        "update, build, refresh (= update + first build; median, max), fuse: ms per planning tick, one torch thread; "
+        "× fuse: median refresh / median fusion of the same cameras (same run)\n"
+        "pieces: median/max perceived pieces; samples: (link, configuration) with a true distance "
+        f"< {NEAR * 1e3:.0f} mm; ≤ +1 vox: share with perceived ≤ true + 1 voxel; worst: largest perceived − true "
+        "\\[mm]\n"
+        f"pen.: deepest true penetration \\[mm] (table left out) of REACH runs to object centres, the perceived "
+        f"world alone, {TIMEOUT:g} s timeout; ended: how the runs ended",
+        highlight=False,
+    )
+    if "tick" in result:
+        _print_tick(result["tick"])
+    console.print("targets (overall row):")
+    for name, t in result["targets"].items():
+        mark = "[green]met[/green]   " if t["met"] else "[red]missed[/red]"
+        console.print(f"{mark}  {name}  (measured: {num(t['measured'], '.3g')})")
+    if json_path is not None:
+        write_json(json_path, result)
+    raise typer.Exit(0 if all(t["met"] for t in result["targets"].values()) else 1)
+
+
+def _print_tick(t: dict[str, Any]) -> None:
+    """The fine tick in the same oracle episodes with the privileged and the perceived world."""
+    us = t["fine_us_median"]
+    console.print(
+        f"fine tick in {t['episodes']} oracle episodes per world: privileged {us['privileged']} µs, perceived "
+        f"{us['perceived']} µs (median of the episodes' medians; ratio {t['ratio']}); success "
+        f"{t['success']['privileged']}/{t['episodes']} and {t['success']['perceived']}/{t['episodes']}; perceived "
+        f"refresh {t['perceived_refresh_ms_mean']} ms per planning tick and intent in those episodes",
+        highlight=False,
+    )
+
+
 @bench_app.command("scaling")
 def bench_scaling(
     backends: Annotated[str, typer.Option("--backend", help="comma-separated parallel backends")] = "process,ray",
@@ -217,11 +311,12 @@ def bench_refiners_cmd(
     workers: WorkersOption = 2,
     backend: BackendOption = "process",
     address: AddressOption = "",
+    world: WorldOption = None,
 ) -> None:
     """Every refiner (qp, residual, diffusion, diffusion_unfiltered) with one planner, on the same episodes."""
     from rich.progress import Progress
 
-    from clapmpc.eval.bench_refiners import bench_refiners
+    from clapmpc.eval.bench_refiners import WORLD_TEXT, bench_refiners
     from clapmpc.eval.report_refiners import rich_table
 
     backend = parallel_backend(backend, address)
@@ -234,10 +329,11 @@ def bench_refiners_cmd(
             bar.update(jobs[name], completed=done, total=total)
 
         result = bench_refiners(checkpoint, refiner_checkpoint, split_list(tasks), split_list(levels), episodes,
-                                seeds, out, workers, backend, planner, robot, show, split_list(refiners))  # fmt: skip
+                                seeds, out, workers, backend, planner, robot, show, split_list(refiners),
+                                world)  # fmt: skip
     console.print(rich_table(result))
     console.print(
-        f"world: {result['world']} (the fine stage's collision rows from the simulator's obstacles)\n"
+        f"world: {result['world']} (the fine stage's collision rows from {WORLD_TEXT[result['world']]})\n"
         f"wrote {out / 'refiners.json'}, {out / 'overlay.json'}, {out / 'refiners.md'}, {out / 'refiners.html'}; "
         f"episodes in {out}/<refiner>/episodes.jsonl",
         highlight=False,

@@ -16,6 +16,7 @@ from clapmpc.cli.app import (
     RefinerOption,
     RobotOption,
     WorkersOption,
+    WorldOption,
     app,
     console,
     parallel_backend,
@@ -32,6 +33,7 @@ def eval_cmd(
     checkpoint: CheckpointOption = "",
     refiner: RefinerOption = "qp",
     refiner_checkpoint: RefinerCheckpointOption = "",
+    world: WorldOption = None,
     robot: RobotOption = "panda",
     episodes: Annotated[int, typer.Option("--episodes", min=1, help="per task, level and seed")] = 5,
     seeds: Annotated[int, typer.Option("--seeds", min=1)] = 1,
@@ -53,6 +55,7 @@ def eval_cmd(
         checkpoint=checkpoint,
         refiner=refiner,
         refiner_checkpoint=refiner_checkpoint,
+        world=world,
         robot=robot,
         episodes=episodes,
         seeds=seeds,
@@ -68,6 +71,7 @@ def eval_cmd(
     console.print(
         f"coarse {lat['coarse_ms_per_call']:.2f} ms per call, fine {lat['fine_us_per_tick']:.1f} µs per tick, "
         f"refiner {lat['refiner']} {lat['refiner_ms_per_call']:.2f} ms per call ({lat['refiner_calls']} calls), "
+        f"world {summary['world']} ({lat['world_ms_per_update']:.1f} ms per refresh), "
         f"real-time factor {summary['realtime_factor']:.2f}; {out / 'summary.json'}"
     )
 

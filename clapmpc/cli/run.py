@@ -14,6 +14,7 @@ from clapmpc.cli.app import (
     RefinerCheckpointOption,
     RefinerOption,
     RobotOption,
+    WorldOption,
     app,
     console,
     write_json,
@@ -28,6 +29,7 @@ def run(
     checkpoint: CheckpointOption = "",
     refiner: RefinerOption = "qp",
     refiner_checkpoint: RefinerCheckpointOption = "",
+    world: WorldOption = None,
     episodes: Annotated[int, typer.Option("--episodes", min=1)] = 1,
     level: Annotated[str, typer.Option("--level", help="L1, L2, L3 or L4")] = "L1",
     seed: Annotated[int, typer.Option("--seed", help="first seed")] = 0,
@@ -36,11 +38,12 @@ def run(
 ) -> None:
     """Run episodes of a task with a planner and the fine stage; print success and timings."""
     from clapmpc.eval.episode import run_episode
-    from clapmpc.eval.planners import planner_factory
+    from clapmpc.eval.planners import check_world, planner_factory, world_for
     from clapmpc.policy.refiners import load_refiner
     from clapmpc.robot.model import RobotModel
     from clapmpc.sim.task_spec import find_family
 
+    check_world(world)
     family = find_family(task)
     variations = family.variations_at(level)
     model = RobotModel.from_name(robot)
@@ -50,7 +53,8 @@ def run(
     records = []
     for k in range(episodes):
         var, s = variations[k % len(variations)], seed + k
-        res = run_episode(family, model, var, s, factory, video=video if k == 0 else None, refiner=fine_refiner)
+        res = run_episode(family, model, var, s, factory, video=video if k == 0 else None, refiner=fine_refiner,
+                          world=world)  # fmt: skip
         records.append(res.to_json())
         table.add_row(
             str(k),
@@ -64,11 +68,12 @@ def run(
         )
     console.print(table)
     rate = sum(bool(r["success"]) for r in records) / len(records)
-    console.print(f"success rate {rate:.0%} over {len(records)} episodes")
+    seen = world_for(factory, world)
+    console.print(f"success rate {rate:.0%} over {len(records)} episodes (world: {seen})")
     if video is not None:
         console.print(f"video: {video}")
     if json_path is not None:
-        write_json(json_path, {"episodes": records, "success_rate": rate})
+        write_json(json_path, {"episodes": records, "success_rate": rate, "world": seen})
 
 
 @app.command("views")

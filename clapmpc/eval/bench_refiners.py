@@ -12,7 +12,8 @@ Files (each written atomically):
   failures, and the per-episode means of the refiner's latency [ms per call], the fine stage's
   [µs per tick, the episodes' medians] and the TCP's RMS jerk [m/s³]; the smallest clearance seen
   [mm] and the penetrations deeper than 1 mm (summed). ``world`` says what the fine stage's
-  collision rows are built from: ``privileged``, the simulator's obstacles.
+  collision rows are built from (:data:`WORLD_TEXT`): ``--world``, else the planner's default
+  (:func:`clapmpc.eval.planners.world_for`).
 * ``OUT/overlay.json``: the overlay episode's TCP path per refiner (50 Hz) [m] and its outcome;
 * ``OUT/refiners.md``, ``OUT/refiners.html`` and their plots (:mod:`clapmpc.eval.report_refiners`).
 """
@@ -39,7 +40,7 @@ from clapmpc.eval.harness import (
     run_eval,
     write_json_atomic,
 )
-from clapmpc.eval.planners import planner_factory
+from clapmpc.eval.planners import planner_factory, world_for
 from clapmpc.fine.refiner import Refiner
 from clapmpc.policy.planner import PlannerFactory
 from clapmpc.policy.refiners import REFINERS, load_refiner
@@ -48,7 +49,11 @@ from clapmpc.robot.model import RobotModel
 REFINER_NAMES = ("qp", "residual", "diffusion", "diffusion_unfiltered")
 REFINERS_FILE = "refiners.json"
 OVERLAY_FILE = "overlay.json"
-WORLD = "privileged"  # the fine stage's collision rows come from the simulator's obstacles
+WORLD_TEXT = {
+    "privileged": "the simulator's obstacles",
+    "perceived": "the calibrated fixtures and a world built from the fixed cameras",
+    "table": "the calibrated fixtures only",
+}  # what the fine stage's collision rows come from, by world
 Progress = Callable[[str, int, int], None]  # (refiner, episodes done, episodes in all)
 
 
@@ -66,6 +71,7 @@ def bench_refiners(
     robot: str = "panda",
     progress: Progress | None = None,
     refiners: Sequence[str] = REFINER_NAMES,
+    world: str | None = None,
 ) -> dict[str, Any]:
     """Evaluate ``planner`` with each refiner on the same episodes; returns what ``refiners.json`` holds.
 
@@ -83,6 +89,7 @@ def bench_refiners(
         robot: the robot's name.
         progress: called as ``progress(refiner, done, total)`` after every episode.
         refiners: the refiners compared (default: every registered one, ``qp`` first).
+        world: what the fine stage avoids in every episode (:data:`WORLD_TEXT`; None: the planner's default).
 
     Raises:
         ClapmpcError: an unknown name, a planner or a learned refiner without its checkpoint, no
@@ -95,7 +102,7 @@ def bench_refiners(
     configs = {
         name: EvalConfig(tasks=tuple(tasks), levels=tuple(levels), planner=planner, checkpoint=checkpoint,
                          refiner=name, refiner_checkpoint=refiner_checkpoint if _learned(name) else "", robot=robot,
-                         episodes=episodes, seeds=seeds, workers=workers, videos=0, backend=backend)
+                         episodes=episodes, seeds=seeds, workers=workers, videos=0, backend=backend, world=world)
         for name in refiners
     }  # fmt: skip
     jobs = plan_jobs(configs[refiners[0]], out)  # an unknown task fails here
@@ -105,9 +112,10 @@ def bench_refiners(
     factory = planner_factory(planner, checkpoint, model)  # a bad planner checkpoint fails here too
     out.mkdir(parents=True, exist_ok=True)
     rows, overall = _evaluate(configs, out, progress)
-    overlay = run_overlay(out, jobs[0], model, factory, loaded, planner, checkpoint, refiner_checkpoint, progress)
+    overlay = run_overlay(out, jobs[0], model, factory, loaded, planner, checkpoint, refiner_checkpoint, progress,
+                          world)  # fmt: skip
     command = bench_command(checkpoint, refiner_checkpoint, tasks, levels, episodes, seeds, out, workers, backend,
-                            planner, robot, refiners)  # fmt: skip
+                            planner, robot, refiners, world)  # fmt: skip
     per_level = {lv: sum(j.level == lv for j in jobs) for lv in LEVELS if any(j.level == lv for j in jobs)}
     result = {
         "rows": rows,
@@ -115,7 +123,7 @@ def bench_refiners(
         "planner": planner,
         "checkpoint": checkpoint,
         "refiner_checkpoint": refiner_checkpoint,
-        "world": WORLD,
+        "world": overlay["world"],  # --world, else the planner's default
         "robot": robot,
         "tasks": sorted({j.task for j in jobs}),
         "levels": list(per_level),
@@ -213,10 +221,12 @@ def run_overlay(
     checkpoint: str,
     refiner_checkpoint: str,
     progress: Progress | None = None,
+    world: str | None = None,
 ) -> dict[str, Any]:
     """The episode ``job`` once per refiner, here, keeping each TCP path; writes ``OUT/overlay.json``.
 
-    A path already in ``overlay.json`` for the same episode, planner and checkpoints is kept.
+    ``world``: what the fine stage avoids (None: the planner's default). A path already in
+    ``overlay.json`` for the same episode, planner, checkpoints and world is kept.
     """
     from clapmpc.eval.episode import run_guarded
     from clapmpc.sim.task_spec import find_family
@@ -224,7 +234,7 @@ def run_overlay(
     seed = SEED_STRIDE * (job.seed + 1) + job.index  # the harness's seed of this job
     episode = {"task": job.task, "level": job.level, "variation": job.variation, "seed": seed}
     setup = {"episode": episode, "planner": planner_name, "checkpoint": checkpoint,
-             "refiner_checkpoint": refiner_checkpoint}  # fmt: skip
+             "refiner_checkpoint": refiner_checkpoint, "world": world_for(planner, world)}  # fmt: skip
     path = out / OVERLAY_FILE
     kept: dict[str, Any] = {}
     if path.is_file():
@@ -238,7 +248,7 @@ def run_overlay(
     entries: dict[str, Any] = {}
     for k, (name, refiner) in enumerate(refiners.items()):
         if name not in kept:
-            rec = run_guarded(family, robot, job.variation, seed, planner, planner_name, refiner=refiner)
+            rec = run_guarded(family, robot, job.variation, seed, planner, planner_name, refiner=refiner, world=world)
             tcp = np.zeros((0, 3)) if rec.tcp_path is None else rec.tcp_path
             kept[name] = {"success": rec.success, "failure": rec.failure, "error": rec.error,
                           "refiner_ms_per_call": rec.refiner_ms_per_call, "refiner_calls": rec.refiner_calls,
@@ -265,6 +275,7 @@ def bench_command(
     planner: str,
     robot: str,
     refiners: Sequence[str] = REFINER_NAMES,
+    world: str | None = None,
 ) -> str:
     """The ``clapmpc bench refiners`` command line that runs (or resumes) this bench."""
     args = ["clapmpc", "bench", "refiners", "--planner", planner]
@@ -277,5 +288,7 @@ def bench_command(
     args += ["--levels", ",".join(levels), "--episodes", str(episodes), "--seeds", str(seeds)]
     if tuple(refiners) != REFINER_NAMES:
         args += ["--refiners", ",".join(refiners)]
+    if world is not None:
+        args += ["--world", world]
     args += ["--robot", robot, "--workers", str(workers), "--backend", backend, "--out", str(out)]
     return shlex.join(args)

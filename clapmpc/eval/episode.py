@@ -22,6 +22,7 @@ from clapmpc.data.keyframe import KeyFrame
 from clapmpc.errors import SpecError, UnknownNameError
 from clapmpc.eval.dense_track import KEYFRAME, DenseTrack
 from clapmpc.eval.motion import MotionWatch
+from clapmpc.eval.planners import world_for
 from clapmpc.fine.refiner import Refiner
 from clapmpc.intent import Intent, Primitive
 from clapmpc.observation import Observation
@@ -75,6 +76,10 @@ class EpisodeRecord:
     planner: str
     instruction: str
     refiner: str = "qp"
+    world: str = "privileged"  # what the fine stage avoided (see clapmpc.eval.planners.WORLDS)
+    world_ms_per_update: float = 0.0  # the perceived world's refresh per planning tick and intent [ms]
+    world_updates: int = 0
+    resyncs: int = 0  # times the fine stage re-synchronized its command from the measured joints
     success: bool = False
     failure: str | None = None
     steps: list[dict[str, Any]] = field(default_factory=list)
@@ -89,6 +94,9 @@ class EpisodeRecord:
     jerk_rms: float = 0.0  # [m/s³] of the TCP (see clapmpc.eval.motion)
     min_clearance_mm: float | None = None
     penetrations_over_1mm: int = 0
+    unintended_contacts: int = 0  # contact onsets with what the intent did not target (see clapmpc.eval.motion)
+    deepest_penetration_mm: float = 0.0  # of those contacts
+    largest_contact_force_n: float = 0.0  # normal force [N] of those contacts
     video: str | None = None
     error: str | None = None  # the message, when an error ended the episode
     loop_us_per_tick: dict[str, float] = field(default_factory=dict)  # the loop's parts (see LOOP_PARTS) [µs]
@@ -121,6 +129,7 @@ def run_episode(
     recording: Recording | None = None,
     policy: str = "coarse_to_fine",
     refiner: Refiner | None = None,
+    world: str | None = None,
 ) -> EpisodeRecord:
     """Run one episode of ``family`` (variation, seed) with the planner ``planner(env)`` gives.
 
@@ -135,6 +144,10 @@ def run_episode(
         recording: what to keep beyond the record (key frames, proprioception).
         policy: the registered policy that runs the planner (:data:`clapmpc.policy.base.POLICIES`).
         refiner: the fine stage's refiner (default: ``qp``, none); see :mod:`clapmpc.policy.refiners`.
+        world: what the fine stage avoids (:data:`clapmpc.eval.planners.WORLDS`; default: ``perceived``
+            for learned planners, ``privileged`` for the oracle). Only ``privileged`` hands the policy
+            the simulator's obstacles and streams their poses; the others give it the cell's
+            calibrated fixtures, and ``perceived`` a world it builds from its cameras.
 
     Deterministic: the same arguments give the same record, timings aside.
     """
@@ -145,17 +158,37 @@ def run_episode(
     if recording.keyframes:
         coarse = _KeyframeTap(coarse, rec.keyframes)
         rec.segments = env.segments()
-    runner: Policy = POLICIES.load(policy)(robot, coarse, config, env.obstacles(), dt=env.dt, refiner=refiner)
+    rec.world = world = world_for(coarse, world)
+    runner = _policy(policy, world, env, robot, coarse, config, refiner)
     rec.refiner = "qp" if refiner is None else refiner.name
-    runner.reset(env.task.instruction, env.sim.q_arm, env.gripper_width())
-    sent = {name: env.obstacle_pose(name) for name in env.moving_obstacles()}  # what the policy was told
+    streamed = env.moving_obstacles() if world == "privileged" else []
+    sent = {name: env.obstacle_pose(name) for name in streamed}  # what the policy was told
     recorder = None if video is None else VideoRecorder(env, video)
     dense = DenseTrack(env, recording.proprio_hz, recording.wrist_hz)
     motion = MotionWatch(env)
     grasped = _GraspJudge(env)
+    ticks, spent = _run_ticks(env, family.horizon, runner, recording, sent, (dense, motion, grasped), recorder)
+    _settle(env, runner, recorder)
+    if recorder is not None:
+        recorder.close()
+        rec.video = str(video)
+    rec.success = env.success()
+    if not rec.success:
+        rec.failure = grasped.verdict or _failure(runner, env.time >= family.horizon)
+    _fill_timings(rec, runner, env.time, ticks, spent)
+    _fill_tracks(rec, motion, dense)
+    rec.wall_seconds = round(time.perf_counter() - started, 3)
+    return rec
+
+
+def _run_ticks(env: TaskEnv, horizon: float, runner: Policy, recording: Recording, sent: dict[str, np.ndarray],
+               watches: tuple[DenseTrack, MotionWatch, _GraspJudge], recorder: VideoRecorder | None,
+               ) -> tuple[int, list[float]]:  # fmt: skip
+    """The control ticks until the policy is done or the horizon passes: (ticks, seconds per loop part)."""
+    dense, motion, grasped = watches
     ticks, clock = 0, time.perf_counter
     spent = [0.0] * len(LOOP_PARTS)  # [s] per part, over the ticks (plain floats: no array per tick)
-    while env.time < family.horizon and not runner.done:
+    while env.time < horizon and not runner.done:
         t0 = clock()
         obs = env.observe(cameras=runner.needs_cameras or (recording.keyframes and runner.plans_next),
                           wrist=runner.needs_wrist)  # fmt: skip
@@ -179,17 +212,31 @@ def run_episode(
         spent[2] += t3 - t2
         spent[3] += t4 - t3
         spent[4] += t5 - t4
-    _settle(env, runner, recorder)
-    if recorder is not None:
-        recorder.close()
-        rec.video = str(video)
-    rec.success = env.success()
-    if not rec.success:
-        rec.failure = grasped.verdict or _failure(runner, env.time >= family.horizon)
-    _fill_timings(rec, runner, env.time, ticks, spent)
-    _fill_tracks(rec, motion, dense)
-    rec.wall_seconds = round(time.perf_counter() - started, 3)
-    return rec
+    return ticks, spent
+
+
+def _policy(name: str, world: str, env: TaskEnv, robot: RobotModel, coarse: CoarsePlanner,
+            config: PolicyConfig | None, refiner: Refiner | None) -> Policy:  # fmt: skip
+    """The registered policy ``name``, reset at the episode's start, knowing what ``world`` gives it.
+
+    ``privileged``: the simulator's obstacles; ``table``: the cell's calibrated fixtures;
+    ``perceived``: the fixtures and a world built from its own cameras.
+    """
+    extra: dict[str, Any] = {}
+    if world == "privileged":
+        obstacles = env.obstacles()
+    else:
+        from clapmpc.world.calibration import load_cell
+
+        cell = load_cell()
+        obstacles = cell.fixtures()
+        if world == "perceived":
+            from clapmpc.world.perceived import PerceivedWorld
+
+            extra["world"] = PerceivedWorld(robot, cell)
+    runner: Policy = POLICIES.load(name)(robot, coarse, config, obstacles, dt=env.dt, refiner=refiner, **extra)
+    runner.reset(env.task.instruction, env.sim.q_arm, env.gripper_width())
+    return runner
 
 
 def _fill_tracks(rec: EpisodeRecord, motion: MotionWatch, dense: DenseTrack) -> None:
@@ -230,6 +277,9 @@ def _fill_timings(rec: EpisodeRecord, policy: Policy, sim_seconds: float, ticks:
     rec.fine_us_per_tick = round(float(np.median(lat.fine_us)), 2) if lat.fine_us else 0.0
     rec.refiner_calls = len(lat.refiner_ms)
     rec.refiner_ms_per_call = round(float(np.mean(lat.refiner_ms)), 3) if lat.refiner_ms else 0.0
+    rec.world_updates = len(lat.world_ms)
+    rec.world_ms_per_update = round(float(np.mean(lat.world_ms)), 3) if lat.world_ms else 0.0
+    rec.resyncs = int(getattr(getattr(policy, "fine", None), "resyncs", 0))
     rec.loop_us_per_tick = {k: round(1e6 * s / max(ticks, 1), 2) for k, s in zip(LOOP_PARTS, spent, strict=True)}
 
 
@@ -251,6 +301,7 @@ def run_guarded(
         rec = EpisodeRecord.failed(exc, family.family, variation, level, seed, robot.name, planner_name)
         refiner = kw.get("refiner")
         rec.refiner = "qp" if refiner is None else refiner.name
+        rec.world = world_for(planner, kw.get("world"))
         return rec
 
 

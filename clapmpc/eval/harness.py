@@ -23,7 +23,7 @@ import numpy as np
 
 from clapmpc.errors import ClapmpcError, UnknownNameError
 from clapmpc.eval.parallel import check_backend, run_jobs
-from clapmpc.eval.planners import check_planner, init_worker, worker
+from clapmpc.eval.planners import check_planner, check_world, init_worker, worker, world_for
 from clapmpc.policy.refiners import check_refiner
 
 EPISODES_FILE = "episodes.jsonl"
@@ -43,6 +43,7 @@ class EvalConfig:
     checkpoint: str = ""
     refiner: str = "qp"
     refiner_checkpoint: str = ""
+    world: str | None = None  # what the fine stage avoids (clapmpc.eval.planners.WORLDS); None: the planner's default
     robot: str = "panda"
     episodes: int = 5  # per (task, level, seed)
     seeds: int = 1
@@ -54,6 +55,7 @@ class EvalConfig:
         check_planner(self.planner, self.checkpoint)
         check_backend(self.backend)
         check_refiner(self.refiner, self.refiner_checkpoint)
+        check_world(self.world)
         for level in self.levels:
             if level not in LEVELS:
                 raise UnknownNameError("level", level, list(LEVELS))
@@ -105,7 +107,8 @@ _config: list[EvalConfig] = []  # this worker's evaluation settings
 
 
 def _init_worker(config: EvalConfig) -> None:
-    init_worker(config.robot, config.planner, config.checkpoint, config.refiner, config.refiner_checkpoint)
+    init_worker(config.robot, config.planner, config.checkpoint, config.refiner, config.refiner_checkpoint,
+                config.world)  # fmt: skip
     _config[:] = [config]
 
 
@@ -215,11 +218,26 @@ def _rate(records: list[dict[str, Any]]) -> dict[str, Any]:
     }
 
 
-def summarize(records: list[dict[str, Any]], config: EvalConfig) -> dict[str, Any]:
-    """Success per level and per task and level, latencies, and the real-time factor."""
-    levels = {
-        lv: _rate([r for r in records if r["level"] == lv]) for lv in LEVELS if any(r["level"] == lv for r in records)
+def _contacts(records: list[dict[str, Any]]) -> dict[str, Any]:
+    """The unintended contacts (see :mod:`clapmpc.eval.motion`): per episode on average, in all, the worst."""
+    counts = [int(r.get("unintended_contacts", 0)) for r in records]
+    return {
+        "unintended_contacts_mean": round(float(np.mean(counts)), 3) if counts else 0.0,
+        "unintended_contacts_total": sum(counts),
+        "deepest_penetration_mm_max": max((float(r.get("deepest_penetration_mm", 0.0)) for r in records), default=0.0),
+        "largest_contact_force_n_max": max(
+            (float(r.get("largest_contact_force_n", 0.0)) for r in records), default=0.0
+        ),
     }
+
+
+def summarize(records: list[dict[str, Any]], config: EvalConfig) -> dict[str, Any]:
+    """Success and unintended contacts per level, success per task and level, latencies, the real-time factor."""
+    levels = {}
+    for lv in LEVELS:
+        subset = [r for r in records if r["level"] == lv]
+        if subset:
+            levels[lv] = {**_rate(subset), **_contacts(subset)}
     tasks: dict[str, dict[str, Any]] = defaultdict(dict)
     for task in sorted({r["task"] for r in records}):
         for lv in LEVELS:
@@ -232,8 +250,12 @@ def summarize(records: list[dict[str, Any]], config: EvalConfig) -> dict[str, An
     refiner_calls = sum(int(r.get("refiner_calls", 0)) for r in records)
     refiner_ms = sum(float(r.get("refiner_ms_per_call", 0.0)) * int(r.get("refiner_calls", 0)) for r in records)
     wall = sum(float(r["wall_seconds"]) for r in records)
+    updates = sum(int(r.get("world_updates", 0)) for r in records)
+    world_ms = sum(float(r.get("world_ms_per_update", 0.0)) * int(r.get("world_updates", 0)) for r in records)
+    worlds = sorted({str(r.get("world", "privileged")) for r in records})
     return {
         "config": asdict(config),
+        "world": ",".join(worlds) or world_for(check_planner(config.planner, config.checkpoint), config.world),
         "levels": levels,
         "tasks": dict(tasks),
         "latency": {
@@ -242,6 +264,9 @@ def summarize(records: list[dict[str, Any]], config: EvalConfig) -> dict[str, An
             "refiner": config.refiner,
             "refiner_ms_per_call": round(refiner_ms / max(refiner_calls, 1), 3),
             "refiner_calls": refiner_calls,
+            "world_ms_per_update": round(world_ms / max(updates, 1), 3),
+            "world_updates": updates,
+            "resyncs": sum(int(r.get("resyncs", 0)) for r in records),
         },
         "realtime_factor": round(sum(float(r["sim_seconds"]) for r in records) / wall, 3) if wall else 0.0,
         "episodes": len(records),

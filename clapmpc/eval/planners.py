@@ -11,7 +11,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
-from clapmpc.errors import ClapmpcError, UsageError
+from clapmpc.errors import ClapmpcError, UnknownNameError, UsageError
 from clapmpc.fine.refiner import Refiner
 from clapmpc.policy.planner import CoarsePlanner, PlannerFactory
 from clapmpc.registry import Registry
@@ -29,6 +29,26 @@ PLANNERS = Registry(
         "tokens": "clapmpc.policy.learned:TokenPlanner",
     },
 )
+
+
+WORLDS = ("perceived", "privileged", "table")
+"""What the fine stage avoids: ``perceived`` (built from the cameras; the default for learned
+planners), ``privileged`` (the simulator's exact scene, streamed as it moves; the oracle's
+default), ``table`` (the calibrated fixtures only)."""
+
+
+def check_world(name: str | None) -> None:
+    """Raises UnknownNameError unless ``name`` is one of :data:`WORLDS` (or None: the planner's default)."""
+    if name is not None and name not in WORLDS:
+        raise UnknownNameError("world", name, list(WORLDS))
+
+
+def world_for(planner: object, world: str | None = None) -> str:
+    """The world an episode of ``planner`` (a class or instance) runs with: ``world``, else its default."""
+    check_world(world)
+    if world is not None:
+        return world
+    return "privileged" if getattr(planner, "privileged", False) else "perceived"
 
 
 def check_planner(name: str, checkpoint: str) -> type:
@@ -71,12 +91,14 @@ class Worker:
     planner_name: str
     planner: PlannerFactory
     refiner: Refiner | None = None
+    world: str | None = None  # None: the planner's default (see world_for)
 
     def episode(self, family: TaskFamily, variation: int, seed: int, **kw: Any) -> EpisodeRecord:
-        """One guarded episode (an error inside it is a failed record) with this worker's robot, planner, refiner."""
+        """One guarded episode (an error inside it is a failed record) with this worker's setup."""
         from clapmpc.eval.episode import run_guarded
 
         kw.setdefault("refiner", self.refiner)
+        kw.setdefault("world", self.world)
         return run_guarded(family, self.robot, variation, seed, self.planner, self.planner_name, **kw)
 
 
@@ -84,7 +106,12 @@ _worker: Worker | None = None
 
 
 def init_worker(
-    robot: str, planner: str, checkpoint: str = "", refiner: str = "qp", refiner_checkpoint: str = ""
+    robot: str,
+    planner: str,
+    checkpoint: str = "",
+    refiner: str = "qp",
+    refiner_checkpoint: str = "",
+    world: str | None = None,
 ) -> None:
     """Load the robot, the planner and the refiner once per worker (the parallel seam's ``init``).
 
@@ -98,7 +125,8 @@ def init_worker(
     torch.set_num_threads(1)  # one episode per worker: threads would only fight each other
     model = RobotModel.from_name(robot)
     learned = load_refiner(refiner, refiner_checkpoint, model)
-    _worker = Worker(model, planner, planner_factory(planner, checkpoint, model), learned)
+    check_world(world)
+    _worker = Worker(model, planner, planner_factory(planner, checkpoint, model), learned, world)
 
 
 def worker() -> Worker:

@@ -51,6 +51,7 @@ _normal = attrgetter("normal")
 _point1 = methodcaller("getNearestPoint1")
 _point2 = methodcaller("getNearestPoint2")
 _ZERO3 = np.zeros(3)
+HELD = "held"  # the label of a held object's pairs
 
 
 class CollisionModel:
@@ -94,14 +95,10 @@ class CollisionModel:
         self.per_link_pair = per_link_pair
         self.obstacles: dict[str, Obstacle] = {}
         self.model = robot.model
-        self.geom = pin.GeometryModel(robot.collision_model)
-        self.geom.removeAllCollisionPairs()
-        self._robot_geoms = [i for i, o in enumerate(self.geom.geometryObjects) if o.parentJoint != 0]
-        self._obstacle_geom: dict[str, int] = {}
-        for obstacle in obstacles:
-            self._add_obstacle_object(obstacle)
+        self.held: Obstacle | None = None
+        self._allowed: tuple[tuple[str, ...], tuple[str, ...] | None] = ((), None)
         self._self_pairs = [(p.first, p.second) for p in robot.collision_model.collisionPairs] if self_collision else []
-        self._build_pairs()
+        self.set_obstacles(obstacles)
 
     # -- construction ---------------------------------------------------------------------
     def _add_obstacle_object(self, obstacle: Obstacle) -> None:
@@ -157,6 +154,8 @@ class CollisionModel:
         obj = self.geom.geometryObjects[geom_id]
         if obj.parentJoint == 0 and obj.name.startswith("obstacle/"):
             return obj.name
+        if obj.name == HELD:
+            return HELD
         return link_of(self.model, obj)
 
     # -- configuration --------------------------------------------------------------------
@@ -165,14 +164,30 @@ class CollisionModel:
         return len(self.pair_names)
 
     def set_obstacles(self, obstacles: Iterable[Obstacle]) -> None:
-        """Replace the environment obstacles (rebuilds the pair list)."""
+        """Replace the environment obstacles (rebuilds the pair list; a held object stays held)."""
         self.geom = pin.GeometryModel(self.robot.collision_model)
         self.geom.removeAllCollisionPairs()
-        self._obstacle_geom = {}
+        self._obstacle_geom: dict[str, int] = {}
         self.obstacles = {}
         for obstacle in obstacles:
             self._add_obstacle_object(obstacle)
+        if self.held is not None:
+            frame = self.model.frames[self.robot.tcp_frame_id]
+            geometry = self.held.coal_geometry()
+            held = pin.GeometryObject(HELD, frame.parentJoint, self.robot.tcp_frame_id, frame.placement, geometry)
+            self.geom.addGeometryObject(held)
+        self._robot_geoms = [i for i, o in enumerate(self.geom.geometryObjects) if o.parentJoint != 0]
         self._build_pairs()
+        self.allow_contacts(*self._allowed)  # the contacts allowed before still are, where those names remain
+
+    def attach(self, held: Obstacle | None) -> None:
+        """Carry ``held`` with the hand (its pose is relative to the TCP), or nothing (None).
+
+        A held object is part of the robot: its pairs with the obstacles are watched like a
+        link's, and it may touch what the fingers may (:meth:`allow_contacts`).
+        """
+        self.held = held
+        self.set_obstacles(list(self.obstacles.values()))
 
     def move_obstacle(self, name: str, T_world_obstacle: np.ndarray) -> None:
         """Move an obstacle (an object being carried around, say)."""
@@ -189,8 +204,9 @@ class CollisionModel:
 
     def allow_contacts(self, obstacles: Iterable[str] = (), links: Iterable[str] | None = None) -> None:
         """Let ``links`` (default: the gripper's) touch ``obstacles``; every other pair stays on."""
-        names = {f"obstacle/{o}" for o in obstacles}
-        link_set = set(self.gripper_links() if links is None else links)
+        self._allowed = (tuple(obstacles), None if links is None else tuple(links))
+        names = {f"obstacle/{o}" for o in self._allowed[0]}
+        link_set = set(self.gripper_links() if links is None else links) | {HELD}
         self._enabled[:] = True
         for k, (a, b) in enumerate(self.pair_names):
             if (a in link_set and b in names) or (b in link_set and a in names):

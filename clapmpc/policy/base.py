@@ -69,11 +69,12 @@ class StepRecord:
 
 @dataclass
 class Latency:
-    """Per-stage timings: coarse [ms per call], fine [µs per tick], refiner [ms per call]."""
+    """Per-stage timings: coarse [ms per call], fine [µs per tick], refiner [ms per call], world [ms per refresh]."""
 
     coarse_ms: list[float] = field(default_factory=list)
     fine_us: list[float] = field(default_factory=list)
     refiner_ms: list[float] = field(default_factory=list)
+    world_ms: list[float] = field(default_factory=list)
 
 
 @runtime_checkable

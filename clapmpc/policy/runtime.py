@@ -21,7 +21,7 @@ from enum import StrEnum
 
 import numpy as np
 
-from clapmpc.errors import ConfigError, PlannerError, TargetError
+from clapmpc.errors import ConfigError, PerceptionError, PlannerError, TargetError
 from clapmpc.fine.obstacles import Obstacle
 from clapmpc.fine.refiner import LocalObservation, Refiner
 from clapmpc.fine.stage import FineConfig, FineStage, RobotState, Status
@@ -30,48 +30,36 @@ from clapmpc.observation import Observation
 from clapmpc.policy.base import Action, Latency, StepRecord
 from clapmpc.policy.planner import CoarsePlanner
 from clapmpc.robot.model import RobotModel
+from clapmpc.world.perceived import PerceivedWorld, fused_cloud, target_region
 
 CONTACT_PRIMITIVES = (Primitive.GRASP, Primitive.PLACE, Primitive.RELEASE, Primitive.PUSH, Primitive.PULL,
                       Primitive.PRESS)  # fmt: skip
 SUPPORT_SIZE = 0.4  # [m] obstacles with a side longer than this are supports, never auto-allowed
 LOCAL_HALF = 0.12  # [m] half the side of the cube around the target that a refiner's local cloud covers
 GRIPPER_SLACK = 0.005  # [m] fingers closed this much short of open hold something
+HOLDING = 0.003  # [m] fingers stopped this much short of closed after a grasp hold something
 
 
-def _fused(obs: Observation) -> tuple[np.ndarray, np.ndarray]:
-    """The fixed cameras' fused cloud in the workspace: world points [m] and their colours (uint8)."""
-    from clapmpc.geometry.pointcloud import fuse_cameras
-    from clapmpc.geometry.workspace import DEFAULT_WORKSPACE
-
-    cloud = fuse_cameras(obs.cameras, DEFAULT_WORKSPACE)
-    valid = cloud.valid[0].numpy()
-    xyz = cloud.xyz[0].numpy()[valid].astype(float)
-    rgb = (cloud.rgb[0].numpy()[valid] * 255).round().astype(np.uint8)
-    return xyz, rgb
-
-
-def _extent(o: Obstacle) -> tuple[float, ...]:
-    if o.kind == "box":
-        return o.size
-    if o.kind == "cylinder":
-        return (2 * o.size[0], 2 * o.size[0], o.size[1])
-    if o.kind == "sphere":
-        return (2 * o.size[0],) * 3
-    v = np.asarray(o.vertices)
-    return tuple(float(x) for x in v.max(0) - v.min(0))
-
-
-def _distance(o: Obstacle, p: np.ndarray) -> float:
-    """Distance from a point to an obstacle's bounding box [m] (0 inside)."""
-    T = np.asarray(o.T_world_obstacle)
-    local = T[:3, :3].T @ (p - T[:3, 3])
+def _world_box(o: Obstacle) -> tuple[np.ndarray, np.ndarray]:
+    """An obstacle's axis-aligned bounding box in the world (lo, hi) [m]."""
+    T = np.asarray(o.T_world_obstacle, dtype=float)
     if o.kind == "convex":
-        v = np.asarray(o.vertices)
-        lo, hi = v.min(0), v.max(0)
+        local = np.asarray(o.vertices, dtype=float)
     else:
-        half = np.asarray(_extent(o)) / 2
-        lo, hi = -half, half
-    return float(np.linalg.norm(local - np.clip(local, lo, hi)))
+        if o.kind == "box":
+            half = np.asarray(o.size) / 2
+        elif o.kind == "cylinder":
+            half = np.array([o.size[0], o.size[0], o.size[1] / 2])
+        else:
+            half = np.full(3, o.size[0])
+        local = half * np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], dtype=float)
+    world = local @ T[:3, :3].T + T[:3, 3]
+    return world.min(0), world.max(0)
+
+
+def _distance(box: tuple[np.ndarray, np.ndarray], p: np.ndarray) -> float:
+    """Distance from a point to a box (lo, hi) [m] (0 inside)."""
+    return float(np.linalg.norm(p - np.clip(p, box[0], box[1])))
 
 
 class Phase(StrEnum):
@@ -95,17 +83,18 @@ class PolicyConfig:
         max_replans: consecutive failed attempts at one step before the policy gives up.
         buffer_capacity: intents the FIFO holds.
         auto_contacts: an intent that names no allowed contacts (a learned planner knows no object
-            names) may touch the obstacles within ``contact_radius`` [m] of its target, the parts
-            of the same articulated body (a drawer's panels with its handle), and, when placing
-            or reaching with closed fingers (a lift), the obstacle within ``held_radius`` [m] of
-            the TCP (the object it holds). Large supports (the table: any side over 0.4 m) are
-            never allowed.
+            names) may touch the obstacles that reach into its target region (a box around the
+            target sized by the primitive, :func:`clapmpc.world.perceived.target_region`) and,
+            when placing or reaching with closed fingers (a lift), the obstacle within
+            ``held_radius`` [m] of the TCP (the object it holds). Large supports (the table: any
+            side over 0.4 m) are never allowed. Geometry decides, never names. With a perceived
+            world, the world's own target pieces are the allowed ones (see
+            :class:`~clapmpc.world.perceived.PerceivedWorld`).
     """
 
     fine: FineConfig = field(default_factory=FineConfig)
     plan_every: int = 0
     auto_contacts: bool = True
-    contact_radius: float = 0.03
     held_radius: float = 0.06
     min_confidence: float = 0.0
     max_replans: int = 2
@@ -128,6 +117,11 @@ class CoarseToFinePolicy:
     (``replan_seconds``, token mode) gets ``plan_every`` from it. A ``refiner`` (default: ``qp``,
     none) refines the approach segments inside the fine stage; one that reads a local observation
     gets the planning ticks' fused cloud around the target and the wrist camera when it is due.
+
+    With a ``world`` (a :class:`~clapmpc.world.perceived.PerceivedWorld`), the fine stage avoids
+    what the cameras saw: the world is rebuilt from the cameras at every planning tick, the
+    ``obstacles`` given here are only the calibrated fixtures, and whatever a grasp closes on is
+    carried as part of the hand until it is placed.
     """
 
     name = "coarse_to_fine"
@@ -140,8 +134,10 @@ class CoarseToFinePolicy:
         obstacles: Sequence[Obstacle] = (),
         dt: float = 0.002,
         refiner: Refiner | None = None,
+        world: PerceivedWorld | None = None,
     ):
         self.robot = robot
+        self.world = world
         self.planner = planner
         if config is None:
             period = float(getattr(planner, "replan_seconds", 0.0))
@@ -170,6 +166,13 @@ class CoarseToFinePolicy:
         self.steps: list[StepRecord] = []
         self.failure: str | None = None
         self.latency = Latency(refiner_ms=self.fine.refiner_ms)
+        if self.world is not None:
+            self.world.reset()
+            self.world.update_ms.clear()
+            self.latency.world_ms = self.world.update_ms
+            self.fine.attach(None)
+        self._gripper_seen = self.fine.gripper
+        self._q_seen = self.fine.q.copy()
         self._cloud: tuple[np.ndarray, np.ndarray] | None = None  # the last planning tick's fused cloud
         self._attempt = 0
         self._ticks = 0
@@ -195,9 +198,17 @@ class CoarseToFinePolicy:
         ``obs.cameras`` are needed only on ticks where :attr:`needs_cameras` is true (the planner
         runs); leave them empty on the others to save rendering.
         """
+        self._gripper_seen, self._q_seen = obs.gripper, obs.q
         if self.phase is Phase.RUNNING and self._plan_due():
             if self.refiner.needs_local and obs.cameras:
-                self._cloud = _fused(obs)
+                self._cloud = fused_cloud(obs)
+            if self.world is not None:
+                if not obs.cameras:
+                    raise PerceptionError(
+                        "a perceived world needs the fixed cameras at every planning tick (Observation.cameras "
+                        "is empty); render them when Policy.needs_cameras is true"
+                    )
+                self.world.update(obs)
             self._run_planner(obs)
         local = self._local(obs) if self.refiner.needs_local and self.fine.refiner_due else None
         t0 = time.perf_counter()
@@ -224,7 +235,8 @@ class CoarseToFinePolicy:
     @property
     def needs_cameras(self) -> bool:
         """Will the next :meth:`act` call a planner (or keep a cloud for a refiner) that reads images?"""
-        return self.plans_next and (getattr(self.planner, "uses_cameras", True) or self.refiner.needs_local)
+        reads = getattr(self.planner, "uses_cameras", True) or self.refiner.needs_local or self.world is not None
+        return self.plans_next and reads
 
     @property
     def needs_wrist(self) -> bool:
@@ -306,31 +318,48 @@ class CoarseToFinePolicy:
             return
 
     def _with_contacts(self, intent: Intent) -> Intent:
+        """The intent with the obstacles its fingers may touch, chosen by geometry (see PolicyConfig.auto_contacts)."""
+        if self.world is not None:  # the perceived world for this intent: its target pieces may be touched
+            obstacles, allowed = self.world.obstacles(intent)
+            self.fine.set_obstacles(obstacles)
+            return replace(intent, allowed_contacts=allowed)
         cfg = self.config
         holding = intent.primitive in (Primitive.PLACE, Primitive.RELEASE) or (
             intent.primitive is Primitive.REACH and self.fine.gripper < self.fine.open_width - GRIPPER_SLACK
         )  # a reach with closed fingers (a lift) carries what they hold
         if intent.allowed_contacts or not cfg.auto_contacts or not (intent.primitive in CONTACT_PRIMITIVES or holding):
             return intent
-        movable = [o for o in self._obstacles.values() if max(_extent(o)) <= SUPPORT_SIZE]
+        boxes = {o.name: _world_box(o) for o in self._obstacles.values()}
+        movable = {n: b for n, b in boxes.items() if float((b[1] - b[0]).max()) <= SUPPORT_SIZE}
         names: set[str] = set()
-        if intent.primitive in CONTACT_PRIMITIVES:
-            target = np.asarray(intent.T_world_tcp)[:3, 3]
-            pushing = intent.primitive in (Primitive.PUSH, Primitive.PULL)
-            radius = 2 * cfg.contact_radius if pushing else cfg.contact_radius
-            names = {o.name for o in movable if _distance(o, target) < radius}
+        region = target_region(intent)
+        if region is not None:
+            names = {n for n, (lo, hi) in movable.items() if np.all(lo <= region.hi) and np.all(hi >= region.lo)}
         if holding:
             tcp = self.robot.tcp_pose(self.fine.q, self.fine.gripper)[:3, 3]
-            near = [(float(_distance(o, tcp)), o.name) for o in movable]
+            near = [(_distance(b, tcp), n) for n, b in movable.items()]
             if near and min(near)[0] < cfg.held_radius:
                 names.add(min(near)[1])
-        bodies = {n.rsplit("/", 1)[0] for n in names if n.count("/") >= 3}  # cabinet/c/drawer0/handle → its drawer
-        names |= {o.name for o in movable if o.name.count("/") >= 3 and o.name.rsplit("/", 1)[0] in bodies}
         return replace(intent, allowed_contacts=tuple(sorted(names)))
+
+    def _carry(self, intent: Intent) -> None:
+        """After a grasp, the perceived piece the fingers closed on joins the hand; after a place, it leaves."""
+        assert self.world is not None
+        if intent.primitive is Primitive.GRASP:
+            closed = self.robot.spec.gripper.closed_width if self.robot.spec.gripper is not None else 0.0
+            if self._gripper_seen > closed + HOLDING:
+                held = self.world.grasp(intent, self.robot.tcp_pose(np.asarray(self._q_seen), self._gripper_seen))
+                if held is not None:
+                    self.fine.attach(held)
+        elif intent.primitive in (Primitive.PLACE, Primitive.RELEASE) and self.world.held is not None:
+            self.world.release()
+            self.fine.attach(None)
 
     def _after_step(self, status: Status) -> None:
         assert self.current is not None
         if status is Status.REACHED:
+            if self.world is not None:
+                self._carry(self.current)
             self._record(self.current, status.value)
             self._attempt, self.failure = 0, None
             self._next_intent()

@@ -4,11 +4,12 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Any
 
 import pytest
 
-from clapmpc.errors import ClapmpcError
-from clapmpc.eval.bench_refiners import REFINER_NAMES, bench_refiners, refiner_row
+from clapmpc.errors import ClapmpcError, UnknownNameError
+from clapmpc.eval.bench_refiners import REFINER_NAMES, bench_command, bench_refiners, refiner_row
 from clapmpc.eval.harness import read_records
 from clapmpc.eval.report import write_report
 from tests.helpers import clapmpc
@@ -36,7 +37,7 @@ def refiner_checkpoint(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 def test_rows_aggregate_the_episodes() -> None:
-    records = [
+    records: list[dict[str, Any]] = [
         {"eval_seed": 0, "success": True, "failure": None, "ticks": 10, "refiner_calls": 2, "refiner_ms_per_call": 3.0,
          "fine_us_per_tick": 100.0, "jerk_rms": 4.0, "min_clearance_mm": 12.0, "penetrations_over_1mm": 1},
         {"eval_seed": 0, "success": False, "failure": "timeout", "ticks": 10, "refiner_calls": 0,
@@ -62,6 +63,7 @@ def test_qp_bench_writes_rows_overlay_and_report(tmp_path: Path) -> None:
     assert saved["command"].startswith("clapmpc bench refiners --planner oracle")
     overlay = json.loads((tmp_path / "overlay.json").read_text())
     assert overlay["episode"] == {"task": "press_button", "level": "L1", "variation": 0, "seed": 1000}
+    assert overlay["world"] == "privileged"  # the oracle's default
     assert len(overlay["refiners"]["qp"]["tcp_path"]) > 50 and overlay["refiners"]["qp"]["success"]
     for name in ("refiners.md", "refiners.html", "refiners_success.png", "refiners_latency.png",
                  "refiners_overlay.png"):  # fmt: skip
@@ -77,6 +79,22 @@ def test_a_learned_refiner_without_a_checkpoint_fails_before_running(tmp_path: P
     with pytest.raises(ClapmpcError, match="--refiner-checkpoint"):
         bench_refiners("", "", out=tmp_path / "b", planner="oracle", **TINY)  # type: ignore[arg-type]
     assert not (tmp_path / "b").exists()
+
+
+def test_the_world_reaches_every_episode(tmp_path: Path) -> None:
+    result = bench_refiners("", "", out=tmp_path, planner="oracle", refiners=("qp",), world="table", **TINY)  # type: ignore[arg-type]
+    assert result["world"] == "table" and "--world table" in result["command"]
+    assert [r["world"] for r in read_records(tmp_path / "qp")] == ["table"]
+    assert json.loads((tmp_path / "qp" / "config.json").read_text())["world"] == "table"
+    assert json.loads((tmp_path / "overlay.json").read_text())["world"] == "table"
+
+
+def test_an_unknown_world_fails_before_running(tmp_path: Path) -> None:
+    with pytest.raises(UnknownNameError, match="world"):
+        bench_refiners("", "", out=tmp_path / "b", planner="oracle", refiners=("qp",), world="imagined", **TINY)  # type: ignore[arg-type]
+    assert not (tmp_path / "b").exists()
+    args = ("", "", ("press_button",), ("L1",), 1, 1, tmp_path, 1, "process", "oracle", "panda", ("qp",))
+    assert "--world" not in bench_command(*args)  # None: the planner's default
 
 
 def test_cli_refuses_a_missing_refiner_checkpoint(tmp_path: Path) -> None:

@@ -8,8 +8,8 @@ from pathlib import Path
 import pytest
 
 from clapmpc.errors import ClapmpcError, UnknownNameError
-from clapmpc.eval.harness import EPISODES_FILE, EvalConfig, read_records, run_eval
-from clapmpc.eval.report import write_report
+from clapmpc.eval.harness import EPISODES_FILE, EvalConfig, read_records, run_eval, summarize
+from clapmpc.eval.report import success_table_markdown, write_report
 from tests.helpers import strip_timings
 
 CONFIG = EvalConfig(tasks=("press_button",), levels=("L1", "L2"), episodes=2, seeds=2, workers=1, videos=0)
@@ -27,6 +27,7 @@ def test_summary_levels_and_latency(run_dir: Path) -> None:
     assert set(summary["levels"]) == {"L1", "L2"}
     for cell in summary["levels"].values():
         assert cell["episodes"] == 4 and 0.0 <= cell["success_mean"] <= 1.0 and cell["success_std"] >= 0.0
+        assert cell["unintended_contacts_total"] >= 0 and cell["largest_contact_force_n_max"] >= 0.0
     assert summary["tasks"]["press_button"]["L1"]["episodes"] == 4
     assert summary["latency"]["fine_us_per_tick"] > 0 and summary["latency"]["coarse_ms_per_call"] > 0
     assert summary["realtime_factor"] > 0
@@ -71,10 +72,38 @@ def test_bad_configuration() -> None:
         EvalConfig(refiner="residual")
 
 
+def _record(index: int, level: str, **kw: object) -> dict[str, object]:
+    base = {"task": "t", "level": level, "eval_seed": 0, "index": index, "success": True, "failure": None,
+            "coarse_calls": 1, "coarse_ms_per_call": 1.0, "fine_us_per_tick": 10.0, "ticks": 10,
+            "wall_seconds": 1.0, "sim_seconds": 1.0}  # fmt: skip
+    return {**base, **kw}
+
+
+def test_unintended_contacts_per_level_and_the_world_line() -> None:
+    records = [
+        _record(0, "L1", unintended_contacts=3, deepest_penetration_mm=2.5, largest_contact_force_n=4.0),
+        _record(1, "L1", unintended_contacts=0, deepest_penetration_mm=0.0, largest_contact_force_n=0.0),
+        _record(2, "L1", unintended_contacts=1, deepest_penetration_mm=7.26, largest_contact_force_n=1.5),
+        _record(0, "L2"),  # a record from before contacts were recorded
+    ]
+    summary = summarize(records, CONFIG)  # type: ignore[arg-type]
+    l1, l2 = summary["levels"]["L1"], summary["levels"]["L2"]
+    assert l1["unintended_contacts_mean"] == pytest.approx(4 / 3, abs=1e-3) and l1["unintended_contacts_total"] == 4
+    assert l1["deepest_penetration_mm_max"] == 7.26 and l1["largest_contact_force_n_max"] == 4.0
+    assert l2["unintended_contacts_total"] == 0 and l2["largest_contact_force_n_max"] == 0.0
+    table = success_table_markdown(summary)
+    assert "| L1 | 100.0 ± 0.0 | 3 | – | 1.33 / 4 | 7.3 | 4.0 |" in table
+    assert summary["world"] == "privileged" and table.startswith("world: privileged\n")  # records from before worlds
+    assert success_table_markdown({**summary, "world": "perceived"}).startswith("world: perceived\n")
+    mixed = summarize([_record(0, "L1", world="perceived"), _record(1, "L1", world="table")], CONFIG)  # type: ignore[arg-type]
+    assert mixed["world"] == "perceived,table"
+
+
 def test_report_has_the_tables_and_plots(run_dir: Path) -> None:
     md, page = write_report(run_dir)
     text = md.read_text()
     assert "| L1 |" in text and "| L2 |" in text and "press_button" in text
+    assert "unintended contacts (mean / total)" in text and "world: " in text
     assert "<table>" in page.read_text()
     for name in ("success_levels.png", "success_tasks.png", "latency.png"):
         assert (run_dir / name).stat().st_size > 1000

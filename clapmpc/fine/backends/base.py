@@ -10,6 +10,7 @@ from typing import Protocol
 import numpy as np
 import pinocchio as pin
 
+from clapmpc.errors import ConfigError
 from clapmpc.fine.kernels import velocity_box
 from clapmpc.fine.obstacles import Obstacle
 from clapmpc.robot.model import RobotModel
@@ -76,6 +77,8 @@ class IKBackend(Protocol):
 
     def set_gripper(self, width: float) -> None: ...
 
+    def attach(self, held: Obstacle | None) -> None: ...
+
 
 class BackendBase(ABC):
     """The construction every backend shares: the robot, the IK settings and the QP solver's name.
@@ -104,6 +107,18 @@ class BackendBase(ABC):
     @abstractmethod
     def _setup(self, obstacles: Sequence[Obstacle]) -> None:
         """Build the backend's own models and solver for ``self.robot`` and ``obstacles``."""
+
+    def attach(self, held: Obstacle | None) -> None:
+        """Carry ``held`` (pose relative to the TCP) in the collision model as part of the hand, or nothing.
+
+        Raises:
+            ConfigError: this backend cannot carry objects (only ``pinocchio`` can today).
+        """
+        if held is not None:
+            raise ConfigError(
+                f"the {self.name} IK backend cannot carry a held object in its collision model; "
+                "use the pinocchio backend with a perceived world"
+            )
 
 
 def lead_pose(target: IKTarget, horizon: float) -> np.ndarray:

@@ -80,6 +80,9 @@ class PinocchioQPBackend(BackendBase):
     def allow_contacts(self, obstacles: Iterable[str]) -> None:
         self.collision.allow_contacts(obstacles)
 
+    def attach(self, held: Obstacle | None) -> None:
+        self.collision.attach(held)
+
     def set_gripper(self, width: float) -> None:
         if self.robot.gripper is not None:
             self._q_full[self.robot.gripper.pin_q] = self.robot.gripper_joint_values(width)
