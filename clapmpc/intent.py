@@ -81,8 +81,14 @@ class Intent:
             raise TargetError(f"{self.primitive.value}: joint target must be finite, got {list(self.q_target)}")
         if not self.timeout > 0:
             raise TargetError(f"{self.primitive.value}: timeout must be positive, got {self.timeout}")
-        if not np.isfinite(self.distance) or (self.gripper_width is not None and not np.isfinite(self.gripper_width)):
-            raise TargetError(f"{self.primitive.value}: distance and gripper width must be finite")
+        if not np.isfinite(self.distance):
+            raise TargetError(f"{self.primitive.value}: distance must be finite, got {self.distance}")
+        if self.gripper_width is not None and not np.isfinite(self.gripper_width):
+            raise TargetError(f"{self.primitive.value}: gripper width must be finite or None, got {self.gripper_width}")
+        if not np.isfinite(self.confidence):
+            raise TargetError(f"{self.primitive.value}: confidence must be finite, got {self.confidence}")
+        if self.roi is not None and not np.all(np.isfinite(np.asarray(self.roi, dtype=float))):
+            raise TargetError(f"{self.primitive.value}: region of interest must be finite, got {self.roi}")
         if self.primitive in (Primitive.PUSH, Primitive.PULL) and np.linalg.norm(self.direction) < 1e-9:
             raise TargetError(f"{self.primitive.value}: needs a non-zero direction")
 

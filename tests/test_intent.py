@@ -43,6 +43,9 @@ def test_rejects_non_orthonormal_rotations(R: np.ndarray) -> None:
         {"distance": np.inf},
         {"approach": (0.0, np.nan, -1.0)},
         {"direction": (np.inf, 0.0, 0.0)},
+        {"confidence": np.nan},
+        {"roi": ((0.0, 0.0, 0.0), (np.nan, 0.1, 0.1))},
+        {"q_target": (0.0, np.inf, 0.0)},
     ],
 )
 def test_rejects_non_finite_values(kwargs: dict) -> None:

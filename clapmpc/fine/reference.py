@@ -6,7 +6,8 @@ import numpy as np
 import pinocchio as pin
 import ruckig
 
-from clapmpc.errors import TargetError
+from clapmpc.errors import ConfigError, TargetError
+from clapmpc.robot.model import RobotModel
 
 
 def _advance(otg: ruckig.Ruckig, inp: ruckig.InputParameter, out: ruckig.OutputParameter) -> bool:
@@ -41,13 +42,27 @@ class JointReference:
         self._otg = ruckig.Ruckig(self.dof, dt)
         self._inp = ruckig.InputParameter(self.dof)
         self._out = ruckig.OutputParameter(self.dof)
-        self._inp.max_velocity = np.asarray(velocity, dtype=float)
+        self._velocity = np.asarray(velocity, dtype=float)
+        self._speed_scale = 1.0
+        self._inp.max_velocity = self._velocity
         self._inp.max_acceleration = np.asarray(acceleration, dtype=float)
         self._inp.max_jerk = np.asarray(jerk, dtype=float)
         self._finished = True
 
     def __repr__(self) -> str:
         return f"JointReference(dof={self.dof}, dt={self.dt})"
+
+    @property
+    def speed_scale(self) -> float:
+        """The fraction (0, 1] of the velocity limits the reference moves at; kept until set again."""
+        return self._speed_scale
+
+    @speed_scale.setter
+    def speed_scale(self, scale: float) -> None:
+        if not 0.0 < scale <= 1.0:
+            raise ConfigError(f"JointReference.speed_scale must be in (0, 1], got {scale}")
+        self._speed_scale = float(scale)
+        self._inp.max_velocity = self._velocity * scale
 
     def reset(self, q: np.ndarray, dq: np.ndarray | None = None) -> None:
         """Start at rest (or with velocity ``dq``) at ``q``; the target is ``q`` itself."""
@@ -83,6 +98,38 @@ class JointReference:
     def finished(self) -> bool:
         """True once the reference rests at the target."""
         return self._finished
+
+
+def path_speed_scale(
+    robot: RobotModel, q_from: np.ndarray, q_to: np.ndarray, point_speed: float, samples: int = 8, reach: float = 0.1
+) -> float:
+    """The fraction of the joint velocity limits at which no part of the arm moves faster than ``point_speed``.
+
+    Along the straight joint path ``q_from → q_to`` [rad] at ``samples`` points, the speed of a
+    link is bounded by its joint origin's linear speed plus ``reach`` [m] times its angular speed
+    (the TCP's own speed counts too); at full speed the synchronized path runs at the rate its
+    slowest joint allows. Returns 1 when even full speed keeps every point under ``point_speed`` [m/s].
+    """
+    q_from = np.asarray(q_from, dtype=float)
+    delta = np.asarray(q_to, dtype=float) - q_from
+    if not np.any(delta):
+        return 1.0
+    rate = float(np.min(robot.velocity_limits / np.maximum(np.abs(delta), 1e-12)))  # [1/s] of the path
+    model = robot.model
+    data = model.createData()
+    v = np.zeros(model.nv)
+    v[robot.arm.pin_v] = delta
+    world = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+    fastest = 0.0  # [m] per unit of path
+    for s in np.linspace(0.0, 1.0, samples):
+        pin.forwardKinematics(model, data, robot.full_q(q_from + s * delta), v)
+        for j in range(1, model.njoints):
+            twist = pin.getVelocity(model, data, j, world)
+            fastest = max(fastest, float(np.linalg.norm(twist.linear) + reach * np.linalg.norm(twist.angular)))
+        tcp = pin.getFrameVelocity(model, data, robot.tcp_frame_id, world)
+        fastest = max(fastest, float(np.linalg.norm(tcp.linear)))
+    full = fastest * rate
+    return 1.0 if full <= point_speed else point_speed / full
 
 
 def _skew_log(R: np.ndarray) -> np.ndarray:

@@ -13,6 +13,12 @@ never leaves them); the robot's position servos follow it. When the measured joi
 re-synchronizes: it restarts from the measured state, and the reference restarts at rest from the
 measured TCP pose towards the same target, so the command never winds up far ahead of the arm.
 
+A joint-space intent (``Intent.q_target``: a retract, a posture) follows a jerk-limited joint
+reference through the same QP, limits and collision rows (``IKTarget.q_ref``), at a speed that keeps
+every part of the arm under ``FineConfig.joint_point_speed``; it stalls and blocks like a Cartesian
+one. A non-finite state or intent is an ObservationError or a TargetError, and a non-finite joint
+velocity from a backend a SolverError: a command is always finite.
+
 Status each tick: ``tracking``, ``reached`` (every waypoint done), ``blocked`` (stalled against
 an obstacle, or past the intent's timeout), ``unreachable`` (stalled with no obstacle in the way:
 outside the arm's reach or its joint limits), ``infeasible`` (the constrained QP had no solution:
@@ -21,18 +27,19 @@ braking). An arm held back (resyncing) without measured progress for ``stall_tim
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import numpy as np
-import pinocchio as pin
 
-from clapmpc.errors import ConfigError, TargetError
+from clapmpc.errors import ConfigError, SolverError
+from clapmpc.fine import interface as checks
 from clapmpc.fine.alignment import Waypoint, expand
-from clapmpc.fine.backends import IKTarget, make_backend
+from clapmpc.fine.backends import IKResult, IKTarget, make_backend
 from clapmpc.fine.collision import CollisionModel
 from clapmpc.fine.interface import Command, FineConfig, RobotState, Status
 from clapmpc.fine.obstacles import Obstacle
-from clapmpc.fine.reference import JointReference, PoseReference
+from clapmpc.fine.reference import JointReference, PoseReference, path_speed_scale
 from clapmpc.fine.refiner import LocalObservation, QPRefiner, Refiner
 from clapmpc.fine.resync import ArmSync
 from clapmpc.fine.steering import Steering
@@ -72,7 +79,7 @@ class FineStage:
             (tcp.angular_velocity, tcp.angular_acceleration, tcp.angular_jerk),
             dt,
         )
-        self._shoulder, self.reach = _reach(robot)
+        self._shoulder, self.reach = checks.arm_reach(robot)
         self._joint_ref = JointReference(
             robot.velocity_limits, robot.acceleration_limits, robot.jerk_limits, dt, robot.lower, robot.upper
         )
@@ -85,8 +92,14 @@ class FineStage:
 
     # -- lifecycle ------------------------------------------------------------------------
     def reset(self, q: np.ndarray, gripper_width: float | None = None) -> None:
-        """Start at rest at ``q`` with no intent."""
-        self.q = np.clip(np.asarray(q, dtype=float), self.robot.lower, self.robot.upper)
+        """Start at rest at ``q`` [rad] (gripper at ``gripper_width`` [m], default open) with no intent.
+
+        Raises:
+            ObservationError: ``q`` is not ``dof`` finite values, or the width is not finite.
+        """
+        q = checks.check_joints(q, self.robot.dof, "start arm joints [rad]")
+        checks.check_state(RobotState(q, None, gripper_width), self.robot.dof)
+        self.q = np.clip(q, self.robot.lower, self.robot.upper)
         self.dq = np.zeros(self.robot.dof)
         self.gripper = self.open_width if gripper_width is None else gripper_width
         self._backend_gripper = float("nan")  # the width the backend's collision model holds [m]
@@ -134,27 +147,27 @@ class FineStage:
         """Validate ``intent``, expand it into waypoints and start on the first.
 
         Raises:
-            TargetError: a non-finite value, or a target outside the workspace.
+            TargetError: a non-finite value, a target outside the workspace or the joint limits, or a
+                gripper width outside the robot's gripper range (or any width, for a robot without one).
         """
         intent.validate()
-        distance = float(np.linalg.norm(intent.T_world_tcp[:3, 3] - self._shoulder))
-        limit = self.config.workspace_factor * self.reach
-        if distance > limit:
-            p = np.round(intent.T_world_tcp[:3, 3], 3).tolist()
-            raise TargetError(
-                f"{intent.primitive.value} target {p} is {distance:.2f} m from the shoulder; the workspace of "
-                f"{self.robot.name} ends at {limit:.2f} m "
-                f"({self.config.workspace_factor} × its reach {self.reach:.2f} m)"
-            )
-        self.intent = intent
-        if intent.q_target is not None:  # a jerk-limited joint-space move (a retract), no IK
+        intent = checks.checked_width(intent, self.robot)
+        checks.check_workspace(intent, self.robot.name, self._shoulder, self.reach, self.config.workspace_factor)
+        if intent.q_target is not None:  # a jerk-limited joint-space move (a retract), through the same QP
             q_target = np.asarray(intent.q_target, dtype=float)
             self._joint_ref.reset(self.q, self.dq)
             self._joint_ref.set_target(q_target)  # raises TargetError outside the joint limits
-            self.waypoints = [Waypoint(self.robot.tcp_pose(q_target, self.gripper), None, 0.0, False, "joint move")]
+            speed = self.config.joint_point_speed or self.robot.spec.tcp.linear_velocity
+            self._joint_ref.speed_scale = path_speed_scale(self.robot, self.q, q_target, speed)
+            self.intent = intent
+            T = self.robot.tcp_pose(q_target, self.gripper)
+            self.waypoints = [Waypoint(T, None, 0.0, bool(intent.allowed_contacts), "joint move")]
             self.index, self.status, self.elapsed = 0, Status.TRACKING, 0.0
+            self._best_error, self._since_progress = np.inf, 0.0
             self._sync.reset_held()
+            self._set_contacts(self._wanted_contacts())
             return self.waypoints
+        self.intent = intent
         T_now = self.robot.tcp_pose(self.q, self.gripper)
         self.waypoints = expand(intent, T_now, self.open_width, self.robot.gripper is not None)
         self._steering.begin(intent, self.waypoints)
@@ -182,11 +195,15 @@ class FineStage:
 
         Raises:
             TargetError: the refiner returned a malformed or too large refinement.
-            ObservationError: ``state.q`` has the wrong length or a non-finite value.
+            ObservationError: ``state.q`` or ``state.dq`` has the wrong length or a non-finite value, or
+                ``state.gripper_width`` is not finite.
+            SolverError: the IK backend returned a non-finite joint velocity.
         """
         dt = self.dt if dt is None else dt
-        if state is not None and state.gripper_width is not None:
-            self._set_backend_gripper(state.gripper_width)
+        if state is not None:
+            checks.check_state(state, self.robot.dof)
+            if state.gripper_width is not None:
+                self._set_backend_gripper(state.gripper_width)
         if self.status in (Status.IDLE, Status.REACHED) or not self.waypoints:
             self.dq[:] = 0.0
             return self._command(float("inf"))
@@ -200,25 +217,41 @@ class FineStage:
             self.reference.set_target(target)
         T_ref, twist = self.reference.step()
         result = self.backend.solve(self.q, self.dq, IKTarget(T_ref, twist), dt)
-        self.dq = result.dq
-        self.q = np.clip(self.q + self.dq * dt, self.robot.lower, self.robot.upper)
-        self.elapsed += dt
+        self._integrate(result, dt)
         self._update_status(result.feasible, dt, resynced and self._sync.held_too_long(self.elapsed))
         return self._command(result.min_distance, resynced)
 
-    def _joint_step(self, dt: float, resynced: bool) -> Command:
-        q, dq = self._joint_ref.step()
-        self.q, self.dq = np.clip(q, self.robot.lower, self.robot.upper), dq.copy()
+    def _integrate(self, result: IKResult, dt: float) -> None:
+        """Take the backend's joint velocity [rad/s] and integrate the command over ``dt`` [s], within the limits."""
+        dq = result.dq
+        if not math.isfinite(float(np.dot(dq, dq))) and not np.isfinite(dq).all():  # the fast test first
+            raise SolverError(
+                f"the {self.backend.name} IK backend returned a non-finite joint velocity {np.asarray(dq).tolist()} "
+                f"at q = {self.q.tolist()}; expected finite values [rad/s]"
+            )
+        self.dq = dq
+        self.q = np.clip(self.q + dq * dt, self.robot.lower, self.robot.upper)
         self.elapsed += dt
-        if self.status in (Status.BLOCKED, Status.UNREACHABLE):
-            pass  # holding where it stopped until the next intent
-        elif resynced and self._sync.held_too_long(self.elapsed):
-            self.status = Status.BLOCKED if self._near_obstacle() else Status.UNREACHABLE
-            self._joint_ref.reset(self.q, self.dq)  # come to rest where the arm is held
-        elif self._joint_ref.finished:
+
+    def _joint_step(self, dt: float, resynced: bool) -> Command:
+        """A tick of a joint-space move: the QP tracks the joint reference, under the same limits and rows."""
+        q_ref, _ = self._joint_ref.step()
+        result = self.backend.solve(self.q, self.dq, IKTarget(self.waypoints[0].T_world_tcp, q_ref=q_ref), dt)
+        self._integrate(result, dt)
+        self._update_joint_status(result.feasible, dt, resynced and self._sync.held_too_long(self.elapsed))
+        return self._command(result.min_distance, resynced)
+
+    def _update_joint_status(self, feasible: bool, dt: float, held: bool) -> None:
+        """Reached, or stalled like a Cartesian move (see :meth:`_stalls`), on the largest joint error [rad]."""
+        assert self.intent is not None and self.intent.q_target is not None
+        error = float(np.abs(np.asarray(self.intent.q_target) - self.q).max())
+        finished = self._joint_ref.finished
+        if finished and error <= self.config.joint_tolerance:
             self.status = Status.REACHED
+            self.dq[:] = 0.0
             self.reference.reset(self.robot.tcp_pose(self.q, self.gripper))
-        return self._command(float("inf"), resynced)
+        elif self._stalls(error, self.config.joint_stall_progress, finished, feasible, held, dt, joint=True):
+            self._joint_ref.reset(self.q, self.dq)  # come to rest where the arm is
 
     def _command(self, min_distance: float, resynced: bool = False) -> Command:
         label = self.waypoints[self.index].label if self.waypoints else ""
@@ -332,34 +365,35 @@ class FineStage:
                 else:
                     self._start(self.index + 1)
             return
+        if self._stalls(dp, self.config.stall_progress, self.reference.finished, feasible, held, dt):
+            # stop pushing towards a target it cannot reach: hold the current pose and come to rest
+            self.reference.reset(self.robot.tcp_pose(self.q, self.gripper))
+
+    def _stalls(
+        self, error: float, progress: float, finished: bool, feasible: bool, held: bool, dt: float, joint: bool = False
+    ) -> bool:
+        """The status of a move not at its target; True on the tick it stops (blocked or unreachable).
+
+        ``error``: how far it is from the target (m, or rad for a joint move); it must shrink by
+        ``progress`` within ``stall_time`` once the reference is ``finished``; ``held``: resyncing
+        without measured progress too long. A ``joint`` move (its target within the joint limits)
+        that stalls in the QP is held by a collision row: blocked, wherever the arm stopped.
+        """
         timed_out = self.intent is not None and self.elapsed > self.intent.timeout
         if not feasible and not timed_out:
             self.status = Status.INFEASIBLE
-            return
-        if dp < self._best_error - self.config.stall_progress:
-            self._best_error = dp
+            return False
+        if error < self._best_error - progress:
+            self._best_error = error
             self._since_progress = 0.0
         else:
             self._since_progress += dt
         if self.status in (Status.BLOCKED, Status.UNREACHABLE):
-            return  # holding where it stopped (see below) until the next intent
-        stalled = self.reference.finished and self._since_progress > self.config.stall_time
+            return False  # holding where it stopped until the next intent
+        stalled = finished and self._since_progress > self.config.stall_time
         if stalled or held or timed_out:
-            self.status = Status.BLOCKED if timed_out or self._near_obstacle() else Status.UNREACHABLE
-            # stop pushing towards a target it cannot reach: hold the current pose and come to rest
-            self.reference.reset(self.robot.tcp_pose(self.q, self.gripper))
-        else:
-            self.status = Status.TRACKING
-
-
-def _reach(robot: RobotModel, samples: int = 400) -> tuple[np.ndarray, float]:
-    """(shoulder position, farthest TCP distance from it over random configurations) [m]."""
-    rng = np.random.default_rng(0)
-    shoulder_joint = robot.model.getJointId(robot.spec.arm.joints[0])
-    data = robot.model.createData()
-    pin.forwardKinematics(robot.model, data, robot.full_q(robot.home))
-    shoulder = np.asarray(data.oMi[shoulder_joint].translation).copy()
-    far = max(
-        float(np.linalg.norm(robot.tcp_pose(robot.random_configuration(rng))[:3, 3] - shoulder)) for _ in range(samples)
-    )
-    return shoulder, far
+            blocked = timed_out or (joint and stalled and not held) or self._near_obstacle()
+            self.status = Status.BLOCKED if blocked else Status.UNREACHABLE
+            return True
+        self.status = Status.TRACKING
+        return False

@@ -291,9 +291,11 @@ class OraclePlanner:
             intent, first, then = build(skew)
             way = self._posture(first, then)
             if way is not None:
-                later = [functools.partial(self._joint_move, q, intent.step_text, entity) for q in way[1:]]
+                # the posture lies next to what the intent will touch: its moves may touch it too
+                touch = intent.allowed_contacts
+                later = [functools.partial(self._joint_move, q, intent.step_text, entity, touch) for q in way[1:]]
                 self._followups[:0] = [*later, _given(intent)]
-                return self._joint_move(way[0], intent.step_text, entity)
+                return self._joint_move(way[0], intent.step_text, entity, touch)
         return build(skews[0])[0]
 
     def _pull_drawer(self, cabinet: str, text: str) -> Intent:
@@ -343,10 +345,11 @@ class OraclePlanner:
         self._followups.insert(0, lambda: self._door_chord(cabinet, text, fraction, left - 1))
         return self._facing(facing, square_yaw, handle, cabinet)
 
-    def _joint_move(self, q: np.ndarray, text: str, entity: str) -> Intent:
+    def _joint_move(self, q: np.ndarray, text: str, entity: str, touch: tuple[str, ...] = ()) -> Intent:
         robot = self.env.robot
         meta: dict[str, object] = {"object": entity, "ready": True}
-        return Intent(Primitive.REACH, robot.tcp_pose(q), step_text=text, q_target=tuple(q.tolist()), metadata=meta)
+        return Intent(Primitive.REACH, robot.tcp_pose(q), step_text=text, q_target=tuple(q.tolist()),
+                      allowed_contacts=touch, metadata=meta)  # fmt: skip
 
     def _posture(self, T: np.ndarray, then: tuple[np.ndarray, ...] = ()) -> list[np.ndarray] | None:
         env = self.env

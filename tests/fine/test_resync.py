@@ -145,9 +145,18 @@ def test_a_non_finite_measured_joint_is_an_error(panda: RobotModel) -> None:
     disabled = _reach_stage(panda, FineConfig(resync_error=np.inf))
     with pytest.raises(ObservationError, match="panda_joint4"):
         disabled.step(RobotState(q))
-    # a non-finite measured velocity is not needed: the resync starts at rest
-    lagging = stage.q - 0.1
-    cmd = stage.step(RobotState(lagging, np.full(panda.dof, np.nan)))
+    # a non-finite measured velocity or gripper width is refused too, resync or not
+    for dq in (np.full(panda.dof, np.nan), np.full(panda.dof, np.inf)):
+        with pytest.raises(ObservationError, match="velocities"):
+            stage.step(RobotState(stage.q - 0.1, dq))
+        with pytest.raises(ObservationError, match="velocities"):
+            stage.step(RobotState(stage.q.copy(), dq))
+    with pytest.raises(ObservationError, match="gripper width"):
+        stage.step(RobotState(stage.q.copy(), None, np.nan))
+    # a measured velocity of the wrong length is refused; a missing one is fine: the resync starts at rest
+    with pytest.raises(ObservationError, match="expected 7 finite values"):
+        stage.step(RobotState(stage.q.copy(), np.zeros(6)))
+    cmd = stage.step(RobotState(stage.q - 0.1))
     assert cmd.resynced and np.all(np.isfinite(cmd.q)) and np.all(np.isfinite(cmd.dq))
 
 

@@ -63,24 +63,9 @@ def _table_run(robot: RobotModel, backend: str) -> tuple[float, Status]:
     return worst, stage.status
 
 
-_MINK_PENETRATES = pytest.mark.xfail(
-    strict=True,
-    reason="known limitation of the mink backend: on the Panda, mink's CollisionAvoidanceLimit lets the fingers "
-    "into the table when the target lies inside it; its bound only stops further approach once d < d_min",
-)
-
-
-@pytest.mark.parametrize(
-    "backend",
-    [
-        "pinocchio",
-        "mink",
-        "placo",
-    ],
-)
-def test_target_inside_table_never_penetrates(robot: RobotModel, backend: str, request: pytest.FixtureRequest) -> None:
-    if backend == "mink" and robot.name == "panda":
-        request.applymarker(_MINK_PENETRATES)
+@pytest.mark.parametrize("backend", ["pinocchio", "mink", "placo"])
+def test_target_inside_table_never_penetrates(robot: RobotModel, backend: str) -> None:
+    """Every backend, mink included (its QP holds the gripper joints: it cannot meet a finger's bound by sliding it)."""
     worst, status = _table_run(robot, backend)
     assert worst >= -1e-3, f"penetration {-worst * 1000:.1f} mm"
     assert status is not Status.REACHED

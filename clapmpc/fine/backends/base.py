@@ -41,10 +41,17 @@ class IKConfig:
 
 @dataclass(frozen=True)
 class IKTarget:
-    """Where the TCP should be now and how it should be moving (world frame)."""
+    """Where the TCP should be now and how it should be moving (world frame), or a joint-space target.
+
+    With ``q_ref`` (a joint-space move) the task is the joint velocity ``q̇ = (q_ref − q) / dt``
+    [rad/s] instead of the TCP twist: the joint reference's own step to where it is one tick
+    from now, plus its tracking error closed within the tick. The limits and collision rows are
+    the same as a Cartesian target's; ``T_world_tcp`` and ``twist`` are then not used.
+    """
 
     T_world_tcp: np.ndarray
     twist: np.ndarray = field(default_factory=lambda: np.zeros(6))  # [v (m/s); ω (rad/s)]
+    q_ref: np.ndarray | None = None  # arm joints the reference reaches at the end of this tick [rad]
 
 
 @dataclass

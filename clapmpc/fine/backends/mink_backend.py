@@ -2,7 +2,11 @@
 
 FrameTask on the ``tcp`` site + PostureTask, ConfigurationLimit, VelocityLimit and
 CollisionAvoidanceLimit (robot geoms vs obstacle geoms, and the spec's self-collision pairs).
-mink has no acceleration limit; :class:`AccelerationLimit` adds one to its QP.
+mink has no acceleration limit; :class:`AccelerationLimit` adds one to its QP. Its VelocityLimit
+holds the gripper joints still (the fine stage sets the width), so a finger's collision bound is
+met by moving the arm, not by sliding the finger. A joint-space target (``IKTarget.q_ref``)
+swaps both tasks for a second PostureTask (weight 1, gain 1: the reference's step plus its
+error closed within the tick), under the same limits.
 
 The model, the joint limits and the geom pairs are built by module functions
 (:func:`compile_scene`, :func:`joint_limits`, :func:`collision_geom_pairs`), which
@@ -75,10 +79,18 @@ def start_qpos(robot: RobotModel, model: mujoco.MjModel, q_arm: np.ndarray, widt
 
 
 def joint_limits(
-    robot: RobotModel, model: mujoco.MjModel, limit_gain: float
+    robot: RobotModel, model: mujoco.MjModel, limit_gain: float, hold_gripper: bool = False
 ) -> tuple[list[mink.Limit], AccelerationLimit]:
-    """The arm's ConfigurationLimit, VelocityLimit and :class:`AccelerationLimit`; the last also alone."""
-    velocities = dict(zip(robot.spec.arm.joints, robot.velocity_limits, strict=True))
+    """The arm's ConfigurationLimit, VelocityLimit and :class:`AccelerationLimit`; the last also alone.
+
+    Args:
+        hold_gripper: also give the gripper joints a zero velocity limit. mink's variable spans every
+            joint, so without it the QP may meet a finger's collision bound by sliding the finger
+            (a motion nobody commands) instead of moving the arm.
+    """
+    velocities = {name: float(v) for name, v in zip(robot.spec.arm.joints, robot.velocity_limits, strict=True)}
+    if hold_gripper and robot.gripper is not None:
+        velocities.update({name: 0.0 for name in robot.gripper.names})
     acceleration = AccelerationLimit(model, robot.arm.mj_dof, robot.acceleration_limits)
     return [
         mink.ConfigurationLimit(model, gain=limit_gain),
@@ -172,7 +184,10 @@ class MinkBackend(WrappedSolverBackend):
             nominal[self.robot.arm.mj_qpos] = cfg.nominal
         self.posture_task.set_target(nominal)
         self.tasks = [self.frame_task, self.posture_task]
-        self._base_limits, self._acceleration = joint_limits(self.robot, self.model, cfg.limit_gain)
+        self.joint_task = mink.PostureTask(self.model, cost=1.0, gain=1.0)
+        self._joint_tasks: list[mink.Task] = [self.joint_task]
+        self._joint_goal = q0.copy()
+        self._base_limits, self._acceleration = joint_limits(self.robot, self.model, cfg.limit_gain, True)
         self._build_collision_limit()
 
     @property
@@ -217,26 +232,39 @@ class MinkBackend(WrappedSolverBackend):
         self.configuration.update(self._q)
         self._acceleration.dq_prev = dq
         cfg = self.config
-        self.frame_task.set_target(mink.SE3.from_matrix(lead_pose(target, 1.0 / cfg.position_gain)))
-        self.frame_task.gain = min(1.0, cfg.position_gain * dt)  # mink's gains are per tick: K·dt
-        self.posture_task.gain = min(1.0, cfg.posture_gain * dt)
         if self._collision_limit is not None:
             # mink bounds Δd ≤ gain·(d − d_safe)/dt on Δq = q̇·dt: gain = γ·dt² gives ḋ ≥ −γ (d − d_safe)
             self._collision_limit.gain = self.config.collision_gain * dt * dt
+        if target.q_ref is not None:
+            self._joint_goal[:] = self._q
+            self._joint_goal[self.robot.arm.mj_qpos] = target.q_ref
+            self.joint_task.set_target(self._joint_goal)
+            tasks = self._joint_tasks
+        else:
+            self.frame_task.set_target(mink.SE3.from_matrix(lead_pose(target, 1.0 / cfg.position_gain)))
+            self.frame_task.gain = min(1.0, cfg.position_gain * dt)  # mink's gains are per tick: K·dt
+            self.posture_task.gain = min(1.0, cfg.posture_gain * dt)
+            tasks = self.tasks
         try:
-            v = mink.solve_ik(
-                self.configuration, self.tasks, dt, self.solver_name, self.config.damping, limits=self._limits
-            )
-            feasible = True
-            v_arm = v[self.robot.arm.mj_dof]
-        except mink.NoSolutionFound:  # keep the collision limit, drop the acceleration limit, brake
-            feasible = False
+            v = mink.solve_ik(self.configuration, tasks, dt, self.solver_name, self.config.damping, limits=self._limits)
+            v_arm, feasible = v[self.robot.arm.mj_dof], True
+        except mink.NoSolutionFound:
+            v_arm, feasible = self._brake(q, dq, dt, joint=target.q_ref is not None), False
+        # mink meets its velocity limit to the QP solver's tolerance (10⁻⁴ over, at times): clip to the exact limit
+        v_max = self.robot.velocity_limits
+        return IKResult(np.clip(v_arm, -v_max, v_max), feasible, float("nan"), 0)  # mink keeps its distances to itself
+
+    def _brake(self, q: np.ndarray, dq: np.ndarray, dt: float, joint: bool) -> np.ndarray:
+        """Hold the pose (a joint move: the joints), keep the collision limit, drop the acceleration limit."""
+        task: mink.Task = self.joint_task if joint else self.frame_task
+        if joint:
+            self.joint_task.set_target_from_configuration(self.configuration)
+        else:
             self.frame_task.set_target_from_configuration(self.configuration)
-            limits = [lim for lim in self._limits if lim is not self._acceleration]
-            try:
-                v = mink.solve_ik(self.configuration, [self.frame_task], dt, self.solver_name, 1.0, limits=limits)
-                v_arm = v[self.robot.arm.mj_dof]
-            except mink.NoSolutionFound:
-                lb, ub = self._bounds(q, dq, dt)
-                v_arm = np.clip(np.zeros(self.robot.dof), lb, ub)
-        return IKResult(v_arm, feasible, float("nan"), 0)  # mink keeps its distances to itself
+        limits = [lim for lim in self._limits if lim is not self._acceleration]
+        try:
+            v = mink.solve_ik(self.configuration, [task], dt, self.solver_name, 1.0, limits=limits)
+            return np.asarray(v[self.robot.arm.mj_dof])
+        except mink.NoSolutionFound:
+            lb, ub = self._bounds(q, dq, dt)
+            return np.clip(np.zeros(self.robot.dof), lb, ub)

@@ -7,9 +7,16 @@ Decision variable: the arm joint velocity ``v`` (Δq = v·dt). Per tick:
                 G v ≤ h   (velocity dampers of the pairs within the influence distance)
 
 with ``ξ = ξ_ref + K · log(T_ref ⊖ T)`` the reference twist plus feedback on the pose error
-(position error, and the world-frame rotation vector of ``R_ref Rᵀ``). If the constrained QP
-is infeasible, a relaxed QP (slack on the collision rows, heavily weighted) brakes the arm:
-its task is ``v = 0`` within the acceleration limits.
+(position error, and the world-frame rotation vector of ``R_ref Rᵀ``). A joint-space target
+(``IKTarget.q_ref``) replaces the pose task and the posture by ``‖v − (q_ref − q)/dt‖²``, under
+the same bounds and collision rows.
+
+If the constrained QP is infeasible (the arm comes at an obstacle faster than the acceleration
+limits let it slow down), it brakes: as close as it can to the acceleration-limited stop
+``v_b`` (``‖v − v_b‖²``) with the collision rows and the position and velocity limits kept hard and
+the acceleration limit given up where the rows need it, so the command never enters an obstacle.
+Where even that has no solution, a relaxed QP (slack on the collision rows, heavily weighted)
+comes to rest within the acceleration limits.
 """
 
 from __future__ import annotations
@@ -62,6 +69,9 @@ class PinocchioQPBackend(BackendBase):
         self._bounds = VelocityBounds(
             robot.lower, robot.upper, robot.velocity_limits, robot.acceleration_limits, config.limit_gain
         )
+        self._stop_bounds = VelocityBounds(  # the brake's: position and velocity limits only
+            robot.lower, robot.upper, robot.velocity_limits, np.full(n, np.inf), config.limit_gain
+        )
         self._posture_c = config.posture_weight * config.posture_gain
         self._err = np.empty(6)
         self.last_qp: QP | None = None
@@ -93,6 +103,8 @@ class PinocchioQPBackend(BackendBase):
         model, data = self.model, self.data
         self._q_full[self._arm_q] = q
         pin.computeJointJacobians(model, data, self._q_full)
+        if target.q_ref is not None:
+            return self._build_joint(q, dq, target.q_ref, dt)
         pin.updateFramePlacement(model, data, self._tcp)
         J = pin.getFrameJacobian(model, data, self._tcp, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)[:, self._arm_cols]
         T = data.oMf[self._tcp].homogeneous
@@ -117,6 +129,19 @@ class PinocchioQPBackend(BackendBase):
         self.last_qp = QP(self._H, self._c, self._lb, self._ub, rows.G, rows.h)
         return self.last_qp
 
+    def _build_joint(self, q: np.ndarray, dq: np.ndarray, q_ref: np.ndarray, dt: float) -> QP:
+        """The QP of a joint-space tick: ``H = I``, ``c = −(q_ref − q)/dt``, the same bounds and rows."""
+        H, c = self._H, self._c
+        H[:] = 0.0
+        np.fill_diagonal(H, 1.0)
+        np.subtract(q, q_ref, out=c)
+        c /= dt
+        self._bounds.into(q, dq, dt, self._lb, self._ub)
+        rows = self.collision.rows(self.data, dt)
+        self.last_rows = rows
+        self.last_qp = QP(H, c, self._lb, self._ub, rows.G, rows.h)
+        return self.last_qp
+
     def solve(self, q: np.ndarray, dq: np.ndarray, target: IKTarget, dt: float) -> IKResult:
         qp = self.build(q, dq, target, dt)
         rows = self.last_rows
@@ -124,10 +149,18 @@ class PinocchioQPBackend(BackendBase):
         v = self.solver.solve(qp)
         if v is not None:
             return IKResult(v, True, rows.min_distance, rows.G.shape[0])
-        return IKResult(self._brake(qp, dq), False, rows.min_distance, rows.G.shape[0])
+        return IKResult(self._brake(qp, q, dq, dt), False, rows.min_distance, rows.G.shape[0])
 
-    def _brake(self, qp: QP, dq: np.ndarray) -> np.ndarray:
-        """Relaxed QP: come to rest, collision rows softened by slack variables."""
+    def _brake(self, qp: QP, q: np.ndarray, dq: np.ndarray, dt: float) -> np.ndarray:
+        """Stop with the collision rows hard, the acceleration limit given up where they need it (see the module)."""
+        n = qp.H.shape[0]
+        lb, ub = self._stop_bounds(q, dq, dt)
+        stop = np.clip(np.zeros(n), qp.lb, qp.ub)  # the acceleration-limited stop
+        v = self.solver.solve(QP(np.eye(n), -stop, lb, ub, qp.G, qp.h))
+        return v if v is not None else self._relaxed_brake(qp)
+
+    def _relaxed_brake(self, qp: QP) -> np.ndarray:
+        """Relaxed QP: come to rest within the acceleration limits, collision rows softened by slack variables."""
         n, k = qp.H.shape[0], qp.G.shape[0]
         H = np.eye(n + k)
         H[n:, n:] *= self.config.slack_weight

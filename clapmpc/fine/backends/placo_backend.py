@@ -3,7 +3,9 @@
 A frame task on the TCP, a joints task for the posture, placo's joint and velocity limits, a
 joint-space half-space constraint for the acceleration limits, and its avoid-collisions
 constraint over the spec's self pairs plus robot ↔ obstacle pairs. Meshes are replaced by their
-convex hulls, as in the default backend, so both see the same geometry.
+convex hulls, as in the default backend, so both see the same geometry. A joint-space target
+(``IKTarget.q_ref``) turns the frame task off and weights the joints task at 1 towards
+``q_ref`` (placo closes it within the tick), under the same limits and constraints.
 
 :func:`build_placo_ik` sets placo up; ``bench fine``'s ``placo_direct`` row, a loop written
 against placo alone, builds its solver with it too.
@@ -164,6 +166,7 @@ class PlacoBackend(WrappedSolverBackend):
         self._nominal = np.array(self.config.nominal if self.config.nominal is not None else robot.home, dtype=float)
         self._lb, self._ub = np.empty(n), np.empty(n)
         self._b = np.empty(2 * n)
+        self._joint_mode = False
         self._build_solver()
 
     def __repr__(self) -> str:
@@ -171,6 +174,7 @@ class PlacoBackend(WrappedSolverBackend):
 
     def _build_solver(self) -> None:
         self.ik = ik = build_placo_ik(self.robot, self._obstacles, self.config, self._width, self._allowed)
+        self._joint_mode = False
         v = ik.v_offsets  # a slice where the arm's Δq is contiguous (it is on every robot so far)
         contiguous = np.array_equal(v, np.arange(v[0], v[0] + len(v)))
         self._v_cols: slice | np.ndarray = slice(int(v[0]), int(v[0]) + len(v)) if contiguous else v
@@ -210,6 +214,17 @@ class PlacoBackend(WrappedSolverBackend):
         if self.ik.gripper_offsets is not None:
             self.ik.state_q[self.ik.gripper_offsets] = self.robot.gripper_joint_values(width)
 
+    def _set_joint_mode(self, joint: bool) -> None:
+        """Swap the task weights between a Cartesian target (frame task + light posture) and a joint one."""
+        ik, cfg = self.ik, self.config
+        if joint:
+            ik.frame_task.configure("tcp", "soft", 0.0, 0.0)
+            ik.posture_task.configure("posture", "soft", 1.0)
+        else:
+            ik.frame_task.configure("tcp", "soft", cfg.position_weight, cfg.orientation_weight)
+            ik.posture_task.configure("posture", "soft", cfg.posture_weight)
+        self._joint_mode = joint
+
     def solve(self, q: np.ndarray, dq: np.ndarray, target: IKTarget, dt: float) -> IKResult:
         ik, cfg = self.ik, self.config
         rw, s = ik.wrapper, ik.solver
@@ -217,14 +232,20 @@ class PlacoBackend(WrappedSolverBackend):
         rw.state.q = ik.state_q
         rw.update_kinematics()
         s.dt = dt
-        # placo closes the whole task error in one tick: aim at the fraction K·dt of the way to the
-        # (led) reference, which gives its feedback the gain K [1/s] of the other backends. Done on the
-        # flange (the task's frame): T_f·exp(α·log(T_f⁻¹ T_g)) is the TCP's step followed by T_tcp_link.
         T_now = pin.SE3(rw.get_T_world_frame(self._frame))
-        T_goal = pin.SE3(lead_pose(target, 1.0 / cfg.position_gain)) * self._X_tcp_link
-        step = pin.exp6(min(1.0, cfg.position_gain * dt) * pin.log6(T_now.actInv(T_goal)))
-        ik.frame_task.T_world_frame = (T_now * step).homogeneous
-        posture = q + min(1.0, cfg.posture_gain * dt) * (self._nominal - q)  # the same fraction rule
+        if (target.q_ref is not None) is not self._joint_mode:
+            self._set_joint_mode(target.q_ref is not None)
+        if target.q_ref is not None:
+            posture = np.asarray(target.q_ref, dtype=float)
+            ik.frame_task.T_world_frame = T_now.homogeneous  # weight 0: unused
+        else:
+            # placo closes the whole task error in one tick: aim at the fraction K·dt of the way to the
+            # (led) reference, which gives its feedback the gain K [1/s] of the other backends. Done on the
+            # flange (the task's frame): T_f·exp(α·log(T_f⁻¹ T_g)) is the TCP's step followed by T_tcp_link.
+            T_goal = pin.SE3(lead_pose(target, 1.0 / cfg.position_gain)) * self._X_tcp_link
+            step = pin.exp6(min(1.0, cfg.position_gain * dt) * pin.log6(T_now.actInv(T_goal)))
+            ik.frame_task.T_world_frame = (T_now * step).homogeneous
+            posture = q + min(1.0, cfg.posture_gain * dt) * (self._nominal - q)  # the same fraction rule
         ik.posture_task.set_joints(dict(zip(self._joints, posture.tolist(), strict=True)))
         lb, ub, b = self._lb, self._ub, self._b
         self._bounds.into(q, dq, dt, lb, ub)
@@ -238,11 +259,18 @@ class PlacoBackend(WrappedSolverBackend):
         try:
             delta = s.solve(False)
         except RuntimeError:  # infeasible: hold the pose, keep the collision constraint, drop acceleration
-            ik.frame_task.T_world_frame = T_now.homogeneous
-            ik.acceleration.b = np.full(2 * self.robot.dof, 1e3)
-            try:
-                delta = s.solve(False)
-            except RuntimeError:
-                return IKResult(np.clip(np.zeros(self.robot.dof), lb, ub), False, float("nan"), 0)
-            return IKResult(np.asarray(delta)[self._v_cols] / dt, False, float("nan"), 0)
+            return self._brake(q, T_now, lb, ub, dt)
         return IKResult(np.asarray(delta)[self._v_cols] / dt, True, float("nan"), 0)
+
+    def _brake(self, q: np.ndarray, T_now: pin.SE3, lb: np.ndarray, ub: np.ndarray, dt: float) -> IKResult:
+        """Hold the pose (a joint move: the joints) with the collision constraint and no acceleration limit."""
+        ik = self.ik
+        ik.frame_task.T_world_frame = T_now.homogeneous
+        if self._joint_mode:
+            ik.posture_task.set_joints(dict(zip(self._joints, q.tolist(), strict=True)))
+        ik.acceleration.b = np.full(2 * self.robot.dof, 1e3)
+        try:
+            delta = ik.solver.solve(False)
+        except RuntimeError:
+            return IKResult(np.clip(np.zeros(self.robot.dof), lb, ub), False, float("nan"), 0)
+        return IKResult(np.asarray(delta)[self._v_cols] / dt, False, float("nan"), 0)
