@@ -1,11 +1,14 @@
 """Checkpoints of the coarse models: ``<name>.safetensors`` (weights) + ``<name>.json`` (manifest).
 
 The manifest holds the format version, the model name and class, its config (``to_dict``), the
-caller's ``extra`` (normalizers, the token codec …), the name, dtype and shape of every tensor, and
-the size and SHA-256 of the weights file. Nothing is pickled: weights go through safetensors and
-everything else through JSON. Every way a checkpoint can be wrong (missing, truncated, corrupt, an
-unknown name, another format version, a config or tensor shapes that do not match) raises
-:class:`~clapmpc.errors.CheckpointError` naming the file and the problem.
+caller's ``extra`` (normalizers, the token codec, the step-template table …), the name, dtype and
+shape of every tensor, the size and SHA-256 of the weights file, and the SHA-256 of all of that
+(:mod:`clapmpc.coarse.manifest` has the schema): one digest covers the manifest and, through it,
+the weights. Nothing is pickled: weights go through safetensors and everything else through
+JSON. Every way a checkpoint can be wrong (missing, truncated, corrupt, a manifest off its schema
+or its digest, an unknown name or primitive, another format version, a config or tensor shapes
+that do not match, weights that are not finite) raises :class:`~clapmpc.errors.CheckpointError`
+naming the file and the problem. Manifests of format 1 (no digest) are still read.
 """
 
 from __future__ import annotations
@@ -22,10 +25,12 @@ from safetensors.torch import load as load_tensors
 from safetensors.torch import save as save_tensors
 from torch import nn
 
+from clapmpc.coarse.integrity import seal
+from clapmpc.coarse.manifest import FORMAT_VERSION, check_digest, check_manifest
 from clapmpc.coarse.registry import MODELS, config_class, model_class
 from clapmpc.errors import CheckpointError, ClapmpcError
 
-FORMAT_VERSION = 1
+__all__ = ["FORMAT_VERSION", "load_model", "read_manifest", "save_model"]
 
 
 def _paths(directory: str | Path, name: str) -> tuple[Path, Path]:
@@ -77,7 +82,7 @@ def save_model(model: nn.Module, directory: str | Path, extra: dict[str, Any] | 
         "weights": {"file": weights_path.name, "bytes": len(weights), "sha256": hashlib.sha256(weights).hexdigest()},
     }
     try:
-        text = json.dumps(manifest, indent=2, allow_nan=False)
+        text = json.dumps(seal(json.loads(json.dumps(manifest, allow_nan=False))), indent=2, allow_nan=False)
     except (TypeError, ValueError) as e:
         raise CheckpointError(f"{manifest_path}: extra or config is not JSON-serializable ({e})") from None
     try:
@@ -90,34 +95,33 @@ def save_model(model: nn.Module, directory: str | Path, extra: dict[str, Any] | 
 
 
 def read_manifest(directory: str | Path, name: str) -> dict[str, Any]:
-    """The parsed, version-checked manifest ``<directory>/<name>.json``.
+    """The parsed manifest ``<directory>/<name>.json``, checked against its schema and digest.
 
     Raises:
-        CheckpointError: missing, unreadable, not a manifest, another format version or model name.
+        CheckpointError: missing, unreadable, not a manifest, off the schema of
+            :mod:`clapmpc.coarse.manifest` (a missing field, an unknown primitive…), not matching its
+            digest, another format version or model name.
     """
     path, _ = _paths(directory, name)
-    if not path.is_file():
-        raise CheckpointError(f"{path}: no checkpoint manifest (save_model writes <name>.json and <name>.safetensors)")
-    try:
-        manifest = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
-        raise CheckpointError(f"{path}: not a readable JSON manifest ({e})") from None
-    required = ("format_version", "name", "class", "config", "extra", "tensors", "weights")
-    if not isinstance(manifest, dict) or any(k not in manifest for k in required):
-        keys = sorted(manifest) if isinstance(manifest, dict) else type(manifest).__name__
-        raise CheckpointError(f"{path}: not a checkpoint manifest; expected keys {list(required)}, got {keys}")
-    if manifest["format_version"] != FORMAT_VERSION:
-        raise CheckpointError(
-            f"{path}: format_version {manifest['format_version']!r}; this version of clapmpc reads {FORMAT_VERSION}"
-        )
-    if manifest["name"] != name:
-        raise CheckpointError(f"{path}: holds model {manifest['name']!r}, not {name!r}")
+    manifest = _parsed_manifest(path, name)
+    check_digest(manifest, path)
     return manifest
 
 
-def _read_weights(path: Path, spec: Any) -> dict[str, torch.Tensor]:
-    if not isinstance(spec, dict) or not {"bytes", "sha256"} <= set(spec):
-        raise CheckpointError(f"{path}: the manifest's weights entry lacks bytes/sha256")
+def _parsed_manifest(path: Path, name: str) -> dict[str, Any]:
+    """The manifest at ``path`` checked against its schema, not yet against its digest."""
+    if not path.is_file():
+        raise CheckpointError(f"{path}: no checkpoint manifest (save_model writes <name>.json and <name>.safetensors)")
+    try:
+        manifest = json.loads(path.read_bytes().decode("utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise CheckpointError(f"{path}: not a readable JSON manifest ({e})") from None
+    check_manifest(manifest, path, name)
+    return dict(manifest)
+
+
+def _read_weights(path: Path, spec: dict[str, Any], manifest: str) -> dict[str, torch.Tensor]:
+    """The tensors of the weights file ``path``, checked against the manifest's ``weights`` entry ``spec``."""
     if not path.is_file():
         raise CheckpointError(f"{path}: weights file is missing")
     try:
@@ -126,14 +130,23 @@ def _read_weights(path: Path, spec: Any) -> dict[str, torch.Tensor]:
         raise CheckpointError(f"{path}: cannot read the weights ({e.strerror or e})") from None
     if len(data) != spec["bytes"]:
         raise CheckpointError(
-            f"{path}: {len(data)} bytes, the manifest expects {spec['bytes']} (truncated or replaced)"
+            f"{path}: {len(data)} bytes, the manifest {manifest} expects {spec['bytes']} (truncated or replaced)"
         )
     if hashlib.sha256(data).hexdigest() != spec["sha256"]:
-        raise CheckpointError(f"{path}: SHA-256 differs from the manifest (corrupt or replaced)")
+        raise CheckpointError(f"{path}: SHA-256 differs from the one in the manifest {manifest} (corrupt or replaced)")
     try:
-        return load_tensors(data)
+        tensors = load_tensors(data)
     except Exception as e:  # safetensors raises its own error types for a bad header
         raise CheckpointError(f"{path}: not a readable safetensors file ({e})") from None
+    for key in sorted(tensors):
+        t = tensors[key]
+        if (t.is_floating_point() or t.is_complex()) and not bool(torch.isfinite(t).all()):
+            bad = int((~torch.isfinite(t)).sum())
+            raise CheckpointError(
+                f"{path}: tensor {key!r} holds {bad} of {t.numel()} values that are not finite (NaN or inf); "
+                "the model cannot run, train it again"
+            )
+    return tensors
 
 
 def _describe_mismatch(expected: Mapping[str, torch.Tensor], found: Mapping[str, torch.Tensor]) -> str:
@@ -173,7 +186,7 @@ def load_model(
         CheckpointError: see the module docstring.
     """
     manifest_path, weights_path = _paths(directory, name)
-    manifest = read_manifest(directory, name)
+    manifest = _parsed_manifest(manifest_path, name)  # its digest last: the specific problems are named first
     registry = MODELS if registry is None else registry
     try:
         cls = model_class(name, registry)
@@ -190,15 +203,22 @@ def load_model(
         theirs, ours = saved.to_dict(), config.to_dict()
         diff = sorted(k for k in set(theirs) | set(ours) if theirs.get(k) != ours.get(k))
         raise CheckpointError(f"{manifest_path}: saved config differs from the expected one in {diff}")
-    tensors = _read_weights(weights_path, manifest["weights"])
+    tensors = _read_weights(weights_path, manifest["weights"], manifest_path.name)
     listed = manifest["tensors"]
-    if not isinstance(listed, dict) or sorted(listed) != sorted(tensors):
+    if sorted(listed) != sorted(tensors):
         raise CheckpointError(f"{weights_path}: tensor names differ from those listed in {manifest_path.name}")
+    for key, t in tensors.items():
+        found, want = [str(t.dtype).removeprefix("torch."), list(t.shape)], [listed[key]["dtype"], listed[key]["shape"]]
+        if found != want:
+            raise CheckpointError(f"{weights_path}: tensor {key!r} is {found}, {manifest_path.name} lists {want}")
     model = cls(saved)
     expected = model.state_dict()
     problem = _describe_mismatch(expected, tensors)
     if problem:
-        raise CheckpointError(f"{weights_path}: does not match {cls.__name__} built from its config: {problem}")
+        raise CheckpointError(
+            f"{weights_path}: does not match {cls.__name__} built from the config in {manifest_path.name}: {problem}"
+        )
+    check_digest(manifest, manifest_path)
     model.load_state_dict(tensors, strict=True)
     model.eval()
     extra = manifest["extra"]

@@ -2,7 +2,9 @@
 
 Preparing a key frame fuses its cameras, renders the canonical views and derives every label
 (:class:`~clapmpc.data.labels.LabelMaker`); that costs tens of milliseconds, so it is done once
-and cached (safetensors + JSON, keyed by the source files' sizes and times and the settings).
+and cached (safetensors + JSON, keyed by the source files' sizes and times and the settings; the
+JSON is sealed with its digest and records the tensors' one, so a damaged cache is prepared again
+with a :class:`~clapmpc.coarse.integrity.CacheWarning`).
 Retract key frames ("move back") are not coarse decisions and are skipped. A step that took several
 key frames (a posture before a pull, a carry before a place) is one decision: the observation of
 its first key frame with the intent of the one that does the step.
@@ -11,7 +13,6 @@ its first key frame with the intent of the one that does the step.
 from __future__ import annotations
 
 import hashlib
-import json
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -20,9 +21,12 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
-from safetensors.torch import load_file, save_file
+from safetensors.torch import load as load_tensors
+from safetensors.torch import save as save_tensors
 
+from clapmpc.coarse import integrity
 from clapmpc.coarse.contract import Progress, TrainingData
+from clapmpc.coarse.integrity import DamagedFileError
 from clapmpc.coarse.proprio import tcp_proprio
 from clapmpc.coarse.step_examples import is_retract
 from clapmpc.data.labels import TARGET, LabelMaker
@@ -102,8 +106,8 @@ class PreparedKeyframes:
         if cache_dir is not None and (cache_dir / f"{key}.json").is_file():
             try:
                 return cls._load(cache_dir, key)
-            except (OSError, ValueError, KeyError):
-                pass  # a torn cache: prepare again
+            except DamagedFileError as exc:
+                integrity.warn_rebuilt(cache_dir / f"{key}.json", str(exc))
         made = cls._prepare(files, size, tokens, progress, codec)
         if cache_dir is not None:
             made._save(cache_dir, key)
@@ -183,20 +187,36 @@ class PreparedKeyframes:
         return cls(tensors, texts, meta)
 
     def _save(self, cache_dir: Path, key: str) -> None:
-        cache_dir.mkdir(parents=True, exist_ok=True)
-        tmp = cache_dir / f"{key}.safetensors.tmp"
-        save_file({k: v.contiguous() for k, v in self.tensors.items()}, str(tmp))
-        tmp.replace(cache_dir / f"{key}.safetensors")
-        meta = {"version": CACHE_VERSION, "texts": self.texts, "meta": self.meta}
-        (cache_dir / f"{key}.json.tmp").write_text(json.dumps(meta))
-        (cache_dir / f"{key}.json.tmp").replace(cache_dir / f"{key}.json")
+        data = save_tensors({k: v.contiguous() for k, v in self.tensors.items()})
+        integrity.write_atomic(cache_dir / f"{key}.safetensors", data)
+        meta = {
+            "version": CACHE_VERSION,
+            "texts": self.texts,
+            "meta": self.meta,
+            "tensors": integrity.file_digest(data),
+        }
+        integrity.write_sealed(cache_dir / f"{key}.json", meta)
 
     @classmethod
     def _load(cls, cache_dir: Path, key: str) -> PreparedKeyframes:
-        meta = json.loads((cache_dir / f"{key}.json").read_text())
+        """The cached key frames, their JSON and tensors checked against their digests.
+
+        Raises:
+            DamagedFileError: unreadable, of another version, or not matching a digest.
+        """
+        meta = integrity.read_sealed(cache_dir / f"{key}.json")
         if meta.get("version") != CACHE_VERSION:
-            raise ValueError("old cache")
-        return cls(load_file(str(cache_dir / f"{key}.safetensors")), meta["texts"], meta["meta"])
+            raise DamagedFileError(f"cache version {meta.get('version')!r}, not {CACHE_VERSION}")
+        tensors_path = cache_dir / f"{key}.safetensors"
+        try:
+            data = tensors_path.read_bytes()
+        except OSError as exc:
+            raise DamagedFileError(f"{tensors_path.name} cannot be read ({exc.strerror or exc})") from None
+        integrity.check_file_digest(data, meta.get("tensors"))
+        try:
+            return cls(dict(load_tensors(data)), meta["texts"], meta["meta"])
+        except Exception as exc:  # a cache that passed its digest but not this version's reader
+            raise DamagedFileError(f"does not fit this version ({exc})") from None
 
     # -- use --------------------------------------------------------------------------------
     def split(self, val_fraction: float, seed: int) -> tuple[list[int], list[int]]:

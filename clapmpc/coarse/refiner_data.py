@@ -21,8 +21,9 @@ approach segments up to the key pose:
 
 Each row's local map and intent vector come from :func:`~clapmpc.coarse.refiner_inputs.refiner_features`
 on the key frame's fixed-camera cloud (fused once per key frame, cropped around the target) and
-the wrist frame nearest the sample. Rows are cached under ``<out>/cache`` (safetensors + JSON, the
-weights' SHA-256 checked on load), keyed by the files, the coarse targets and the options.
+the wrist frame nearest the sample. Rows are cached under ``<out>/cache`` (safetensors + a JSON sealed
+with its digest that records the tensors' SHA-256; a damaged cache is prepared again with a
+:class:`~clapmpc.coarse.integrity.CacheWarning`), keyed by the files, the coarse targets and the options.
 """
 
 from __future__ import annotations
@@ -40,6 +41,7 @@ import torch
 from safetensors.torch import load as load_tensors
 from safetensors.torch import save as save_tensors
 
+from clapmpc.coarse import integrity
 from clapmpc.coarse.refiner_inputs import KEY_PRIMITIVES, PRIMITIVES, REFINED_LABELS
 from clapmpc.coarse.refiner_samples import AUG, COARSE, GT, DemoSamples, KeyframePlan, plan_keyframes, pose_error
 from clapmpc.data.dense import read_dense, read_wrist
@@ -101,13 +103,14 @@ class RefinerOptions:
         if not path.is_file():
             return cls()
         try:
-            return cls(**json.loads(path.read_text()))
-        except (OSError, ValueError, TypeError) as exc:
+            doc = integrity.read_sealed(path, required=False)  # files of older versions have no digest
+            return cls(**{k: v for k, v in doc.items() if k != integrity.DIGEST_KEY})
+        except (integrity.DamagedFileError, TypeError) as exc:
             raise ConfigError(f"{path}: not readable refiner options ({exc})") from None
 
     def save(self, folder: Path, name: str) -> None:
-        folder.mkdir(parents=True, exist_ok=True)
-        (folder / OPTIONS.format(name=name)).write_text(json.dumps(self.to_dict(), indent=2))
+        """Write the options, sealed with their digest, to ``folder``."""
+        integrity.write_sealed(folder / OPTIONS.format(name=name), self.to_dict(), indent=2)
 
 
 def read_coarse_targets(folder: Path) -> dict[str, Any] | None:
@@ -120,9 +123,8 @@ def read_coarse_targets(folder: Path) -> dict[str, Any] | None:
     if not path.is_file():
         return None
     try:
-        doc = json.loads(path.read_text())
-        targets = doc["targets"]
-    except (OSError, ValueError, KeyError, TypeError) as exc:
+        targets = integrity.read_sealed(path, required=False)["targets"]
+    except (integrity.DamagedFileError, KeyError) as exc:
         raise DatasetError(f"{path}: not a coarse-targets file ({exc}); delete it to recompute") from None
     if not isinstance(targets, dict):
         raise DatasetError(f"{path}: 'targets' must map files to demonstrations")
@@ -321,27 +323,27 @@ def _cache_key(
 
 
 def _save(cache_dir: Path, key: str, made: RefinerSamples) -> None:
-    cache_dir.mkdir(parents=True, exist_ok=True)
     data = save_tensors({k: v.contiguous() for k, v in made.tensors.items()})
     name = f"refiner_{key}"
-    (cache_dir / f"{name}.safetensors.tmp").write_bytes(data)
-    (cache_dir / f"{name}.safetensors.tmp").replace(cache_dir / f"{name}.safetensors")
-    meta = {"version": CACHE_VERSION, "sha256": hashlib.sha256(data).hexdigest(), "texts": made.texts,
-            "demos": made.demos}  # fmt: skip
-    (cache_dir / f"{name}.json.tmp").write_text(json.dumps(meta))
-    (cache_dir / f"{name}.json.tmp").replace(cache_dir / f"{name}.json")
+    integrity.write_atomic(cache_dir / f"{name}.safetensors", data)
+    meta = {"version": CACHE_VERSION, "tensors": integrity.file_digest(data), "texts": made.texts, "demos": made.demos}
+    integrity.write_sealed(cache_dir / f"{name}.json", meta)
 
 
 def _load(cache_dir: Path, key: str) -> RefinerSamples | None:
-    """The cached rows, or None when there are none or they do not match their hash (prepared again)."""
+    """The cached rows, or None when there are none; a damaged cache is prepared again, with a warning."""
     name = f"refiner_{key}"
+    if not (cache_dir / f"{name}.json").is_file():
+        return None
     try:
-        meta = json.loads((cache_dir / f"{name}.json").read_text())
+        meta = integrity.read_sealed(cache_dir / f"{name}.json")
+        if meta.get("version") != CACHE_VERSION:
+            raise integrity.DamagedFileError(f"cache version {meta.get('version')!r}, not {CACHE_VERSION}")
         data = (cache_dir / f"{name}.safetensors").read_bytes()
-        if meta.get("version") != CACHE_VERSION or hashlib.sha256(data).hexdigest() != meta.get("sha256"):
-            return None
+        integrity.check_file_digest(data, meta.get("tensors"))
         return RefinerSamples(dict(load_tensors(data)), list(meta["texts"]), list(meta["demos"]))
-    except (OSError, ValueError, KeyError, TypeError):
+    except (integrity.DamagedFileError, OSError, KeyError, TypeError) as exc:
+        integrity.warn_rebuilt(cache_dir / f"{name}.json", str(exc))
         return None
 
 

@@ -3,9 +3,10 @@
 Each model trains into the same ``--out`` folder; together they form the learned planner's
 checkpoint (``planner``, ``keypoint``, ``mask``, ``tokens``: ``<name>.json`` + ``<name>.safetensors``).
 While training, ``<out>/train/<name>/`` holds the resumable state (weights, the optimizer's
-moments and the step, as safetensors + JSON: no pickle), ``metrics.jsonl`` and TensorBoard
-scalars. Batches are drawn from a generator seeded by (seed, step), so a resumed run takes the
-very batches the uninterrupted one would have.
+moments and the step in one safetensors file with its digest, no pickle: see
+:mod:`clapmpc.coarse.train_state`), ``metrics.jsonl`` and TensorBoard scalars. Batches are drawn
+from a generator seeded by (seed, step), so a resumed run takes the very batches the
+uninterrupted one would have.
 
 Every registered model trains through the one loop, :func:`train_model`: the model class builds
 itself and its data (``training_data``) and names its defaults (``train_defaults``), see
@@ -25,14 +26,14 @@ from pathlib import Path
 from typing import Any
 
 import torch
-from safetensors.torch import load_file, save_file
 from torch import nn
 
 from clapmpc.coarse.checkpoint import save_model
 from clapmpc.coarse.config import check_nonnegative, check_positive_int, check_probability
 from clapmpc.coarse.contract import TrainDefaults, TrainingData
 from clapmpc.coarse.registry import MODELS, model_class
-from clapmpc.errors import CheckpointError, ConfigError, DatasetError, UnknownNameError
+from clapmpc.coarse.train_state import load_state, save_state
+from clapmpc.errors import ConfigError, DatasetError, UnknownNameError
 
 ProgressFn = Callable[[str, int, int, dict[str, float]], None]
 """``progress(phase, done, total, metrics)``: ``"prepare"`` while data are prepared, ``"train"`` every step."""
@@ -133,47 +134,6 @@ def _lr(step: int, s: TrainSettings) -> float:
     return s.lr * 0.5 * (1.0 + math.cos(math.pi * min(t, 1.0)))
 
 
-def _save_state(folder: Path, model: nn.Module, opt: torch.optim.Optimizer, step: int, info: dict[str, Any]) -> None:
-    tensors = {f"model/{k}": v.detach().contiguous().clone() for k, v in model.state_dict().items()}
-    state = opt.state_dict()
-    for pid, entry in state["state"].items():
-        for key, value in entry.items():
-            tensors[f"opt/{pid}/{key}"] = torch.as_tensor(value).contiguous().clone()
-    folder.mkdir(parents=True, exist_ok=True)
-    save_file(tensors, str(folder / "state.safetensors.tmp"))
-    (folder / "state.safetensors.tmp").replace(folder / "state.safetensors")
-    (folder / "state.json.tmp").write_text(json.dumps({"step": step, **info}))
-    (folder / "state.json.tmp").replace(folder / "state.json")
-
-
-def _load_state(folder: Path, model: nn.Module, opt: torch.optim.Optimizer, settings: dict[str, Any]) -> int:
-    """The step to continue from (0: nothing to resume)."""
-    if not (folder / "state.json").is_file():
-        return 0
-    try:
-        info = json.loads((folder / "state.json").read_text())
-        tensors = load_file(str(folder / "state.safetensors"))
-    except (OSError, ValueError) as exc:
-        raise CheckpointError(f"{folder}: unreadable training state ({exc}); delete the folder to start over") from None
-    theirs = {k: v for k, v in info.get("settings", {}).items() if k not in ("steps", "threads")}
-    ours = {k: v for k, v in settings.items() if k not in ("steps", "threads")}
-    if theirs != ours:
-        diff = sorted(k for k in ours if ours.get(k) != theirs.get(k))
-        raise CheckpointError(f"{folder}: was trained with other settings ({', '.join(diff)}); use another --out")
-    model_state = {k.removeprefix("model/"): v for k, v in tensors.items() if k.startswith("model/")}
-    try:
-        model.load_state_dict(model_state)
-    except RuntimeError as exc:
-        raise CheckpointError(f"{folder}: the saved weights do not fit this model ({str(exc)[:200]})") from None
-    opt_state = opt.state_dict()
-    for key, value in tensors.items():
-        if key.startswith("opt/"):
-            _, pid, name = key.split("/", 2)
-            opt_state["state"].setdefault(int(pid), {})[name] = value
-    opt.load_state_dict(opt_state)
-    return int(info["step"])
-
-
 @torch.no_grad()
 def _validate(data: TrainingData, batch_size: int) -> dict[str, float]:
     data.model.eval()
@@ -223,7 +183,7 @@ def train_model(
         raise DatasetError(f"{type(net).__name__}: no training samples")
     opt = torch.optim.AdamW(net.parameters(), lr=s.lr or 1e-3, weight_decay=s.weight_decay)
     state = asdict(s) | (record or {})
-    start = _load_state(folder, net, opt, state) if folder is not None else 0
+    start = load_state(folder, net, opt, state) if folder is not None else 0
     writer = _tensorboard(folder / "tb") if folder is not None else None
     log = _open_log(folder)
     net.train()
@@ -239,7 +199,7 @@ def train_model(
                 metrics |= _validate(data, s.batch_size)
             _log(writer, log, step + 1, metrics)
             if folder is not None and (step + 1) % s.save_every == 0:
-                _save_state(folder, net, opt, step + 1, {"settings": state})
+                save_state(folder, net, opt, step + 1, {"settings": state})
             if progress:
                 progress("train", step + 1, s.steps, metrics)
         else:
@@ -250,7 +210,7 @@ def train_model(
         if writer is not None:
             writer.close()
     if folder is not None:
-        _save_state(folder, net, opt, step, {"settings": state})
+        save_state(folder, net, opt, step, {"settings": state})
     finished = step >= s.steps
     if finished:
         net.eval()

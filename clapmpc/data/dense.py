@@ -17,6 +17,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 
+from clapmpc.data.checksum import READ_ERRORS, listed_episodes, verify_episode
 from clapmpc.data.reader import open_demos
 from clapmpc.errors import DatasetError
 from clapmpc.observation import Camera
@@ -102,9 +103,15 @@ def _where(f: h5py.File, demo: str) -> str:
 
 
 def _group(f: h5py.File, demo: str) -> h5py.Group:
-    if S.DATA not in f or demo not in f[S.DATA]:
-        raise DatasetError(f"{_where(f, demo)}: no such demonstration")
-    return f[S.DATA][demo]
+    """The demonstration's group, checked against its checksum (see :mod:`clapmpc.data.checksum`)."""
+    try:
+        if S.DATA not in f or demo not in f[S.DATA]:
+            raise DatasetError(f"{_where(f, demo)}: no such demonstration")
+        group = f[S.DATA][demo]
+    except READ_ERRORS as exc:
+        raise DatasetError(f"{_where(f, demo)}: cannot be read ({exc}); the file is damaged") from None
+    verify_episode(f, demo, required=listed_episodes(f) is not None)
+    return group
 
 
 def _arrays(group: h5py.Group, keys: tuple[str, ...], where: str) -> dict[str, np.ndarray]:
@@ -113,12 +120,15 @@ def _arrays(group: h5py.Group, keys: tuple[str, ...], where: str) -> dict[str, n
         raise DatasetError(f"{where}: {group.name} lacks {missing} (format {S.FORMAT_VERSION} has {list(keys)})")
     try:
         return {k: np.asarray(group[k][()]) for k in keys}
-    except (OSError, ValueError, TypeError) as exc:
+    except READ_ERRORS as exc:
         raise DatasetError(f"{where}: {group.name} cannot be read ({exc})") from None
 
 
 def _labels(group: h5py.Group, where: str) -> tuple[str, ...]:
-    raw = group.attrs.get(S.WAYPOINTS_ATTR)
+    try:
+        raw = group.attrs.get(S.WAYPOINTS_ATTR)
+    except READ_ERRORS as exc:
+        raise DatasetError(f"{where}: {group.name}.{S.WAYPOINTS_ATTR} cannot be read ({exc})") from None
     if raw is None:
         raise DatasetError(f"{where}: {group.name} has no {S.WAYPOINTS_ATTR!r} attribute (the waypoint labels)")
     try:
@@ -148,6 +158,13 @@ def read_dense(f: h5py.File, demo: str) -> DenseTrack:
     Raises:
         DatasetError: see the module docstring.
     """
+    try:
+        return _read_dense(f, demo)
+    except READ_ERRORS as exc:
+        raise DatasetError(f"{_where(f, demo)}: the dense track cannot be read ({exc}); the file is damaged") from None
+
+
+def _read_dense(f: h5py.File, demo: str) -> DenseTrack:
     where = _where(f, demo)
     g = _group(f, demo)
     if S.PROPRIO not in g:
@@ -197,6 +214,13 @@ def read_wrist(f: h5py.File, demo: str, samples: int | None = None) -> WristFram
     Raises:
         DatasetError: see the module docstring.
     """
+    try:
+        return _read_wrist(f, demo, samples)
+    except READ_ERRORS as exc:
+        raise DatasetError(f"{_where(f, demo)}: the wrist frames cannot be read ({exc}); the file is damaged") from None
+
+
+def _read_wrist(f: h5py.File, demo: str, samples: int | None) -> WristFrames:
     where = _where(f, demo)
     g = _group(f, demo)
     if S.WRIST not in g:

@@ -11,15 +11,16 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
+from clapmpc.data.checksum import READ_ERRORS, listed_episodes, verify_episode
 from clapmpc.errors import DatasetError
 from clapmpc.schema import demo as S
 
 
 def open_demos(path: str | Path) -> h5py.File:
-    """Open a demonstration file read-only, checking its format.
+    """Open a demonstration file read-only, checking its format and its header's checksum.
 
     Raises:
-        DatasetError: missing, not HDF5, or not of this schema.
+        DatasetError: missing, not HDF5, not of this schema, or a damaged header.
     """
     path = Path(path)
     if not path.is_file():
@@ -28,7 +29,11 @@ def open_demos(path: str | Path) -> h5py.File:
         f = h5py.File(path, "r")
     except OSError as exc:
         raise DatasetError(f"{path}: not a readable HDF5 file ({exc})") from None
-    version = f[S.DATA].attrs.get("format_version") if S.DATA in f else None
+    try:
+        version = f[S.DATA].attrs.get("format_version") if S.DATA in f else None
+    except READ_ERRORS as exc:
+        f.close()
+        raise DatasetError(f"{path}: the /{S.DATA} header cannot be read ({exc}); the file is damaged") from None
     if version != S.FORMAT_VERSION:
         f.close()
         if isinstance(version, (int, np.integer)) and version < S.FORMAT_VERSION:
@@ -37,12 +42,46 @@ def open_demos(path: str | Path) -> h5py.File:
                 f"(format {S.FORMAT_VERSION} expected); collect it again with `clapmpc collect`"
             )
         raise DatasetError(f"{path}: not a clapmpc demonstration file (format {S.FORMAT_VERSION} expected)")
+    try:
+        listed_episodes(f)
+    except DatasetError:
+        f.close()
+        raise
     return f
 
 
-def demo_names(f: h5py.File) -> list[str]:
-    names = [k for k in f[S.DATA] if k.startswith(S.DEMO_PREFIX)]
-    return sorted(names, key=lambda k: int(k.removeprefix(S.DEMO_PREFIX)))
+def demo_names(f: h5py.File, verify: bool = True) -> list[str]:
+    """The episodes of an open demonstration file, by index; each checked against its checksum.
+
+    Args:
+        f: a file from :func:`open_demos`.
+        verify: check every episode (once per process and file version, see
+            :mod:`clapmpc.data.checksum`) and that the episodes are those the header lists.
+
+    Raises:
+        DatasetError: an entry that is no episode name, an episode the header lists but the file
+            lacks, or an episode that cannot be read or differs from its checksum.
+    """
+    try:
+        keys = list(f[S.DATA])
+    except READ_ERRORS as exc:
+        raise DatasetError(f"{f.filename}: /{S.DATA} cannot be listed ({exc}); the file is damaged") from None
+    found: dict[int, str] = {}
+    for key in keys:
+        if key.startswith(S.DEMO_PREFIX):
+            index = key.removeprefix(S.DEMO_PREFIX)
+            if not index.isdigit():
+                raise DatasetError(f"{f.filename}: entry {key!r} is not demo_<index>; the file is damaged")
+            found[int(index)] = key
+    names = [found[i] for i in sorted(found)]
+    if verify:
+        listed = listed_episodes(f)
+        missing = sorted(listed - set(found)) if listed is not None else []
+        if missing:
+            raise DatasetError(f"{f.filename}: episodes {missing} are listed but missing; the file is damaged")
+        for name in names:
+            verify_episode(f, name, required=listed is not None)
+    return names
 
 
 def _action_of(intents: list[Any]) -> list[int]:
@@ -81,18 +120,26 @@ class KeyframeDataset(Dataset[dict[str, Any]]):
         self.action_of: list[int] = []
         with open_demos(self.path) as f:
             for name in demo_names(f):
-                demo = f[S.DATA][name]
-                if successes_only and not bool(demo.attrs.get("success", False)):
-                    continue
-                keys = sorted(demo[S.KEYFRAMES], key=int)
-                first = len(self.index)
-                self.index += [(name, k) for k in keys]
-                self.action_of += [first + j for j in _action_of([demo[S.KEYFRAMES][k][S.INTENT].attrs for k in keys])]
+                try:
+                    self._add(f[S.DATA][name], name, successes_only)
+                except READ_ERRORS as exc:
+                    raise DatasetError(f"{self.path}: {name} does not follow the schema ({exc})") from None
             if self.index and cameras is None:
                 name, k = self.index[0]
-                cameras = tuple(sorted(f[S.DATA][name][S.KEYFRAMES][k][S.OBS][S.CAMERAS]))
+                try:
+                    cameras = tuple(sorted(f[S.DATA][name][S.KEYFRAMES][k][S.OBS][S.CAMERAS]))
+                except READ_ERRORS as exc:
+                    raise DatasetError(f"{self.path}: {name}/keyframes/{k} has no cameras ({exc})") from None
         self.cameras = cameras or ()
         self._file: h5py.File | None = None
+
+    def _add(self, demo: h5py.Group, name: str, successes_only: bool) -> None:
+        if successes_only and not bool(demo.attrs.get("success", False)):
+            return
+        keys = sorted(demo[S.KEYFRAMES], key=int)
+        first = len(self.index)
+        self.index += [(name, k) for k in keys]
+        self.action_of += [first + j for j in _action_of([demo[S.KEYFRAMES][k][S.INTENT].attrs for k in keys])]
 
     def __len__(self) -> int:
         return len(self.index)
@@ -101,9 +148,9 @@ class KeyframeDataset(Dataset[dict[str, Any]]):
         if self._file is None:  # opened lazily, once per worker process
             self._file = open_demos(self.path)
         name, k = self.index[i]
-        demo = self._file[S.DATA][name]
-        kf = demo[S.KEYFRAMES][k]
         try:
+            demo = self._file[S.DATA][name]
+            kf = demo[S.KEYFRAMES][k]
             cams = [kf[S.OBS][S.CAMERAS][c] for c in self.cameras]
             out: dict[str, Any] = {
                 "rgb": torch.from_numpy(np.stack([c["rgb"][()] for c in cams])).permute(0, 3, 1, 2).float() / 255.0,
@@ -126,6 +173,6 @@ class KeyframeDataset(Dataset[dict[str, Any]]):
                 "instruction": str(demo.attrs["instruction"]),
                 "task": str(demo.attrs["task"]),
             }
-        except (KeyError, ValueError) as exc:
+        except READ_ERRORS as exc:
             raise DatasetError(f"{self.path}: {name}/keyframes/{k} does not follow the schema ({exc})") from None
         return out

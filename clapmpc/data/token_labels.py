@@ -14,6 +14,7 @@ from typing import Any
 import h5py
 import numpy as np
 
+from clapmpc.data.checksum import READ_ERRORS
 from clapmpc.data.reader import demo_names, open_demos
 from clapmpc.errors import DatasetError
 from clapmpc.schema import batch as K
@@ -42,7 +43,7 @@ def tcp_trajectory(f: h5py.File, demo: str, robot: Any | None = None) -> dict[st
     try:
         p = f[S.DATA][demo][S.PROPRIO]
         t, q, gripper = p["t"][()], p["q"][()], p["gripper"][()]
-    except KeyError:
+    except READ_ERRORS:
         raise DatasetError(f"{f.filename}: {demo} has no {S.PROPRIO} trajectory (t, q, gripper)") from None
     if robot is None:
         name = str(f[S.DATA].attrs["robot"])

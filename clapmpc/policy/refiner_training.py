@@ -6,14 +6,14 @@ the keypoint, the cavity of a place "in" something, and the yaw where the step's
 the predicted one) and expands the predicted intent as the fine stage would
 (:func:`clapmpc.fine.alignment.expand`) into the key pose a refiner is handed. :func:`train_refiner`
 writes them to ``<out>/coarse_targets.json`` (with the checkpoint's and files' identity, so a
-stale file is recomputed), the refiner's options beside it, and trains through
+stale file is recomputed, sealed with its digest, so a damaged one is recomputed with a
+:class:`~clapmpc.coarse.integrity.CacheWarning`), the refiner's options beside it, and trains through
 :func:`clapmpc.coarse.train.train_coarse`, which reads both from ``out``.
 """
 
 from __future__ import annotations
 
 import hashlib
-import json
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -22,9 +22,11 @@ import h5py
 import numpy as np
 import torch
 
+from clapmpc.coarse.integrity import DamagedFileError, read_sealed, warn_rebuilt, write_sealed
 from clapmpc.coarse.refiner_data import COARSE_TARGETS, OPTIONS, RefinerOptions
 from clapmpc.coarse.templates import template_row
 from clapmpc.coarse.train import ProgressFn, TrainSettings, demo_files, train_coarse
+from clapmpc.coarse.train_state import state_path
 from clapmpc.data.reader import KeyframeDataset, open_demos
 from clapmpc.errors import CheckpointError, DatasetError, UnknownNameError
 from clapmpc.fine.alignment import expand
@@ -46,14 +48,14 @@ def _observation(f: h5py.File, demo: str, keyframe: str) -> Observation:
         obs = f[S.DATA][demo][S.KEYFRAMES][keyframe][S.OBS]
         cams = {n: Camera(*(obs[S.CAMERAS][n][k][()] for k in S.CAMERA_KEYS)) for n in obs[S.CAMERAS]}
         return Observation(obs["q"][()], obs["dq"][()], float(obs["gripper"][()]), "", cams)
-    except (KeyError, ValueError, TypeError) as exc:
+    except (OSError, KeyError, ValueError, TypeError) as exc:
         raise DatasetError(f"{f.filename}: {demo}/keyframes/{keyframe} has no readable observation ({exc})") from None
 
 
 def _primitive(f: h5py.File, demo: str, keyframe: str) -> str:
     try:
         return str(f[S.DATA][demo][S.KEYFRAMES][keyframe][S.INTENT].attrs["primitive"])
-    except KeyError:
+    except (OSError, KeyError):
         raise DatasetError(f"{f.filename}: {demo}/keyframes/{keyframe} has no intent primitive") from None
 
 
@@ -147,18 +149,15 @@ def coarse_targets(
     path = out / COARSE_TARGETS
     if path.is_file():
         try:
-            doc = json.loads(path.read_text())
-            if doc.get("identity") == identity:
+            doc = read_sealed(path)
+            if doc.get("identity") == identity and isinstance(doc.get("targets"), dict):
                 return dict(doc["targets"])
-        except (OSError, ValueError, KeyError, TypeError, AttributeError):
-            pass  # unreadable: predicted again
+        except DamagedFileError as exc:
+            warn_rebuilt(path, str(exc))
     targets: dict[str, Any] = {}
     for robot_name, group in _by_robot(files).items():
         targets |= predict_coarse_targets(group, coarse, RobotModel.from_name(robot_name), progress)
-    out.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps({"identity": identity, "targets": targets}))
-    tmp.replace(path)
+    write_sealed(path, {"identity": identity, "targets": targets})
     return targets
 
 
@@ -209,7 +208,7 @@ def train_refiner(
         options = RefinerOptions(**(options.to_dict() | {"use_coarse": False}))
     out = Path(out)
     saved = out / OPTIONS.format(name=kind)
-    resumed = (out / "train" / kind / "state.json").is_file() and saved.is_file()
+    resumed = state_path(out / "train" / kind).is_file() and saved.is_file()
     if resumed and RefinerOptions.load(out, kind) != options:
         raise CheckpointError(f"{out}: {kind} was trained with other options ({saved.name}); use another --out")
     options.save(out, kind)

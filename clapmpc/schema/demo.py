@@ -1,9 +1,11 @@
 """The demonstration file layout (HDF5, robomimic-like). Keys are constants here, used everywhere.
 
-    /data                                 attrs: format_version, robot
+    /data                                 attrs: format_version, robot, task, level, episodes (JSON list
+                                          of the episode indices written), header_sha256 (of the others)
     /data/demo_<i>                        attrs: task, variation, level, seed, instruction, success,
                                           segments (JSON {entity: [geom ids]}: "obj/item",
-                                          "container/bin", "cabinet/c", "button/b", "table", "robot")
+                                          "container/bin", "cabinet/c", "button/b", "table", "robot"),
+                                          sha256 (of the episode's name, datasets and attributes)
     /data/demo_<i>/keyframes/<k>/obs/q, dq, gripper          arm joints [rad], [rad/s]; width [m]
     /data/demo_<i>/keyframes/<k>/obs/cameras/<name>/rgb       (H, W, 3) uint8
                                                .../depth      (H, W) float32 [m]
@@ -24,7 +26,9 @@
                          .../rgb (M, h, w, 3) uint8, depth (M, h, w) float32 [m], K (3, 3), T_world_cam (M, 4, 4)
 
 An episode is written under a temporary name and renamed once complete, so a file never holds
-half an episode under a ``demo_`` name.
+half an episode under a ``demo_`` name. The checksums (:mod:`clapmpc.data.checksum`) make a damaged
+file an error instead of other data; files of format 3 written before them (no ``header_sha256``)
+are still read, their episodes unchecked.
 
 Format 3 added the dense tracks (TCP pose, active key frame and waypoint per sample) and the
 wrist camera; files of format 2 are refused (collect them again: ``clapmpc collect``).
@@ -47,4 +51,7 @@ WAYPOINTS_ATTR = "waypoints"
 WRIST = "wrist"
 WRIST_HZ = 10
 WRIST_KEYS = ("t", "sample", "rgb", "depth", "K", "T_world_cam")
+CHECKSUM_ATTR = "sha256"
+HEADER_DIGEST_ATTR = "header_sha256"
+EPISODES_ATTR = "episodes"
 INTENT_ARRAYS = ("T_world_tcp", "gripper_width", "approach", "direction", "distance", "roi")

@@ -190,3 +190,73 @@ def test_no_pickle_in_the_checkpoint_code() -> None:
 
     source = Path(ck.__file__).read_text()
     assert "torch.load(" not in source and "import pickle" not in source
+
+
+def _reseal(directory: Path, model: str, edit: object) -> None:
+    """Edit the manifest with ``edit(manifest)`` and seal it again (a consistent, but wrong, manifest)."""
+    from clapmpc.coarse.integrity import seal
+
+    path = directory / f"{model}.json"
+    manifest = json.loads(path.read_text())
+    edit(manifest)  # type: ignore[operator]
+    path.write_text(json.dumps(seal(manifest)))
+
+
+ROW = {"primitive": "grasp", "offset": [0.0, 0.0, 0.1], "offset_spread": 0.0, "rotation": None, "rotations": [],
+       "keep_rotation": False, "top_down": True, "gripper_width": 0.0, "approach": [0.0, 0.0, -1.0],
+       "direction": [0.0, 0.0, 0.0], "distance": 0.0, "above_floor": None, "samples": 3}  # fmt: skip
+
+
+def test_the_digest_covers_the_manifest_and_the_weights(tmp_path: Path) -> None:
+    _saved(tmp_path)
+    manifest = read_manifest(tmp_path, "keypoint")
+    assert manifest["format_version"] == 2 and len(manifest["sha256"]) == 64
+    _edit_manifest(tmp_path, "keypoint", extra={"codec": {"bins": 9}})  # valid, but not what was saved
+    with pytest.raises(CheckpointError, match=r"keypoint\.json: content differs from its sha256 digest"):
+        load_model(tmp_path, "keypoint")
+    _saved(tmp_path)
+    manifest = json.loads((tmp_path / "keypoint.json").read_text())
+    del manifest["sha256"]
+    (tmp_path / "keypoint.json").write_text(json.dumps(manifest))
+    with pytest.raises(CheckpointError, match=r"keypoint\.json: no 'sha256' digest"):
+        load_model(tmp_path, "keypoint")
+    manifest["format_version"] = 1  # format 1 (before the digest) is still read
+    (tmp_path / "keypoint.json").write_text(json.dumps(manifest))
+    assert load_model(tmp_path, "keypoint")[1] == {"codec": {"bins": 8}}
+
+
+def test_the_manifest_is_checked_against_its_schema(tmp_path: Path) -> None:
+    cases = [
+        (lambda m: m.pop("tensors"), r"not a checkpoint manifest; expected keys"),
+        (lambda m: m.update(comment="hi"), r"unknown fields \['comment'\]"),
+        (lambda m: m["weights"].update(sha256="xyz"), r"weights\.sha256: expected 64 hex digits"),
+        (lambda m: next(iter(m["tensors"].values())).update(shape=[-1]), r"tensors\..*\.shape: expected a list"),
+        (lambda m: m["extra"].update(templates={"grasp": {**ROW, "primitive": "wave"}}),
+         r"extra\.templates\['grasp'\]\.primitive: expected one of \['reach', 'grasp'"),
+        (lambda m: m["extra"].update(templates={"grasp": {k: v for k, v in ROW.items() if k != "offset"}}),
+         r"extra\.templates\['grasp'\]\.offset: expected 3 finite numbers"),
+        (lambda m: m["extra"].update(templates={"grasp": {k: v for k, v in ROW.items() if k != "gripper_width"}}),
+         r"\.gripper_width: expected a finite number or null"),
+    ]  # fmt: skip
+    for edit, message in cases:
+        _saved(tmp_path)
+        _reseal(tmp_path, "keypoint", edit)
+        with pytest.raises(CheckpointError, match=message) as info:
+            load_model(tmp_path, "keypoint")
+        assert "keypoint.json" in str(info.value)
+    _saved(tmp_path)
+    _reseal(tmp_path, "keypoint", lambda m: m["extra"].update(templates={"grasp": ROW}))
+    assert load_model(tmp_path, "keypoint")[1]["templates"]["grasp"] == ROW
+
+
+def test_non_finite_weights_are_refused_naming_the_tensor(tmp_path: Path) -> None:
+    torch.manual_seed(0)
+    model = MODELS["mask"]()
+    name = sorted(model.state_dict())[3]
+    with torch.no_grad():
+        model.state_dict()[name].view(-1)[0] = float("nan")
+    save_model(model, tmp_path)
+    with pytest.raises(
+        CheckpointError, match=rf"mask\.safetensors: tensor '{name}' holds 1 of \d+ values that are not"
+    ):
+        load_model(tmp_path, "mask")

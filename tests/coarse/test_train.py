@@ -157,3 +157,67 @@ def test_a_drawer_pull_is_one_decision_taught_by_the_pull(tmp_path: Path) -> Non
     assert pull["rotations"][0] == pull["rotation"] and all(np.asarray(r)[0, 2] > 0.8 for r in pull["rotations"])
     assert template_table(data)["pull"]["rotations"] == pull["rotations"]  # deterministic
     assert pull["offset_spread"] > 0.01  # not a move relative to the TCP
+
+
+def _damage(path: Path, how: str) -> None:
+    data = bytearray(path.read_bytes())
+    if how == "truncate":
+        data = data[: len(data) // 2]
+    else:
+        data[len(data) - 5] ^= 0x10  # inside the last tensor's bytes: still a readable safetensors file
+    path.write_bytes(bytes(data))
+
+
+@pytest.mark.parametrize("how", ["truncate", "flip"])
+def test_a_damaged_training_state_is_a_one_line_error(tmp_path: Path, how: str) -> None:
+    settings = TrainSettings(steps=4, batch_size=3, warmup=2, eval_every=2, save_every=2, threads=1)
+    assert not train_model(_synthetic(), settings, tmp_path, stop_after=2).finished
+    _damage(tmp_path / "state.safetensors", how)
+    with pytest.raises(CheckpointError, match=r"state\.safetensors: damaged training state .*delete .* to start over"):
+        train_model(_synthetic(), settings, tmp_path)
+
+
+def test_a_damaged_cache_is_prepared_again_with_a_warning(demos: Path, tmp_path: Path) -> None:
+    from clapmpc.coarse.dataset import PreparedKeyframes
+    from clapmpc.coarse.integrity import CacheWarning
+
+    files = [demos / "press_button.h5"]
+    first = PreparedKeyframes.build(files, tmp_path, 32, None)
+    (meta,) = tmp_path.glob("*.json")
+    (tensors,) = tmp_path.glob("*.safetensors")
+    for damaged in (meta, tensors):
+        _damage(damaged, "flip")
+        with pytest.warns(CacheWarning, match=r"damaged cache .*preparing it again"):
+            again = PreparedKeyframes.build(files, tmp_path, 32, None)
+        assert again.texts == first.texts and again.tensors.keys() == first.tensors.keys()
+        for key, value in first.tensors.items():  # the very same tensors (NaN where no label applies)
+            torch.testing.assert_close(again.tensors[key], value, rtol=0, atol=0, equal_nan=True)
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", CacheWarning)  # a whole cache is read back without a warning
+        PreparedKeyframes.build(files, tmp_path, 32, None)
+
+
+def test_damaged_coarse_targets_are_predicted_again_with_a_warning(
+    demos: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import clapmpc.policy.refiner_training as rt
+    from clapmpc.coarse.integrity import CacheWarning
+
+    calls: list[int] = []
+
+    def predict(files: object, *args: object) -> dict:
+        calls.append(1)
+        return {"f": {"demo_0": {}}}
+
+    monkeypatch.setattr(rt, "predict_coarse_targets", predict)
+    (tmp_path / "coarse").mkdir()
+    files = [demos / "press_button.h5"]
+    assert rt.coarse_targets(files, tmp_path / "coarse", tmp_path) == {"f": {"demo_0": {}}}
+    assert rt.coarse_targets(files, tmp_path / "coarse", tmp_path) and len(calls) == 1  # kept
+    path = tmp_path / "coarse_targets.json"
+    path.write_text(path.read_text().replace("demo_0", "demo_9"))
+    with pytest.warns(CacheWarning, match=r"coarse_targets\.json: damaged cache"):
+        assert rt.coarse_targets(files, tmp_path / "coarse", tmp_path) == {"f": {"demo_0": {}}}
+    assert len(calls) == 2
