@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import sys
 from pathlib import Path
 from typing import Annotated, Any
@@ -20,7 +21,7 @@ app = typer.Typer(
 )
 robot_app = typer.Typer(help="Robots: list, check, import from URDF.", no_args_is_help=True)
 app.add_typer(robot_app, name="robot")
-task_app = typer.Typer(help="Task families: list them.", no_args_is_help=True)
+task_app = typer.Typer(help="Task families: list and check them.", no_args_is_help=True)
 app.add_typer(task_app, name="task")
 bench_app = typer.Typer(help="Benchmarks: print a table, optionally write JSON.", no_args_is_help=True)
 app.add_typer(bench_app, name="bench")
@@ -46,12 +47,35 @@ WorldOption = Annotated[
         "privileged (the simulator's scene; default for the oracle) or table (the calibrated fixtures only)",
     ),
 ]
-WorkersOption = Annotated[int, typer.Option("--workers", min=1, help="episodes run in this many workers")]
+WorkersOption = Annotated[int, typer.Option("--workers", min=1, max=256, help="episodes run in this many workers")]
 BackendOption = Annotated[str, typer.Option("--backend", help="the parallel backend: process or ray")]
 AddressOption = Annotated[
     str,
     typer.Option("--address", help="with --backend ray: a running cluster, 'auto' or HOST:PORT (default: a local one)"),
 ]
+
+
+def positive_finite(value: float | None) -> float | None:
+    """A typer callback: the option, if given, is a finite number > 0 (a learning rate, say)."""
+    if value is not None and not (math.isfinite(value) and value > 0):
+        raise typer.BadParameter(f"expected a finite number > 0, got {value}")
+    return value
+
+
+def finite(value: float | None) -> float | None:
+    """A typer callback: the option, if given, is a finite number (``min``/``max`` let NaN through)."""
+    if value is not None and not math.isfinite(value):
+        raise typer.BadParameter(f"expected a finite number, got {value}")
+    return value
+
+
+SeedOption = Annotated[int, typer.Option("--seed", min=0, max=2**31 - 1, help="first seed (≥ 0)")]
+
+
+def one_line(error: BaseException) -> str:
+    """An error's message on one line, whatever a library put in it."""
+    text = " ".join(str(error).split())
+    return text if isinstance(error, ClapmpcError) else f"{type(error).__name__}: {text}"
 
 
 def write_json(path: Path, payload: Any) -> None:

@@ -15,7 +15,7 @@ def collect_cmd(
     task: Annotated[str, typer.Option("--task", help="task family")],
     out: Annotated[Path, typer.Option("--out", help="HDF5 file to write (or resume)")],
     level: Annotated[str, typer.Option("--level")] = "L1",
-    episodes: Annotated[int, typer.Option("--episodes", min=1)] = 20,
+    episodes: Annotated[int, typer.Option("--episodes", min=1, max=1_000_000)] = 20,
     robot: RobotOption = "panda",
     workers: WorkersOption = 1,
     backend: BackendOption = "process",

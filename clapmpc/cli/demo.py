@@ -19,5 +19,7 @@ def demo(
 ) -> None:
     """The main job: collect L1 demonstrations, train the coarse planner, evaluate L1–L4, report."""
     from clapmpc.eval.demo import run_demo
+    from clapmpc.robot.spec import find_spec
 
+    find_spec(robot)  # an unknown robot fails here, before the output folder is made
     run_demo(out, quick=quick, robot=robot, workers=workers, console=console)

@@ -34,11 +34,14 @@ def eval_cmd(
     refiner: RefinerOption = "qp",
     refiner_checkpoint: RefinerCheckpointOption = "",
     world: WorldOption = None,
+    phrasing: Annotated[
+        str, typer.Option("--phrasing", help="the instructions: train (the task files') or held_out (evaluation only)")
+    ] = "train",
     robot: RobotOption = "panda",
-    episodes: Annotated[int, typer.Option("--episodes", min=1, help="per task, level and seed")] = 5,
-    seeds: Annotated[int, typer.Option("--seeds", min=1)] = 1,
+    episodes: Annotated[int, typer.Option("--episodes", min=1, max=100_000, help="per task, level and seed")] = 5,
+    seeds: Annotated[int, typer.Option("--seeds", min=1, max=1000)] = 1,
     workers: WorkersOption = 2,
-    videos: Annotated[int, typer.Option("--videos", min=0, help="episodes filmed per level")] = 1,
+    videos: Annotated[int, typer.Option("--videos", min=0, max=1000, help="episodes filmed per level")] = 1,
     backend: BackendOption = "process",
     address: AddressOption = "",
 ) -> None:
@@ -56,6 +59,7 @@ def eval_cmd(
         refiner=refiner,
         refiner_checkpoint=refiner_checkpoint,
         world=world,
+        phrasing=phrasing,
         robot=robot,
         episodes=episodes,
         seeds=seeds,

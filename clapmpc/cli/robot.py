@@ -6,27 +6,33 @@ from pathlib import Path
 from typing import Annotated, Any
 
 import typer
+from rich.markup import escape
 from rich.table import Table
 
-from clapmpc.cli.app import console, robot_app, split_list, write_json
+from clapmpc.cli.app import console, one_line, robot_app, split_list, write_json
 from clapmpc.errors import ClapmpcError
 
 
 @robot_app.command("list")
 def robot_list() -> None:
-    """List the robots found in robots/ (and $CLAPMPC_ROBOTS_PATH)."""
-    from clapmpc.robot.spec import available_robots, find_spec
+    """List the robots found in robots/ (and $CLAPMPC_ROBOTS_PATH); an invalid file is one line below the table."""
+    from clapmpc.robot.spec import load_spec, robot_spec_files
 
     table = Table("robot", "arm joints", "tcp", "gripper", "description")
-    for name in available_robots():
+    invalid = []
+    for name, path in robot_spec_files().items():
         try:
-            spec = find_spec(name)
-        except ClapmpcError as exc:
-            table.add_row(name, "-", "-", "-", f"[red]invalid: {exc}[/red]")
+            spec = load_spec(path)
+        except Exception as exc:  # one bad file, whatever its fault, never hides the others
+            table.add_row(escape(name), "-", "-", "-", "[red]invalid (below)[/red]")
+            invalid.append(one_line(exc) if isinstance(exc, ClapmpcError) else f"{path}: {one_line(exc)}")
             continue
         gripper = ", ".join(spec.gripper.joints) if spec.gripper else "none"
-        table.add_row(name, str(len(spec.arm.joints)), spec.tcp.frame, gripper, spec.description)
+        table.add_row(escape(name), str(len(spec.arm.joints)), escape(spec.tcp.frame), escape(gripper),
+                      escape(spec.description))  # fmt: skip
     console.print(table)
+    for line in invalid:
+        console.print(f"invalid: {line}", markup=False, highlight=False, soft_wrap=True)
 
 
 def _print_checks(robot_name: str, results: list[Any]) -> bool:
@@ -63,7 +69,7 @@ def robot_import(
     gripper: Annotated[str, typer.Option("--gripper", help="auto, none, or a gripper URDF to attach")] = "auto",
     out: Annotated[Path | None, typer.Option("--out", help="folder to write NAME/robot.toml in")] = None,
     samples: Annotated[
-        int, typer.Option("--samples", min=100, help="random configurations for collision pairs")
+        int, typer.Option("--samples", min=100, max=1_000_000, help="random configurations for collision pairs")
     ] = 1000,
 ) -> None:
     """Import a URDF as a new robot, then run `robot check` on it."""

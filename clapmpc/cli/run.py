@@ -14,6 +14,7 @@ from clapmpc.cli.app import (
     RefinerCheckpointOption,
     RefinerOption,
     RobotOption,
+    SeedOption,
     WorldOption,
     app,
     console,
@@ -30,9 +31,9 @@ def run(
     refiner: RefinerOption = "qp",
     refiner_checkpoint: RefinerCheckpointOption = "",
     world: WorldOption = None,
-    episodes: Annotated[int, typer.Option("--episodes", min=1)] = 1,
+    episodes: Annotated[int, typer.Option("--episodes", min=1, max=100_000)] = 1,
     level: Annotated[str, typer.Option("--level", help="L1, L2, L3 or L4")] = "L1",
-    seed: Annotated[int, typer.Option("--seed", help="first seed")] = 0,
+    seed: SeedOption = 0,
     video: Annotated[Path | None, typer.Option("--video", help="MP4 of the first episode")] = None,
     json_path: Annotated[Path | None, typer.Option("--json", help="write the episodes as JSON")] = None,
 ) -> None:
@@ -80,7 +81,7 @@ def run(
 def views_cmd(
     task: Annotated[str, typer.Option("--task", help="task family")] = "put_on",
     robot: RobotOption = "panda",
-    seed: Annotated[int, typer.Option("--seed")] = 0,
+    seed: SeedOption = 0,
     level: Annotated[str, typer.Option("--level")] = "L1",
     out: Annotated[Path, typer.Option("--out", help="PNG to write")] = Path("runs/views.png"),
 ) -> None:

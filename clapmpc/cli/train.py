@@ -10,7 +10,7 @@ from typing import TYPE_CHECKING, Annotated, Any
 import typer
 from rich.table import Table
 
-from clapmpc.cli.app import console, train_app, write_json
+from clapmpc.cli.app import console, finite, positive_finite, train_app, write_json
 
 if TYPE_CHECKING:
     from clapmpc.coarse.train import ProgressFn
@@ -21,10 +21,10 @@ def train_coarse_cmd(
     data: Annotated[str, typer.Option("--data", help="demonstration file(s) or folder(s), comma-separated")],
     model: Annotated[str, typer.Option("--model", help="planner, keypoint, mask or tokens")],
     out: Annotated[Path, typer.Option("--out", help="checkpoint folder (shared by the models); resumes")],
-    steps: Annotated[int | None, typer.Option("--steps", min=1, help="default: the model's")] = None,
-    batch_size: Annotated[int | None, typer.Option("--batch-size", min=1)] = None,
-    lr: Annotated[float | None, typer.Option("--lr")] = None,
-    seed: Annotated[int, typer.Option("--seed")] = 0,
+    steps: Annotated[int | None, typer.Option("--steps", min=1, max=10_000_000, help="default: the model's")] = None,
+    batch_size: Annotated[int | None, typer.Option("--batch-size", min=1, max=65_536)] = None,
+    lr: Annotated[float | None, typer.Option("--lr", callback=positive_finite, help="learning rate (> 0)")] = None,
+    seed: Annotated[int, typer.Option("--seed", min=0, max=2**31 - 1)] = 0,
 ) -> None:
     """Train one coarse model on L1 demonstrations (progress, TensorBoard, validation, resume)."""
     from clapmpc.coarse.train import TrainSettings, train_coarse
@@ -44,15 +44,15 @@ def train_refiner_cmd(
     coarse: Annotated[
         Path | None, typer.Option("--coarse", help="learned planner folder whose targets the refiner learns to correct")
     ] = None,
-    steps: Annotated[int | None, typer.Option("--steps", min=1, help="default: the model's")] = None,
-    batch_size: Annotated[int | None, typer.Option("--batch-size", min=1)] = None,
-    lr: Annotated[float | None, typer.Option("--lr")] = None,
-    seed: Annotated[int, typer.Option("--seed")] = 0,
-    augment: Annotated[int, typer.Option("--augment", min=0, help="bootstrapped targets per key frame")] = 3,
+    steps: Annotated[int | None, typer.Option("--steps", min=1, max=10_000_000, help="default: the model's")] = None,
+    batch_size: Annotated[int | None, typer.Option("--batch-size", min=1, max=65_536)] = None,
+    lr: Annotated[float | None, typer.Option("--lr", callback=positive_finite, help="learning rate (> 0)")] = None,
+    seed: Annotated[int, typer.Option("--seed", min=0, max=2**31 - 1)] = 0,
+    augment: Annotated[int, typer.Option("--augment", min=0, max=1000, help="bootstrapped targets per key frame")] = 3,
     curriculum: Annotated[
         bool, typer.Option("--curriculum", help="diffusion: mix in predicted targets as training goes on")
     ] = False,
-    curriculum_max: Annotated[float, typer.Option("--curriculum-max", min=0.0, max=1.0)] = 0.5,
+    curriculum_max: Annotated[float, typer.Option("--curriculum-max", min=0.0, max=1.0, callback=finite)] = 0.5,
 ) -> None:
     """Train a learned refiner on dense demonstrations (coarse targets first; progress, TensorBoard, resume)."""
     from clapmpc.coarse.refiner_data import RefinerOptions

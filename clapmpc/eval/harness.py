@@ -28,6 +28,7 @@ from clapmpc.policy.refiners import check_refiner
 
 EPISODES_FILE = "episodes.jsonl"
 SUMMARY_FILE = "summary.json"
+CONFIG_FILE = "config.json"
 LEVELS = ("L1", "L2", "L3", "L4")
 UNCOMPARED = ("workers", "videos", "backend")  # settings a run may resume with other values of
 SEED_STRIDE = 1000
@@ -44,6 +45,7 @@ class EvalConfig:
     refiner: str = "qp"
     refiner_checkpoint: str = ""
     world: str | None = None  # what the fine stage avoids (clapmpc.eval.planners.WORLDS); None: the planner's default
+    phrasing: str = "train"  # the instructions: the task files' (train) or the held-out ones (clapmpc.sim.phrasing)
     robot: str = "panda"
     episodes: int = 5  # per (task, level, seed)
     seeds: int = 1
@@ -56,11 +58,16 @@ class EvalConfig:
         check_backend(self.backend)
         check_refiner(self.refiner, self.refiner_checkpoint)
         check_world(self.world)
+        from clapmpc.sim.phrasing import check_phrasing
+
+        check_phrasing(self.phrasing)
         for level in self.levels:
             if level not in LEVELS:
                 raise UnknownNameError("level", level, list(LEVELS))
-        if self.episodes < 1 or self.seeds < 1 or self.workers < 1:
-            raise ClapmpcError("episodes, seeds and workers must each be at least 1")
+        for name, lowest in (("episodes", 1), ("seeds", 1), ("workers", 1), ("videos", 0)):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < lowest:
+                raise ClapmpcError(f"--{name} must be a whole number ≥ {lowest}, got {value!r}")
 
 
 @dataclass(frozen=True)
@@ -119,35 +126,85 @@ def _run_job(job: Job) -> dict[str, Any]:
         Path(job.video).parent.mkdir(parents=True, exist_ok=True)
     seed = SEED_STRIDE * (job.seed + 1) + job.index
     family = find_family(job.task)
-    out = worker().episode(family, job.variation, seed, video=job.video).to_json()
+    phrasing = _config[0].phrasing if _config else "train"
+    out = worker().episode(family, job.variation, seed, video=job.video, phrasing=phrasing).to_json()
     out.update(level=job.level, eval_seed=job.seed, index=job.index)
     return out
 
 
 # -- driver -----------------------------------------------------------------------------------
+FIX = "delete the folder or pass another --out"
+RECORD_FIELDS: dict[str, type | tuple[type, ...]] = {  # what every record holds, and what summaries read
+    "task": str, "level": str, "eval_seed": int, "index": int, "success": bool, "coarse_calls": int,
+    "coarse_ms_per_call": (int, float), "fine_us_per_tick": (int, float), "ticks": int,
+    "wall_seconds": (int, float), "sim_seconds": (int, float),
+}  # fmt: skip
+OPTIONAL_NUMBERS = ("refiner_calls", "refiner_ms_per_call", "world_updates", "world_ms_per_update", "resyncs",
+                    "unintended_contacts", "deepest_penetration_mm", "largest_contact_force_n")  # fmt: skip
+
+
+def record_problem(record: Any) -> str | None:
+    """What makes ``record`` no episode record of this harness, or None if it is one."""
+    if not isinstance(record, dict):
+        return f"a JSON {type(record).__name__}, not an object"
+    for key, kind in RECORD_FIELDS.items():
+        value = record.get(key)
+        if key not in record or not isinstance(value, kind) or (isinstance(value, bool) and kind is not bool):
+            return f"{key!r} is missing or not a {kind.__name__ if isinstance(kind, type) else 'number'}"
+    for key in OPTIONAL_NUMBERS:
+        if key in record and (isinstance(record[key], bool) or not isinstance(record[key], int | float)):
+            return f"{key!r} is not a number"
+    if record["level"] not in LEVELS or record["eval_seed"] < 0 or record["index"] < 0:
+        return "its level, eval_seed or index is out of range"
+    return None
+
+
 def read_records(out: Path) -> list[dict[str, Any]]:
-    """The episodes already in ``RUN_DIR/episodes.jsonl`` (a torn last line is dropped)."""
+    """The episodes already in ``RUN_DIR/episodes.jsonl`` (a torn last line is dropped).
+
+    Raises:
+        ClapmpcError: any other line is no episode record (one line, naming the file, the line and the fix).
+    """
     path = out / EPISODES_FILE
     if not path.is_file():
         return []
+    try:
+        lines = path.read_text().splitlines()
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ClapmpcError(f"{path}: unreadable ({exc}); {FIX}") from None
     records = []
-    for line in path.read_text().splitlines():
+    last = max((k for k, line in enumerate(lines) if line.strip()), default=-1)
+    for k, line in enumerate(lines):
+        if not line.strip():
+            continue
         try:
-            records.append(json.loads(line))
-        except json.JSONDecodeError:
-            continue  # the line a killed run was writing
+            record = json.loads(line)
+        except (json.JSONDecodeError, RecursionError):
+            if k == last:
+                continue  # the line a killed run was writing
+            raise ClapmpcError(f"{path}:{k + 1}: not JSON, so no episode record; {FIX}") from None
+        problem = record_problem(record)
+        if problem is not None:
+            raise ClapmpcError(f"{path}:{k + 1}: no episode record ({problem}); {FIX}")
+        records.append(record)
     return records
 
 
 def run_eval(
     config: EvalConfig, out: Path, progress: Callable[[int, int, dict[str, Any]], None] | None = None
 ) -> dict[str, Any]:
-    """Run (or resume) an evaluation into ``out``; returns the summary (also written as JSON)."""
-    jobs = plan_jobs(config, out)  # an unknown task fails here, before anything is written
-    out.mkdir(parents=True, exist_ok=True)
-    _check_same_config(config, out)
+    """Run (or resume) an evaluation into ``out``; returns the summary (also written as JSON).
+
+    Everything that can be checked is checked before anything is written: the tasks and levels,
+    the robot, the checkpoint folders, and a folder's earlier configuration and episodes.
+    """
+    jobs = plan_jobs(config, out)  # an unknown task fails here
+    _check_runnable(config)
+    _check_same_config(config, out)  # so does a folder of another configuration, or a damaged one
     done = {(r["task"], r["level"], r["eval_seed"], r["index"]) for r in read_records(out)}
     todo = [j for j in jobs if j.key not in done]
+    out.mkdir(parents=True, exist_ok=True)
+    write_json_atomic(out / CONFIG_FILE, asdict(config))
     _rewrite_clean(out)
     with (out / EPISODES_FILE).open("a") as sink:
         results = run_jobs(_run_job, todo, _init_worker, (config,), config.workers, config.backend)
@@ -186,19 +243,46 @@ def _rewrite_clean(out: Path) -> None:
         tmp.replace(path)
 
 
+def _check_runnable(config: EvalConfig) -> None:
+    """The robot builds and the checkpoint folders exist: what the workers would otherwise find out too late."""
+    from clapmpc.robot.model import RobotModel
+
+    RobotModel.from_name(config.robot)
+    for option, folder in (("--checkpoint", config.checkpoint), ("--refiner-checkpoint", config.refiner_checkpoint)):
+        if folder and not Path(folder).is_dir():
+            raise ClapmpcError(f"{option} {folder}: no such folder")
+
+
+def read_config(out: Path) -> dict[str, Any] | None:
+    """The configuration a run folder holds (None: a new folder).
+
+    Raises:
+        ClapmpcError: ``config.json`` is damaged (one line, with the fix).
+    """
+    path = out / CONFIG_FILE
+    if not path.exists():
+        return None
+    try:
+        theirs = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
+        why = " ".join(str(exc).split())
+        raise ClapmpcError(f"{path}: damaged, not the JSON a run writes ({why}); {FIX}") from None
+    if not isinstance(theirs, dict):
+        raise ClapmpcError(f"{path}: damaged, a JSON {type(theirs).__name__} and not the settings of a run; {FIX}")
+    return theirs
+
+
 def _check_same_config(config: EvalConfig, out: Path) -> None:
     """A run folder holds one configuration: resuming with another would mix their episodes."""
-    path = out / "config.json"
-    mine = asdict(config)
-    compared = {k: v for k, v in mine.items() if k not in UNCOMPARED}
-    if path.is_file():
-        theirs = {k: v for k, v in json.loads(path.read_text()).items() if k not in UNCOMPARED}
-        theirs = {k: list(v) if isinstance(v, list | tuple) else v for k, v in theirs.items()}
-        ours = {k: list(v) if isinstance(v, list | tuple) else v for k, v in compared.items()}
-        if theirs != ours:
-            diff = sorted(k for k in ours if ours.get(k) != theirs.get(k))
-            raise ClapmpcError(f"{out} holds an evaluation with other settings ({', '.join(diff)}); use another --out")
-    path.write_text(json.dumps(mine, indent=2))
+    theirs = read_config(out)
+    if theirs is None:
+        return
+    compared = {k: v for k, v in asdict(config).items() if k not in UNCOMPARED}
+    theirs = {k: list(v) if isinstance(v, list | tuple) else v for k, v in theirs.items() if k not in UNCOMPARED}
+    ours = {k: list(v) if isinstance(v, list | tuple) else v for k, v in compared.items()}
+    if theirs != ours:
+        diff = sorted(k for k in ours if ours.get(k) != theirs.get(k))
+        raise ClapmpcError(f"{out} holds an evaluation with other settings ({', '.join(diff)}); use another --out")
 
 
 def _rate(records: list[dict[str, Any]]) -> dict[str, Any]:
@@ -256,6 +340,7 @@ def summarize(records: list[dict[str, Any]], config: EvalConfig) -> dict[str, An
     return {
         "config": asdict(config),
         "world": ",".join(worlds) or world_for(check_planner(config.planner, config.checkpoint), config.world),
+        "phrasing": config.phrasing,
         "levels": levels,
         "tasks": dict(tasks),
         "latency": {

@@ -25,6 +25,7 @@ import numpy as np
 import pinocchio as pin
 
 from clapmpc.errors import RobotSpecError
+from clapmpc.robot.import_files import copy_urdf, package_reference, remove_copies, toml_value
 from clapmpc.robot.pinocchio_model import build_pinocchio, colliding_link_pairs, link_of, set_collision_pairs
 from clapmpc.robot.spec import SPEC_FILENAME, load_spec
 from clapmpc.robot.urdf import (
@@ -36,7 +37,6 @@ from clapmpc.robot.urdf import (
     parse_urdf,
     read_srdf,
     read_urdf,
-    share_dirs,
 )
 
 GRIPPER_WORDS = ("gripper", "finger", "jaw", "claw")
@@ -200,17 +200,6 @@ def disabled_pairs_by_sampling(
     return sorted(tuple(sorted(p)) for p in disabled)  # type: ignore[misc]
 
 
-def _package_reference(path: Path) -> tuple[str, str] | None:
-    for share in share_dirs():
-        try:
-            rel = path.resolve().relative_to(share.resolve())
-        except ValueError:
-            continue
-        package, *rest = rel.parts
-        return package, "/".join(rest)
-    return None
-
-
 def _choose_home(
     doc: UrdfDoc, arm: list[str], srdf_state: dict[str, float], sampler: CollisionSampler, ignore: set[frozenset[str]]
 ) -> list[float]:
@@ -329,22 +318,11 @@ def _bounded(doc: UrdfDoc) -> UrdfDoc:
     return parse_urdf(ET.tostring(root, encoding="unicode"), doc.source)
 
 
-def _toml(value: Any) -> str:
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if isinstance(value, (int, float)):
-        return repr(float(value)) if isinstance(value, float) else str(value)
-    if isinstance(value, str):
-        return '"' + value.replace("\\", "\\\\").replace('"', '\\"') + '"'
-    if isinstance(value, (list, tuple)):
-        return "[" + ", ".join(_toml(v) for v in value) + "]"
-    raise TypeError(type(value))
-
-
 def write_spec(plan: ImportPlan, out_dir: Path) -> Path:
     """Write ``out_dir/<name>/robot.toml`` and return its path; nothing is left behind on error.
 
-    Attached URDFs are referenced where they are (their meshes may be relative to them).
+    A URDF outside an installed package, and every attached URDF, is copied into the new folder
+    with its meshes: a spec names only paths inside its folder or a package.
     """
     if not re.fullmatch(r"[A-Za-z0-9_\-]+", plan.name):
         raise RobotSpecError("a robot name may hold only letters, digits, '_' and '-'", field="--name")
@@ -353,44 +331,50 @@ def write_spec(plan: ImportPlan, out_dir: Path) -> Path:
         folder.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise RobotSpecError(f"cannot create {folder}: {exc.strerror}", field="--out") from None
-    lines = [f"# Imported by `clapmpc robot import` from {plan.urdf_path.name}.", f"name = {_toml(plan.name)}", ""]
-    lines.append("[urdf]")
-    ref = _package_reference(plan.urdf_path)
-    if ref is not None:
-        lines += [f"package = {_toml(ref[0])}", f"path = {_toml(ref[1])}"]
-        srdf_ref = _package_reference(plan.srdf_path) if plan.srdf_path else None
-        if srdf_ref is not None and srdf_ref[0] == ref[0]:
-            lines.append(f"srdf = {_toml(srdf_ref[1])}")
-    else:
-        lines.append(f"file = {_toml(str(plan.urdf_path))}")
-    for att in plan.attach:
-        src = Path(att["file"]).resolve()
-        lines += ["", "[[attach]]", f"file = {_toml(str(src))}", f"parent = {_toml(att['parent'])}"]
-    lines += [
-        "",
-        "[arm]",
-        f"joints = {_toml(plan.arm_joints)}",
-        f"home = {_toml(plan.home)}",
-        f"velocity_limits = {_toml(plan.velocity_limits)}",
-        "",
-        "[tcp]",
-        f"frame = {_toml(plan.tcp_frame)}",
-    ]
-    if plan.gripper is not None:
-        lines += ["", "[gripper]"] + [f"{k} = {_toml(v)}" for k, v in plan.gripper.items()]
-    lines += ["", "[collision]", "disabled_pairs = ["]
-    lines += [f"  {_toml(list(p))}," for p in plan.disabled_pairs]
-    lines += ["]", ""]
-    path = folder / SPEC_FILENAME
-    tmp = path.with_suffix(".toml.tmp")
-    tmp.write_text("\n".join(lines))
+    copied: list[Path] = []
     try:
+        lines = _spec_lines(plan, folder, copied)
+        path = folder / SPEC_FILENAME
+        tmp = path.with_suffix(".toml.tmp")
+        tmp.write_text("\n".join(lines))
+        copied.append(tmp)
         load_spec(tmp)  # what we write must parse
     except RobotSpecError:
-        tmp.unlink()
+        remove_copies(copied)
         raise
     tmp.replace(path)
     return path
+
+
+def _spec_lines(plan: ImportPlan, folder: Path, copied: list[Path]) -> list[str]:
+    lines = [f"# Imported by `clapmpc robot import` from {plan.urdf_path.name}.", f"name = {toml_value(plan.name)}", ""]
+    lines.append("[urdf]")
+    ref = package_reference(plan.urdf_path)
+    if ref is not None:
+        lines += [f"package = {toml_value(ref[0])}", f"path = {toml_value(ref[1])}"]
+        srdf_ref = package_reference(plan.srdf_path) if plan.srdf_path else None
+        if srdf_ref is not None and srdf_ref[0] == ref[0]:
+            lines.append(f"srdf = {toml_value(srdf_ref[1])}")
+    else:
+        lines.append(f"file = {toml_value(copy_urdf(plan.urdf_path, folder, copied))}")
+    for att in plan.attach:
+        rel = copy_urdf(Path(att["file"]).resolve(), folder, copied)
+        lines += ["", "[[attach]]", f"file = {toml_value(rel)}", f"parent = {toml_value(att['parent'])}"]
+    lines += [
+        "",
+        "[arm]",
+        f"joints = {toml_value(plan.arm_joints)}",
+        f"home = {toml_value(plan.home)}",
+        f"velocity_limits = {toml_value(plan.velocity_limits)}",
+        "",
+        "[tcp]",
+        f"frame = {toml_value(plan.tcp_frame)}",
+    ]
+    if plan.gripper is not None:
+        lines += ["", "[gripper]"] + [f"{k} = {toml_value(v)}" for k, v in plan.gripper.items()]
+    lines += ["", "[collision]", "disabled_pairs = ["]
+    lines += [f"  {toml_value(list(p))}," for p in plan.disabled_pairs]
+    return [*lines, "]", ""]
 
 
 __all__ = ["ImportPlan", "find_arm_chain", "plan_import", "propose_tcp", "write_spec"]

@@ -17,8 +17,9 @@ from clapmpc.errors import RobotSpecError
 from clapmpc.geometry.se3 import Array, make_transform
 from clapmpc.robot import mujoco_model
 from clapmpc.robot.pinocchio_model import add_tcp_frame, build_pinocchio, set_collision_pairs
+from clapmpc.robot.sources import compose_urdf, spec_srdf_path
 from clapmpc.robot.spec import RobotSpec, find_spec
-from clapmpc.robot.urdf import UrdfDoc, compose_urdf, gripper_coupling, read_srdf, spec_srdf_path
+from clapmpc.robot.urdf import UrdfDoc, gripper_coupling, read_srdf
 
 DEFAULT_ACCELERATION_PER_VELOCITY = 4.0  # [1/s]: a_max = 4 · v_max unless the spec says
 DEFAULT_JERK_PER_ACCELERATION = 25.0  # [1/s]: j_max = 25 · a_max unless the spec says
@@ -76,6 +77,8 @@ class RobotModel:
         wrist = doc.joints[spec.arm.joints[-1]].child
         gripper_joints = _check_gripper_joints(spec, doc, wrist)
         _check_tcp(spec, doc, wrist)
+        _check_every_joint_driven(spec, doc)
+        _check_gripper_widths(spec, doc)
         disabled = _disabled_pairs(spec, doc)
         lower, upper, home = _arm_limits(spec, doc)
         vel = _velocity_limits(spec, doc)
@@ -93,7 +96,7 @@ class RobotModel:
         try:
             mjmodel = mjspec.compile()
         except ValueError as exc:
-            raise RobotSpecError(f"MuJoCo cannot compile the robot: {exc}", file=spec.source) from None
+            raise RobotSpecError(f"MuJoCo cannot compile the robot: {exc}", file=spec.source, field="urdf") from None
         arm = _joint_map(spec, model, mjmodel, spec.arm.joints)
         gripper = _joint_map(spec, model, mjmodel, gripper_joints) if gripper_joints else None
         mults, offsets = (np.array(v, dtype=float) for v in gripper_coupling(spec, doc))
@@ -189,6 +192,45 @@ def _check_gripper_joints(spec: RobotSpec, doc: UrdfDoc, wrist: str) -> tuple[st
     return gripper_joints
 
 
+def _check_every_joint_driven(spec: RobotSpec, doc: UrdfDoc) -> None:
+    """Every movable joint that mimics none is an arm or a gripper joint: nothing is left to flop."""
+    driven = set(spec.arm.joints) | set(spec.gripper.joints if spec.gripper else ())
+    loose = [j.name for j in doc.joints.values() if j.actuated and j.name not in driven]
+    if loose:
+        raise RobotSpecError(
+            f"movable joints {loose} are neither arm nor gripper joints and nothing would drive them; "
+            "list them in arm.joints or gripper.joints",
+            file=spec.source,
+            field="arm.joints",
+        )
+
+
+def _check_gripper_widths(spec: RobotSpec, doc: UrdfDoc) -> None:
+    """Open and closed widths map into the driver joint's range; a prismatic gripper opens wider than it closes."""
+    g = spec.gripper
+    if g is None or g.joints[0] not in doc.joints:
+        return  # an unknown driver is reported by _check_gripper_joints
+    driver = doc.joints[g.joints[0]]
+    if driver.type == "prismatic" and not g.open_width > g.closed_width >= 0.0:
+        raise RobotSpecError(
+            f"a parallel gripper needs open_width > closed_width ≥ 0 m, got open {g.open_width} m and "
+            f"closed {g.closed_width} m",
+            file=spec.source,
+            field="gripper.open_width",
+        )
+    lo, hi = driver.lower, driver.upper
+    if lo is None or hi is None:
+        return
+    for name in ("open_width", "closed_width"):
+        q = g.joint_value(getattr(g, name))
+        if not lo - 1e-6 <= q <= hi + 1e-6:
+            raise RobotSpecError(
+                f"{getattr(g, name)} puts joint {driver.name!r} at {q:.4g}, outside its range [{lo:g}, {hi:g}]",
+                file=spec.source,
+                field=f"gripper.{name}",
+            )
+
+
 def _disabled_pairs(spec: RobotSpec, doc: UrdfDoc) -> list[tuple[str, str]]:
     """Link pairs left out of self-collision: the spec's, then those of the SRDF (if any) between URDF links."""
     disabled = list(spec.collision.disabled_pairs)
@@ -278,6 +320,15 @@ def _check_tcp(spec: RobotSpec, doc: UrdfDoc, wrist: str) -> None:
 
 def _velocity_limits(spec: RobotSpec, doc: UrdfDoc) -> np.ndarray:
     if spec.arm.velocity_limits is not None:
+        for i, (name, limit) in enumerate(zip(spec.arm.joints, spec.arm.velocity_limits, strict=True)):
+            urdf_v = doc.joints[name].velocity
+            if urdf_v is not None and urdf_v > 0 and limit > urdf_v * (1 + 1e-6):
+                raise RobotSpecError(
+                    f"{limit} exceeds the URDF's velocity limit {urdf_v} of {name!r} "
+                    "(rad/s, m/s for a prismatic joint)",
+                    file=spec.source,
+                    field=f"arm.velocity_limits[{i}]",
+                )
         return np.array(spec.arm.velocity_limits, dtype=float)
     vel = []
     for i, name in enumerate(spec.arm.joints):

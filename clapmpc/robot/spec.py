@@ -19,21 +19,36 @@ A minimal spec::
 
 from __future__ import annotations
 
+import math
 import os
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Annotated, Any
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, model_validator
 
 from clapmpc.errors import RobotSpecError, UnknownNameError
-from clapmpc.specfile import read_toml, validate
+from clapmpc.specfile import Name, inside_path, number, read_toml, unique, validate
 
 SPEC_FILENAME = "robot.toml"
 ROBOTS_PATH_ENV = "CLAPMPC_ROBOTS_PATH"
+TAU = 2 * math.pi
 
-Vec3 = tuple[float, float, float]
-Positive = Annotated[float, Field(gt=0.0)]
+# the physically meaningful ranges of a spec's numbers (a tabletop arm, its hand and its camera)
+Angle = Annotated[float, number(-TAU, TAU, "rad")]
+Offset = Annotated[float, number(-2.0, 2.0, "m")]  # an attachment or the base, from its parent
+NearOffset = Annotated[float, number(-0.5, 0.5, "m")]  # a TCP or a camera, from its link
+JointValue = Annotated[float, number(-2 * TAU, 2 * TAU, "rad (m for a prismatic joint)")]
+JointVelocity = Annotated[float, number(1e-3, 100.0, "rad/s (m/s for a prismatic joint)")]
+JointAcceleration = Annotated[float, number(1e-2, 1e4, "rad/s² (m/s²)")]
+JointJerk = Annotated[float, number(1e-1, 1e7, "rad/s³ (m/s³)")]
+GripperWidth = Annotated[float, number(-TAU, TAU, "m (rad for a revolute jaw)")]
+Multiplier = Annotated[float, number(-100.0, 100.0, "")]
+PackageName = Annotated[str, Field(pattern=r"^[A-Za-z0-9_.\-]+$")]
+SpecPath = Annotated[str, inside_path()]
+Vec3 = tuple[Offset, Offset, Offset]
+NearVec3 = tuple[NearOffset, NearOffset, NearOffset]
+Rpy = tuple[Angle, Angle, Angle]
 
 
 class _Frozen(BaseModel):
@@ -41,12 +56,15 @@ class _Frozen(BaseModel):
 
 
 class UrdfSource(_Frozen):
-    """Where the URDF lives: a file beside the spec, or a resource inside an installed package."""
+    """Where the URDF lives: a file inside the spec's folder, or a resource inside an installed package.
 
-    file: str | None = None
-    package: str | None = None
-    path: str | None = None
-    srdf: str | None = None  # same convention as the URDF: relative to the spec, or in the package
+    Paths are relative and never leave the folder (or package) they are resolved against.
+    """
+
+    file: SpecPath | None = None
+    package: PackageName | None = None
+    path: SpecPath | None = None
+    srdf: SpecPath | None = None  # same convention as the URDF: relative to the spec, or in the package
 
     @model_validator(mode="after")
     def _one_source(self) -> UrdfSource:
@@ -54,16 +72,18 @@ class UrdfSource(_Frozen):
             raise ValueError("give exactly one of 'file' (relative to the spec) or 'package' + 'path'")
         if self.package is not None and self.path is None:
             raise ValueError("'package' needs 'path', the resource inside that package")
+        if self.file is not None and self.path is not None:
+            raise ValueError("'path' goes with 'package'; a URDF beside the spec needs only 'file'")
         return self
 
 
 class Attachment(_Frozen):
-    """A second URDF (a gripper, a tool) fixed to a link of the first one."""
+    """A second URDF (a gripper, a tool) inside the spec's folder, fixed to a link of the first one [m, rad]."""
 
-    file: str
-    parent: str
+    file: SpecPath
+    parent: Name
     xyz: Vec3 = (0.0, 0.0, 0.0)
-    rpy: Vec3 = (0.0, 0.0, 0.0)
+    rpy: Rpy = (0.0, 0.0, 0.0)
 
 
 class ArmSpec(_Frozen):
@@ -73,19 +93,11 @@ class ArmSpec(_Frozen):
     Units: rad (or m for prismatic joints), per second, per second², per second³.
     """
 
-    joints: tuple[str, ...] = Field(min_length=1)
-    home: tuple[float, ...]
-    velocity_limits: tuple[Positive, ...] | None = None
-    acceleration_limits: tuple[Positive, ...] | None = None
-    jerk_limits: tuple[Positive, ...] | None = None
-
-    @field_validator("joints")
-    @classmethod
-    def _unique(cls, joints: tuple[str, ...]) -> tuple[str, ...]:
-        dup = sorted({j for j in joints if joints.count(j) > 1})
-        if dup:
-            raise ValueError(f"joints listed twice: {dup}")
-        return joints
+    joints: Annotated[tuple[Name, ...], Field(min_length=1, max_length=12), AfterValidator(unique("joints"))]
+    home: tuple[JointValue, ...]
+    velocity_limits: tuple[JointVelocity, ...] | None = None
+    acceleration_limits: tuple[JointAcceleration, ...] | None = None
+    jerk_limits: tuple[JointJerk, ...] | None = None
 
     @model_validator(mode="after")
     def _lengths(self) -> ArmSpec:
@@ -98,45 +110,46 @@ class ArmSpec(_Frozen):
 
 
 class TcpSpec(_Frozen):
-    """The tool centre point: a URDF frame plus an optional fixed offset in that frame.
+    """The tool centre point: a URDF frame plus an optional fixed offset in that frame (at most 0.5 m per axis).
 
     The limits bound the fine stage's Cartesian references [m/s, m/s², m/s³; rad/s, …].
     """
 
-    frame: str
-    xyz: Vec3 = (0.0, 0.0, 0.0)
-    rpy: Vec3 = (0.0, 0.0, 0.0)
-    linear_velocity: Positive = 0.5
-    linear_acceleration: Positive = 2.0
-    linear_jerk: Positive = 20.0
-    angular_velocity: Positive = 1.5
-    angular_acceleration: Positive = 6.0
-    angular_jerk: Positive = 60.0
+    frame: Name
+    xyz: NearVec3 = (0.0, 0.0, 0.0)
+    rpy: Rpy = (0.0, 0.0, 0.0)
+    linear_velocity: Annotated[float, number(1e-3, 5.0, "m/s")] = 0.5
+    linear_acceleration: Annotated[float, number(1e-3, 100.0, "m/s²")] = 2.0
+    linear_jerk: Annotated[float, number(1e-2, 1e4, "m/s³")] = 20.0
+    angular_velocity: Annotated[float, number(1e-3, 20.0, "rad/s")] = 1.5
+    angular_acceleration: Annotated[float, number(1e-3, 500.0, "rad/s²")] = 6.0
+    angular_jerk: Annotated[float, number(1e-2, 1e5, "rad/s³")] = 60.0
 
 
 class GripperSpec(_Frozen):
     """A gripper driven by one joint (the first); the others follow it as mimic joints.
 
-    ``width = width_per_joint * q_driver + width_offset`` [m]. Multipliers of the followers
-    default to the URDF's ``<mimic>`` tags, else 1.
+    ``width = width_per_joint * q_driver + width_offset`` [m] (for a revolute jaw: its angle
+    [rad]). Multipliers of the followers default to the URDF's ``<mimic>`` tags, else 1. Where
+    the driver is prismatic, the model also checks ``open_width > closed_width ≥ 0``.
     """
 
-    joints: tuple[str, ...] = Field(min_length=1)
-    multipliers: tuple[float, ...] | None = None
-    width_per_joint: float = 1.0
-    width_offset: float = 0.0
-    open_width: float
-    closed_width: float
-    force: Positive = 70.0  # [N]
+    joints: Annotated[tuple[Name, ...], Field(min_length=1, max_length=8), AfterValidator(unique("gripper joints"))]
+    multipliers: tuple[Multiplier, ...] | None = None
+    width_per_joint: Annotated[float, number(-100.0, 100.0, "m per joint unit")] = 1.0
+    width_offset: Annotated[float, number(-1.0, 1.0, "m")] = 0.0
+    open_width: GripperWidth
+    closed_width: GripperWidth
+    force: Annotated[float, number(0.1, 1e4, "N")] = 70.0
 
     @model_validator(mode="after")
     def _check(self) -> GripperSpec:
         if self.multipliers is not None and len(self.multipliers) != len(self.joints):
             raise ValueError(f"'multipliers' has {len(self.multipliers)} values, 'joints' has {len(self.joints)}")
-        if self.width_per_joint == 0.0:
-            raise ValueError("'width_per_joint' must be non-zero")
-        if self.open_width == self.closed_width:
-            raise ValueError("'open_width' and 'closed_width' must differ")
+        if abs(self.width_per_joint) < 1e-3:
+            raise ValueError(f"'width_per_joint' must be at least 0.001 in size, got {self.width_per_joint}")
+        if abs(self.open_width - self.closed_width) < 1e-4:
+            raise ValueError("'open_width' and 'closed_width' must differ (by 0.1 mm at least)")
         return self
 
     def joint_value(self, width: float) -> float:
@@ -151,23 +164,30 @@ class GripperSpec(_Frozen):
 class CameraMount(_Frozen):
     """A camera fixed to a link; it looks along its −z axis with +y up (MuJoCo's convention)."""
 
-    parent: str
-    xyz: Vec3 = (0.0, 0.0, 0.0)
-    rpy: Vec3 = (0.0, 0.0, 0.0)
-    fovy: float = Field(default=60.0, gt=0.0, lt=180.0)  # [deg]
+    parent: Name
+    xyz: NearVec3 = (0.0, 0.0, 0.0)
+    rpy: Rpy = (0.0, 0.0, 0.0)
+    fovy: Annotated[float, number(1.0, 179.0, "deg")] = 60.0
 
 
 class BasePose(_Frozen):
-    """Pose of the robot's root link in the world [m, rad]."""
+    """Pose of the robot's root link in the world [m, rad]: on the table, within 2 m of the origin."""
 
     xyz: Vec3 = (0.0, 0.0, 0.0)
-    rpy: Vec3 = (0.0, 0.0, 0.0)
+    rpy: Rpy = (0.0, 0.0, 0.0)
 
 
 class CollisionSpec(_Frozen):
     """Link pairs never checked for self-collision (adjacent, or never/always in contact)."""
 
-    disabled_pairs: tuple[tuple[str, str], ...] = ()
+    disabled_pairs: tuple[tuple[Name, Name], ...] = ()
+
+    @model_validator(mode="after")
+    def _pairs(self) -> CollisionSpec:
+        for a, b in self.disabled_pairs:
+            if a == b:
+                raise ValueError(f"pair ({a!r}, {b!r}) names one link twice; a pair is two different links")
+        return self
 
 
 class RobotSpec(_Frozen):
@@ -176,7 +196,7 @@ class RobotSpec(_Frozen):
     name: str = Field(pattern=r"^[A-Za-z0-9_\-]+$")
     description: str = ""
     urdf: UrdfSource
-    attach: tuple[Attachment, ...] = ()
+    attach: tuple[Attachment, ...] = Field(default=(), max_length=8)
     arm: ArmSpec
     tcp: TcpSpec
     gripper: GripperSpec | None = None
@@ -233,6 +253,11 @@ def _iter_specs() -> Iterator[tuple[str, Path]]:
 def available_robots() -> list[str]:
     """Names of the robots found in :func:`robots_dirs`."""
     return [name for name, _ in _iter_specs()]
+
+
+def robot_spec_files() -> dict[str, Path]:
+    """Each robot's name and its ``robot.toml`` (the first found, as :func:`find_spec` takes it)."""
+    return dict(_iter_specs())
 
 
 def find_spec(name: str) -> RobotSpec:

@@ -21,6 +21,7 @@ import numpy as np
 from clapmpc.errors import RobotSpecError
 from clapmpc.geometry.se3 import Array, make_transform
 from clapmpc.robot.spec import RobotSpec
+from clapmpc.specfile import is_inside
 
 ACTUATED_TYPES = ("revolute", "prismatic", "continuous")
 MUJOCO_MESH_FORMATS = (".stl", ".obj", ".msh")
@@ -92,32 +93,53 @@ def share_dirs() -> list[Path]:
     return [d for d in dirs if d.is_dir()]
 
 
+def package_file(package: str, path: str) -> tuple[Path, Path] | None:
+    """(package root, file) of ``path`` inside an installed data package or Python package, if it exists there."""
+    roots = [share / package for share in share_dirs()]
+    roots += [Path(p) / package.replace("-", "_") for p in sys.path if p]
+    for root in roots:
+        candidate = root / path
+        if candidate.exists():
+            return root, candidate
+    return None
+
+
 def resolve_package_path(package: str, path: str, source: str | Path, field: str) -> Path:
-    """A file inside an installed data package (``example-robot-data``) or Python package."""
-    for share in share_dirs():
-        candidate = share / package / path
-        if candidate.exists():
-            return candidate
-    for root in (Path(p) for p in sys.path if p):
-        candidate = root / package.replace("-", "_") / path
-        if candidate.exists():
-            return candidate
-    raise RobotSpecError(
-        f"no file {path!r} in package {package!r} (searched {[str(d) for d in share_dirs()]})",
-        file=source,
-        field=field,
-    )
+    """A file inside an installed data package (``example-robot-data``) or Python package.
+
+    Raises:
+        RobotSpecError: no such file, or ``path`` leads out of the package (``..``, a link).
+    """
+    found = package_file(package, path)
+    if found is None:
+        raise RobotSpecError(
+            f"no file {path!r} in package {package!r} (searched {[str(d) for d in share_dirs()]})",
+            file=source,
+            field=field,
+        )
+    root, candidate = found
+    if not is_inside(candidate, [root]):
+        raise RobotSpecError(f"{path!r} leads out of package {package!r}", file=source, field=field)
+    return candidate
 
 
-def resolve_uri(uri: str, base_dir: Path, source: str | Path) -> Path:
-    """A mesh URI from a URDF (``package://pkg/rel``, ``file://abs``, or relative) as a path."""
+def resolve_uri(uri: str, base_dir: Path, source: str | Path, roots: list[Path] | None = None) -> Path:
+    """A mesh URI from a URDF (``package://pkg/rel``, ``file://abs``, or relative) as a path.
+
+    With ``roots``, a path that is not a ``package://`` resource must lie inside one of them.
+    """
     if uri.startswith("package://"):
         package, _, rel = uri.removeprefix("package://").partition("/")
         return resolve_package_path(package, rel, source, f"mesh {uri!r}")
-    if uri.startswith("file://"):
-        return Path(uri.removeprefix("file://"))
-    path = Path(uri)
-    return path if path.is_absolute() else base_dir / path
+    path = Path(uri.removeprefix("file://"))
+    path = path if path.is_absolute() else base_dir / path
+    if roots is not None and not is_inside(path, roots):
+        raise RobotSpecError(
+            f"mesh {uri!r} lies outside {', '.join(str(r) for r in roots)}; keep meshes beside the spec, "
+            "in its package, or name them package://",
+            file=source,
+        )
+    return path
 
 
 def _floats(text: str | None, n: int, default: float, what: str, source: str) -> tuple[float, ...]:
@@ -201,6 +223,8 @@ def parse_urdf(text: str, source: str | Path) -> UrdfDoc:
         root = ET.fromstring(text)
     except ET.ParseError as exc:
         raise RobotSpecError(f"malformed XML: {exc}", file=source) from None
+    except RecursionError:
+        raise RobotSpecError("malformed XML: elements nested too deeply", file=source) from None
     if root.tag != "robot":
         raise RobotSpecError(f"the root element is <{root.tag}>, expected <robot>", file=source)
     links = tuple(link.get("name", "") for link in root.findall("link"))
@@ -240,15 +264,18 @@ def read_urdf(path: Path, source: str | Path | None = None) -> UrdfDoc:
         text = path.read_text()
     except UnicodeDecodeError:
         raise RobotSpecError("not a UTF-8 text file", file=path) from None
+    except OSError as exc:
+        raise RobotSpecError(f"cannot read the URDF: {exc.strerror or exc}", file=path) from None
     return parse_urdf(text, source or path)
 
 
-def absolutize_meshes(root: ET.Element, base_dir: Path, source: str) -> None:
+def absolutize_meshes(root: ET.Element, base_dir: Path, source: str, roots: list[Path] | None = None) -> None:
+    """Every ``<mesh filename>`` made an absolute path (inside ``roots``, if given); a missing file is an error."""
     for mesh in root.iter("mesh"):
         uri = mesh.get("filename")
         if not uri:
             raise RobotSpecError("a <mesh> has no filename", file=source)
-        path = resolve_uri(uri, base_dir, source)
+        path = resolve_uri(uri, base_dir, source, roots)
         if not path.is_file():
             raise RobotSpecError(f"mesh file not found: {path}", file=source, field=f"mesh {uri!r}")
         mesh.set("filename", str(path.resolve()))
@@ -272,8 +299,9 @@ def attach_urdf(
     parent: str,
     xyz: tuple[float, float, float] = (0.0, 0.0, 0.0),
     rpy: tuple[float, float, float] = (0.0, 0.0, 0.0),
+    roots: list[Path] | None = None,
 ) -> None:
-    """Merge ``part`` into the URDF tree ``root``, its root link fixed to ``parent``.
+    """Merge ``part`` into the URDF tree ``root``, its root link fixed to ``parent`` (meshes inside ``roots``).
 
     Raises:
         RobotSpecError: ``part`` uses link or joint names the robot already has.
@@ -284,7 +312,7 @@ def attach_urdf(
     if clash:
         raise RobotSpecError(f"names already in the robot: {sorted(clash)}", file=part.source)
     part_root = copy.deepcopy(part.root)
-    absolutize_meshes(part_root, Path(part.source).parent, part.source)
+    absolutize_meshes(part_root, Path(part.source).parent, part.source, roots)
     for elem in part_root:
         if elem.tag in ("link", "joint", "material"):
             root.append(elem)
@@ -300,6 +328,8 @@ def read_srdf(path: Path) -> tuple[list[tuple[str, str]], dict[str, float]]:
         root = ET.parse(path).getroot()
     except ET.ParseError as exc:
         raise RobotSpecError(f"malformed XML: {exc}", file=path) from None
+    except OSError as exc:
+        raise RobotSpecError(f"cannot read the SRDF: {exc.strerror or exc}", file=path) from None
     pairs = [(e.get("link1", ""), e.get("link2", "")) for e in root.findall("disable_collisions")]
     state: dict[str, float] = {}
     group_state = root.find("group_state")
@@ -310,49 +340,6 @@ def read_srdf(path: Path) -> tuple[list[tuple[str, str]], dict[str, float]]:
             except ValueError:
                 continue
     return [p for p in pairs if all(p)], state
-
-
-def spec_urdf_path(spec: RobotSpec) -> Path:
-    """The spec's main URDF file."""
-    src = spec.urdf
-    if src.file is not None:
-        return (spec.spec_dir / src.file).resolve()
-    assert src.package is not None and src.path is not None  # guaranteed by UrdfSource
-    return resolve_package_path(src.package, src.path, spec.source, "urdf.path")
-
-
-def spec_srdf_path(spec: RobotSpec) -> Path | None:
-    """The spec's SRDF file, if it names one."""
-    src = spec.urdf
-    if src.srdf is None:
-        return None
-    if src.package is not None:
-        return resolve_package_path(src.package, src.srdf, spec.source, "urdf.srdf")
-    return (spec.spec_dir / src.srdf).resolve()
-
-
-def compose_urdf(spec: RobotSpec) -> UrdfDoc:
-    """The spec's URDF with attachments merged, mesh paths absolute, arm joints bounded."""
-    main_path = spec_urdf_path(spec)
-    if not main_path.is_file():
-        raise RobotSpecError(f"URDF file not found: {main_path}", file=spec.source, field="urdf.file")
-    doc = read_urdf(main_path)
-    root = copy.deepcopy(doc.root)
-    absolutize_meshes(root, main_path.parent, str(main_path))
-    for i, att in enumerate(spec.attach):
-        att_path = (spec.spec_dir / att.file).resolve()
-        if not att_path.is_file():
-            raise RobotSpecError(f"attached URDF not found: {att_path}", file=spec.source, field=f"attach[{i}].file")
-        part = read_urdf(att_path)
-        if att.parent not in doc.links:
-            raise RobotSpecError(
-                f"unknown link {att.parent!r}; available: {', '.join(doc.links)}",
-                file=spec.source,
-                field=f"attach[{i}].parent",
-            )
-        attach_urdf(root, part, att.parent, att.xyz, att.rpy)
-    bound_continuous_joints(root, set(spec.arm.joints))
-    return parse_urdf(ET.tostring(root, encoding="unicode"), spec.source)
 
 
 def mujoco_urdf_string(doc: UrdfDoc) -> str:

@@ -14,13 +14,8 @@ import mujoco
 
 from clapmpc.errors import TaskSpecError
 from clapmpc.geometry.se3 import matrix_to_quat, rz
+from clapmpc.sim.table import PALETTE
 
-PALETTE: dict[str, tuple[float, float, float]] = {
-    "red": (0.85, 0.12, 0.10), "green": (0.15, 0.65, 0.20), "blue": (0.12, 0.30, 0.85),
-    "yellow": (0.95, 0.85, 0.10), "orange": (0.95, 0.50, 0.05), "purple": (0.55, 0.20, 0.70),
-    "cyan": (0.10, 0.75, 0.80), "pink": (0.95, 0.45, 0.70), "white": (0.92, 0.92, 0.92),
-    "black": (0.08, 0.08, 0.08), "brown": (0.50, 0.30, 0.12), "gray": (0.50, 0.50, 0.50),
-}  # fmt: skip
 OBJECT_FRICTION = (1.5, 0.01, 0.0005)  # sliding, torsional, rolling
 Shape = Literal["box", "cylinder", "sphere"]
 

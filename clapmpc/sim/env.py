@@ -10,6 +10,7 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
+from clapmpc.errors import TaskSpecError
 from clapmpc.fine.obstacles import Obstacle
 from clapmpc.observation import Observation
 from clapmpc.robot.model import RobotModel
@@ -38,6 +39,12 @@ class TaskEnv:
         self._pressed: set[str] = set()
         self.time = 0.0
         self.reset()
+        if self.success():  # the load-time check judges this from the spec; the built scene has the last word
+            raise TaskSpecError(
+                f"{family.success!r} already holds at reset (variation {variation}, seed {seed}): nothing to do",
+                file=family.spec_path,
+                field="success",
+            )
 
     # -- lifecycle ------------------------------------------------------------------------
     def reset(self) -> None:

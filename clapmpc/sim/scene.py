@@ -20,12 +20,12 @@ import numpy as np
 from clapmpc.errors import TaskSpecError
 from clapmpc.geometry.se3 import matrix_to_quat
 from clapmpc.robot.model import RobotModel
-from clapmpc.robot.urdf import read_srdf, spec_srdf_path
+from clapmpc.robot.sources import spec_srdf_path
+from clapmpc.robot.urdf import read_srdf
 from clapmpc.sim.cabinets import CabinetSpec, build_cabinet
 from clapmpc.sim.entities import ButtonSpec, ContainerSpec, ObjectSpec, build_button, build_container, build_object
+from clapmpc.sim.table import TABLE_CENTER_X, TABLE_SIZE
 
-TABLE_SIZE = (1.6, 1.4)  # [m] x, y
-TABLE_CENTER_X = 0.45  # [m]
 CAMERA_TARGET = np.array([0.5, 0.0, 0.05])
 CAMERAS: dict[str, tuple[tuple[float, float, float], float]] = {  # name: (eye, fovy [deg])
     "front": ((1.35, 0.0, 0.65), 45.0),

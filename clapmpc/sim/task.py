@@ -3,21 +3,19 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
-from pydantic import ValidationError
 
-from clapmpc.errors import TaskSpecError, UnknownNameError
+from clapmpc.errors import TaskSpecError, UnknownNameError, UsageError
 from clapmpc.robot.model import RobotModel
-from clapmpc.sim.cabinets import CabinetSpec, DoorSpec, DrawerSpec
-from clapmpc.sim.entities import ButtonSpec, ContainerSpec, ObjectSpec, color
+from clapmpc.sim.cabinets import CabinetSpec
+from clapmpc.sim.entities import ButtonSpec, ContainerSpec, ObjectSpec
 from clapmpc.sim.scene import Scene, SceneBuilder
+from clapmpc.sim.task_meaning import cabinet_spec, describe, entities_of
 from clapmpc.sim.task_spec import ButtonEntry, CabinetEntry, ContainerEntry, ObjectEntry, Step, TaskFamily
 
 Footprint = tuple[float, float, float]  # half extents x, y of a rectangle and the radius rounding it [m]
 
-NOUNS = {"box": "block", "cylinder": "cylinder", "sphere": "ball"}
 MAX_PLACEMENT_TRIES = 2000  # candidate spots in all
 PLACEMENT_RESTARTS = 20  # a dead end (no spot left for the next entity) starts the sampling over
 
@@ -38,21 +36,6 @@ class TaskInstance:
         return self.family.variations[self.variation].level
 
 
-def _apply(entry: Any, overrides: dict[str, Any], family: TaskFamily, name: str) -> Any:
-    """``entry`` with a variation's overrides, validated like the file itself."""
-    if not overrides:
-        return entry
-    try:
-        return type(entry).model_validate({**entry.model_dump(), **overrides})
-    except ValidationError as exc:
-        err = exc.errors()[0]
-        raise TaskSpecError(
-            f"override of {name!r}: {err['msg']}",
-            file=family.spec_path,
-            field=f"variations.{name}.{'.'.join(map(str, err['loc']))}",
-        ) from None
-
-
 def render(template: str, descriptions: dict[str, str]) -> str:
     out = template
     for name, text in descriptions.items():
@@ -65,50 +48,41 @@ def instantiate(family: TaskFamily, robot: RobotModel, variation: int, seed: int
 
     Raises:
         UnknownNameError: no such variation.
-        TaskSpecError: an unknown colour, or a placement that cannot be sampled.
+        UsageError: a seed that is not a whole number ≥ 0.
+        TaskSpecError: a placement that cannot be sampled (the file itself was checked when read).
     """
     if not 0 <= variation < len(family.variations):
         raise UnknownNameError("variation", str(variation), [str(i) for i in range(len(family.variations))])
+    if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
+        raise UsageError(f"a seed is a whole number ≥ 0, got {seed!r}")
     rng = np.random.default_rng([seed, variation])
-    ov = family.variations[variation].overrides
-    objects: list[ObjectEntry] = [_apply(o, ov.get(o.name, {}), family, o.name) for o in family.objects]
-    containers: list[ContainerEntry] = [_apply(c, ov.get(c.name, {}), family, c.name) for c in family.containers]
-    buttons: list[ButtonEntry] = [_apply(b, ov.get(b.name, {}), family, b.name) for b in family.buttons]
-    cabinets: list[CabinetEntry] = [_apply(c, ov.get(c.name, {}), family, c.name) for c in family.cabinets]
-    for name in [
-        *(e.color for e in objects),
-        *(e.color for e in containers),
-        *(e.color for e in buttons),
-        *(e.color for e in cabinets),
-    ]:
-        color(name)  # unknown colours fail here, naming the palette
+    entities = entities_of(family, variation)
+    objects: list[ObjectEntry] = list(entities.objects.values())
+    containers: list[ContainerEntry] = list(entities.containers.values())
+    buttons: list[ButtonEntry] = list(entities.buttons.values())
+    cabinets: list[CabinetEntry] = list(entities.cabinets.values())
     jitter = np.random.default_rng([seed, variation, 1])  # its own stream: the other draws stay as they were
     cabinet_specs = [_cabinet(c, jitter) for c in cabinets]
-    _check_plan_on_cabinets(family, cabinet_specs)
     # containers first: they are the largest, and the rejection sampler places them best early
     footprints = [_container_footprint(c) for c in containers]
     footprints += [_object_footprint(o) for o in objects]
     footprints += [(0.0, 0.0, 0.035) for _ in buttons]  # a button's base
     fixed = []
-    for cab in cabinet_specs:
+    for cab in cabinet_specs:  # the footprint holds the drawers fully out and the door's swing
         cx, cy, hx, hy = cab.footprint()
         fixed.append(((cx, cy), (hx, hy, 0.0)))
     spots = iter(_sample_spots(family, rng, footprints, fixed))
     builder = SceneBuilder(robot)
-    descriptions: dict[str, str] = {}
     for c in containers:
-        builder.add_container(ContainerSpec(c.name, c.kind, next(spots), c.size, c.color))
-        descriptions[c.name] = c.kind if c.kind == "bin" else f"{c.color} plate"
+        builder.add_container(ContainerSpec(c.name, c.kind, next(spots), (c.size[0], c.size[1], c.size[2]), c.color))
     for o in objects:
         yaw = float(rng.uniform(*family.placement.yaw))
         builder.add_object(ObjectSpec(o.name, o.shape, tuple(o.size), o.color, next(spots), yaw, o.mass))
-        descriptions[o.name] = f"{o.color} {NOUNS[o.shape]}"
     for btn in buttons:
         builder.add_button(ButtonSpec(btn.name, next(spots), btn.color))
-        descriptions[btn.name] = f"{btn.color} button"
     for spec in cabinet_specs:
         builder.add_cabinet(spec)
-        descriptions[spec.name] = _cabinet_description(family, spec)
+    descriptions = describe(entities, family.plan)
     scene = builder.build()
     instruction = render(family.instructions[int(rng.integers(len(family.instructions)))], descriptions)
     texts = tuple(render(s.text, descriptions) for s in family.plan)
@@ -116,46 +90,8 @@ def instantiate(family: TaskFamily, robot: RobotModel, variation: int, seed: int
 
 
 def _cabinet(entry: CabinetEntry, rng: np.random.Generator) -> CabinetSpec:
-    drawers = tuple(
-        DrawerSpec(d.height, handle_length=d.handle_length, handle_offset=d.handle_offset, travel=d.travel)
-        for d in entry.drawers
-    )
-    door = None
-    if entry.door is not None:
-        door = DoorSpec(**entry.door.model_dump())
     dx, dy = (float(rng.uniform(-j, j)) if j else 0.0 for j in entry.jitter)
-    position = (entry.position[0] + dx, entry.position[1] + dy)
-    return CabinetSpec(entry.name, position, drawers, entry.color, tuple(entry.opened), door)
-
-
-def _check_plan_on_cabinets(family: TaskFamily, cabinets: list[CabinetSpec]) -> None:
-    """Drawer steps name a drawer the cabinet has; door steps a cabinet with a door."""
-    by_name = {c.name: c for c in cabinets}
-    for i, step in enumerate(family.plan):
-        cab = by_name.get(step.object)
-        if cab is None or not step.primitive.endswith(("_drawer", "_door")):
-            continue
-        if step.primitive.endswith("_door") and cab.door is None:
-            raise TaskSpecError(f"{step.primitive} needs a cabinet with a door; {cab.name!r} has drawers",
-                                file=family.spec_path, field=f"plan[{i}].primitive")  # fmt: skip
-        if step.primitive.endswith("_drawer") and not step.drawer < len(cab.drawers):
-            raise TaskSpecError(
-                f"cabinet {cab.name!r} has {len(cab.drawers)} drawer(s); there is no drawer {step.drawer}",
-                file=family.spec_path,
-                field=f"plan[{i}].drawer",
-            )
-
-
-def _cabinet_description(family: TaskFamily, cab: CabinetSpec) -> str:
-    """ "cabinet door", or the drawer the plan works: "bottom drawer", "top drawer", "drawer"."""
-    if cab.door is not None:
-        return "cabinet door"
-    step = next((s for s in family.plan if s.object == cab.name), None)
-    k = step.drawer if step is not None else 0
-    order = sorted(range(len(cab.drawers)), key=lambda i: cab.drawers[i].height)
-    n = len(cab.drawers)
-    words = ["bottom", "middle", "top"] if n == 3 else ["bottom", "top"] if n == 2 else [""]
-    return f"{words[order.index(k)]} drawer".strip()
+    return cabinet_spec(entry, (entry.position[0] + dx, entry.position[1] + dy))
 
 
 def _container_footprint(c: ContainerEntry) -> Footprint:

@@ -112,3 +112,62 @@ def test_report_has_the_tables_and_plots(run_dir: Path) -> None:
 def test_report_of_a_folder_without_summary(tmp_path: Path) -> None:
     with pytest.raises(ClapmpcError, match=r"summary\.json"):
         write_report(tmp_path)
+
+
+@pytest.mark.parametrize(
+    "config",
+    [
+        EvalConfig(tasks=("press_buton",), levels=("L1",), episodes=1, workers=1, videos=0),
+        EvalConfig(tasks=("press_button",), levels=("L1",), episodes=1, workers=1, videos=0, robot="pandaa"),
+        EvalConfig(tasks=("press_button",), levels=("L3",), episodes=1, workers=1, videos=0),
+    ],
+)
+def test_a_mistyped_argument_writes_nothing(tmp_path: Path, config: EvalConfig) -> None:
+    out = tmp_path / "run"
+    with pytest.raises(ClapmpcError):
+        run_eval(config, out)
+    assert not out.exists()  # the corrected command then runs in this folder
+
+
+def test_bad_counts_are_refused() -> None:
+    for kw in ({"episodes": 0}, {"seeds": -1}, {"workers": True}, {"videos": -1}, {"episodes": 1.5}):
+        with pytest.raises(ClapmpcError, match="whole number"):
+            EvalConfig(**kw)  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize(
+    ("content", "words"),
+    [("{not json", "damaged, not the JSON"), ("[1, 2]", "a JSON list"), ("\xff", "damaged")],
+)
+def test_a_damaged_config_is_one_line_with_the_fix(tmp_path: Path, content: str, words: str) -> None:
+    (tmp_path / "config.json").write_text(content, encoding="latin-1")
+    with pytest.raises(ClapmpcError, match=words) as info:
+        run_eval(CONFIG, tmp_path)
+    assert "delete the folder or pass another --out" in str(info.value) and "\n" not in str(info.value)
+
+
+@pytest.mark.parametrize(
+    ("line", "words"),
+    [
+        ('"a string"', "a JSON str"),
+        ('{"task": "t"}', "'level' is missing"),
+        ("{torn", "not JSON"),
+        (
+            '{"task": "t", "level": "L1", "eval_seed": -1, "index": 0, "success": true, "coarse_calls": 0, '
+            '"coarse_ms_per_call": 0, "fine_us_per_tick": 0, "ticks": 0, "wall_seconds": 0, "sim_seconds": 0}',
+            "range",
+        ),
+    ],
+)
+def test_a_non_record_line_is_one_line_with_the_fix(run_dir: Path, tmp_path: Path, line: str, words: str) -> None:
+    good = (run_dir / EPISODES_FILE).read_text().splitlines()
+    (tmp_path / EPISODES_FILE).write_text("\n".join([good[0], line, good[1]]) + "\n")
+    with pytest.raises(ClapmpcError, match=words) as info:
+        read_records(tmp_path)
+    assert f"{EPISODES_FILE}:2:" in str(info.value) and "another --out" in str(info.value)
+
+
+def test_an_unknown_phrasing_is_refused_before_anything_runs() -> None:
+    with pytest.raises(UnknownNameError, match="held_out"):
+        EvalConfig(tasks=("put_on",), phrasing="casual")
+    assert EvalConfig(tasks=("put_on",), phrasing="held_out").phrasing == "held_out"

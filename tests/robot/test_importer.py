@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import struct
 from pathlib import Path
 
 import pytest
@@ -14,6 +15,14 @@ from clapmpc.robot.spec import load_spec
 from clapmpc.robot.urdf import parse_urdf, read_urdf
 from tests.robot.toy import toy_urdf
 
+# a binary STL tetrahedron [m]: a small mesh for a URDF to name
+_CORNERS = ((0, 0, 0), (0.04, 0, 0), (0, 0.04, 0), (0, 0, 0.1))
+_FACES = ((0, 2, 1), (0, 1, 3), (0, 3, 2), (1, 2, 3))
+BOX_STL = (
+    bytes(80)
+    + struct.pack("<I", len(_FACES))
+    + b"".join(struct.pack("<12fH", 0, 0, 0, *(c for i in f for c in _CORNERS[i]), 0) for f in _FACES)
+)
 ARMS = {
     "z1": ("z1_description/urdf/z1.urdf", 6, ["jointGripper"]),
     "xarm7": ("xarm_description/urdf/xarm7.urdf", 7, []),
@@ -49,7 +58,8 @@ def test_import_with_a_gripper_file(erd_robots: Path, tmp_path: Path) -> None:
     assert plan.gripper_joints == ["gripper_left_joint", "gripper_right_joint"]
     assert plan.attach[0]["parent"] == "tool0"
     path = write_spec(plan, tmp_path)
-    assert load_spec(path).attach[0].file == str(gripper.resolve())
+    assert load_spec(path).attach[0].file == "gripper.urdf"  # copied beside the spec: it names no outside path
+    assert (path.parent / "gripper.urdf").is_file()
     assert all(r.passed for r in run_checks(RobotModel.from_spec(load_spec(path))))
 
 
@@ -62,6 +72,21 @@ def test_sampling_disables_adjacent_and_never_pairs(tmp_path: Path) -> None:
     assert plan.tcp_frame == "tool_tcp"
     assert plan.gripper_joints == ["left_finger_joint", "right_finger_joint"]
     assert plan.gripper is not None and plan.gripper["open_width"] == pytest.approx(0.06)
+
+
+def test_urdf_outside_a_package_is_copied_with_its_meshes(tmp_path: Path) -> None:
+    source = tmp_path / "src"
+    (source / "meshes").mkdir(parents=True)
+    (source / "meshes" / "base.stl").write_bytes(BOX_STL)
+    text = toy_urdf().replace('<geometry><box size="0.04 0.04 0.1"/></geometry>',
+                              '<geometry><mesh filename="meshes/base.stl"/></geometry>', 1)  # fmt: skip
+    (source / "toy.urdf").write_text(text)
+    path = write_spec(plan_import(source / "toy.urdf", "toy", samples=100), tmp_path / "robots")
+    spec = load_spec(path)
+    assert spec.urdf.file == "toy.urdf"
+    assert (path.parent / "meshes" / "toy" / "base.stl").is_file()
+    assert "meshes/toy/base.stl" in (path.parent / "toy.urdf").read_text()
+    RobotModel.from_spec(spec)
 
 
 def test_urdf_without_actuated_joints(tmp_path: Path) -> None:

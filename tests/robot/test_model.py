@@ -226,3 +226,67 @@ def test_urdf_limit_needs_effort_and_velocity(tmp_path: Path) -> None:
     urdf = toy_urdf().replace('velocity="2.0" effort="50"', 'velocity="2.0"', 1)
     with pytest.raises(RobotSpecError, match="needs 'effort' and 'velocity'"):
         build(write_toy(tmp_path, urdf=urdf))
+
+
+@pytest.mark.parametrize(
+    ("old", "new", "field", "words"),
+    [
+        (
+            'joints = ["left_finger_joint", "right_finger_joint"]\nwidth_per_joint = 2.0\nopen_width = 0.06\n'
+            "closed_width = 0.0",
+            "",
+            "arm.joints",
+            "neither arm nor gripper joints",
+        ),
+        (
+            "open_width = 0.06\nclosed_width = 0.0",
+            "open_width = 0.0\nclosed_width = 0.06",
+            "gripper.open_width",
+            "open_width > closed_width",
+        ),
+        ("open_width = 0.06", "open_width = 0.5", "gripper.open_width", "outside its range"),
+        (
+            "home = [0.0, 0.3, 0.3]",
+            "home = [0.0, 0.3, 0.3]\nvelocity_limits = [1.0, 5.0, 1.0]",
+            "arm.velocity_limits[1]",
+            "exceeds the URDF's velocity limit",
+        ),
+    ],
+)
+def test_spec_meaning_against_urdf(tmp_path: Path, old: str, new: str, field: str, words: str) -> None:
+    assert old in SPEC
+    spec = SPEC.replace(old, new).replace("[gripper]\n\n", "")
+    with pytest.raises(RobotSpecError, match=words) as info:
+        build(write_toy(tmp_path, spec=spec))
+    assert info.value.field == field and str(tmp_path / "robot.toml") in str(info.value)
+
+
+def test_files_outside_the_spec_folder_are_refused(tmp_path: Path) -> None:
+    outside = tmp_path / "outside"
+    outside.mkdir()
+    (outside / "arm.urdf").write_text(toy_urdf())
+    folder = tmp_path / "robot"
+    folder.mkdir()
+    path = write_toy(folder)
+    (folder / "link.urdf").symlink_to(outside / "arm.urdf")  # a link out of the folder
+    path.write_text(SPEC.replace('file = "toy.urdf"', 'file = "link.urdf"'))
+    with pytest.raises(RobotSpecError, match="outside the spec's folder") as info:
+        build(path)
+    assert info.value.field == "urdf.file"
+    mesh = outside / "m.stl"
+    mesh.write_bytes(b"")
+    urdf = toy_urdf(
+        extra_links=f'<link name="m"><collision><geometry><mesh filename="{mesh}"/></geometry></collision></link>'
+        '<joint name="mj" type="fixed"><parent link="base"/><child link="m"/></joint>'
+    )
+    with pytest.raises(RobotSpecError, match="lies outside") as info:
+        build(write_toy(folder, urdf=urdf))
+    assert info.value.file == str(path.resolve()) and info.value.field == "urdf.file"
+
+
+def test_urdf_errors_name_the_spec_and_its_field(tmp_path: Path) -> None:
+    path = write_toy(tmp_path, urdf="<robot name='x'><link name='a'>")
+    with pytest.raises(RobotSpecError, match="malformed XML") as info:
+        build(path)
+    assert info.value.file == str(path.resolve()) and info.value.field == "urdf.file"
+    assert "toy.urdf" in str(info.value)

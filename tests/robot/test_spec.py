@@ -57,7 +57,7 @@ def test_spec_by_path(tmp_path: Path) -> None:
     [
         (GOOD.replace("home = [0.0, 0.5]", "home = [0.0]"), "arm", "'home' has 1 values"),
         (GOOD.replace('joints = ["j1", "j2"]', 'joints = ["j1", "j1"]'), "arm.joints", "listed twice"),
-        (GOOD.replace('frame = "tool"', 'frame = "tool"\nxyz = [1, 2]'), "tcp.xyz[2]", "required"),
+        (GOOD.replace('frame = "tool"', 'frame = "tool"\nxyz = [0.1, 0.2]'), "tcp.xyz[2]", "required"),
         (GOOD.replace('name = "arm"', 'name = "arm"\ncolour = "red"'), "colour", "Extra inputs"),
         (GOOD.replace('file = "arm.urdf"', 'file = "arm.urdf"\npackage = "x"'), "urdf", "exactly one"),
         (GOOD.replace('[tcp]\nframe = "tool"', ""), "tcp", "required"),
@@ -65,8 +65,35 @@ def test_spec_by_path(tmp_path: Path) -> None:
         (
             GOOD.replace("home = [0.0, 0.5]", "home = [0.0, 0.5]\nvelocity_limits = [1.0, -1.0]"),
             "arm.velocity_limits[1]",
-            "greater than 0",
+            "rad/s",
         ),
+        (GOOD.replace("home = [0.0, 0.5]", "home = [true, 0.5]"), "arm.home[0]", "got true (a boolean)"),
+        (GOOD.replace("home = [0.0, 0.5]", 'home = ["0.0", 0.5]'), "arm.home[0]", "expected a number"),
+        (
+            GOOD.replace("home = [0.0, 0.5]", "home = [0.0, 0.5]\nvelocity_limits = [1.0, 1e-300]"),
+            "arm.velocity_limits[1]",
+            "[0.001, 100] rad/s",
+        ),
+        (
+            GOOD.replace("home = [0.0, 0.5]", "home = [0.0, 0.5]\njerk_limits = [1e300, 1.0]"),
+            "arm.jerk_limits[0]",
+            "rad/s³",
+        ),
+        (GOOD + "[base]\nxyz = [1e6, 0.0, 0.0]\n", "base.xyz[0]", "[-2, 2] m"),
+        (GOOD.replace('frame = "tool"', 'frame = "tool"\nxyz = [0.0, 0.0, 100.0]'), "tcp.xyz[2]", "[-0.5, 0.5] m"),
+        (GOOD.replace('frame = "tool"', 'frame = "tool"\nlinear_velocity = 0'), "tcp.linear_velocity", "m/s"),
+        (GOOD + '[gripper]\njoints = ["f"]\nopen_width = 0.1\nclosed_width = 0.0\nforce = -5\n', "gripper.force", "N"),
+        (GOOD.replace('frame = "tool"', 'frame = ""'), "tcp.frame", "non-empty"),
+        (GOOD + '[collision]\ndisabled_pairs = [["a", "a"]]\n', "collision", "names one link twice"),
+        (GOOD.replace('file = "arm.urdf"', 'file = "../arm.urdf"'), "urdf.file", "leaves it"),
+        (GOOD.replace('file = "arm.urdf"', 'file = "/etc/arm.urdf"'), "urdf.file", "absolute path"),
+        (
+            GOOD.replace('file = "arm.urdf"', 'package = "example-robot-data"\npath = "../../../etc/passwd"'),
+            "urdf.path",
+            "leaves it",
+        ),
+        (GOOD.replace('file = "arm.urdf"', 'file = "arm.urdf"\nsrdf = "../../x.srdf"'), "urdf.srdf", "leaves it"),
+        (GOOD + '[[attach]]\nfile = "/tmp/g.urdf"\nparent = "tool"\n', "attach[0].file", "absolute path"),
         (GOOD.replace('name = "arm"', 'name = "a b"'), "name", "pattern"),
     ],
 )
@@ -78,6 +105,25 @@ def test_bad_fields_are_named(tmp_path: Path, text: str, field: str, words: str)
     assert info.value.field == field
     assert words in str(info.value)
     assert str(path.resolve()) in str(info.value)
+
+
+@pytest.mark.parametrize(
+    "text",
+    ["x = " + "[" * 5000 + "]" * 5000, "x = " + "{ a = " * 3000 + "1" + " }" * 3000, "x = " + "[" * 40 + "]" * 40],
+)
+def test_deeply_nested_file_is_a_clean_error(tmp_path: Path, text: str) -> None:
+    with pytest.raises(RobotSpecError, match="nested") as info:
+        load_spec(write(tmp_path, text))
+    assert info.value.file is not None
+
+
+def test_oversized_and_binary_files(tmp_path: Path) -> None:
+    with pytest.raises(RobotSpecError, match="at most"):
+        load_spec(write(tmp_path, "# " + "x" * (2 << 20)))
+    path = tmp_path / "robot.toml"
+    path.write_bytes(b"\xff\xfe\x00")
+    with pytest.raises(RobotSpecError, match="UTF-8"):
+        load_spec(path)
 
 
 def test_malformed_toml(tmp_path: Path) -> None:

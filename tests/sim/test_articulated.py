@@ -77,7 +77,7 @@ def test_joint_open_on_constructed_states(panda: RobotModel) -> None:
     assert drawers.success()
 
 
-def test_door_spec_errors(tmp_path: Path, panda: RobotModel) -> None:
+def test_door_spec_errors(tmp_path: Path) -> None:
     good = (TASKS / "open_door.toml").read_text()
     door = 'door = { hinge = "left", bottom = 0.08, height = 0.32 }\n'
     cases = {
@@ -87,17 +87,18 @@ def test_door_spec_errors(tmp_path: Path, panda: RobotModel) -> None:
         good.replace('success = "joint_open(cabinet, 0.5)"', 'success = "joint_open(handle, 0.5)"'): "unknown entity",
     }
     assert_bad_task_files(tmp_path, cases)
-    # a handle that does not fit on its door, in a variation: named when the variation is built
+    # a handle that does not fit on its door, in a variation: named when the file is read
     path = tmp_path / "handle.toml"
     path.write_text(good.replace("handle_length = 0.18", "handle_length = 0.5"))
-    with pytest.raises(TaskSpecError, match="does not fit on the door"):
-        instantiate(load_family(path), panda, 2, 0)
+    with pytest.raises(TaskSpecError, match="does not fit on the door") as info:
+        load_family(path)
+    assert info.value.field == "variations[2].overrides.cabinet.door"
     # a door step on a cabinet with drawers
     drawer = (TASKS / "open_drawer.toml").read_text().replace('primitive = "pull_drawer"', 'primitive = "pull_door"')
     path = tmp_path / "door_on_drawers.toml"
     path.write_text(drawer)
     with pytest.raises(TaskSpecError, match="needs a cabinet with a door") as info:
-        instantiate(load_family(path), panda, 0, 0)
+        load_family(path)
     assert "plan[0].primitive" in str(info.value)
 
 

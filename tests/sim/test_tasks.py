@@ -8,7 +8,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from clapmpc.errors import TaskSpecError, UnknownNameError
+from clapmpc.errors import TaskSpecError, UnknownNameError, UsageError
 from clapmpc.robot.model import RobotModel
 from clapmpc.sim.env import TaskEnv
 from clapmpc.sim.task import instantiate
@@ -130,10 +130,13 @@ def test_unknown_colour_and_variation(tmp_path: Path, panda: RobotModel) -> None
     good = (Path(__file__).parents[2] / "tasks" / "put_on.toml").read_text()
     path = tmp_path / "colour.toml"
     path.write_text(good.replace('item = { color = "red" }', 'item = { color = "mauve" }', 1))
-    with pytest.raises(TaskSpecError, match="unknown colour 'mauve'"):
-        instantiate(load_family(path), panda, 0, 0)
+    with pytest.raises(TaskSpecError, match="unknown colour 'mauve'") as info:
+        load_family(path)  # a variation's override is checked when the file is read
+    assert info.value.field == "variations[0].overrides.item.color"
     with pytest.raises(UnknownNameError, match="unknown variation '99'"):
         instantiate(find_family("put_on"), panda, 99, 0)
+    with pytest.raises(UsageError, match="≥ 0"):
+        instantiate(find_family("put_on"), panda, 0, -1)
 
 
 def test_unplaceable_scene_is_a_clear_error(tmp_path: Path, panda: RobotModel) -> None:
