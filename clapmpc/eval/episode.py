@@ -31,6 +31,7 @@ from clapmpc.policy.planner import CoarsePlanner, PlannerFactory
 from clapmpc.policy.runtime import PolicyConfig
 from clapmpc.robot.model import RobotModel
 from clapmpc.sim.env import TaskEnv
+from clapmpc.sim.phrasing import instruction_for
 from clapmpc.sim.task_spec import TaskFamily
 from clapmpc.sim.video import VideoRecorder
 
@@ -77,6 +78,7 @@ class EpisodeRecord:
     instruction: str
     refiner: str = "qp"
     world: str = "privileged"  # what the fine stage avoided (see clapmpc.eval.planners.WORLDS)
+    phrasing: str = "train"  # the instruction's phrasing (see clapmpc.sim.phrasing.PHRASINGS)
     world_ms_per_update: float = 0.0  # the perceived world's refresh per planning tick and intent [ms]
     world_updates: int = 0
     resyncs: int = 0  # times the fine stage re-synchronized its command from the measured joints
@@ -130,6 +132,7 @@ def run_episode(
     policy: str = "coarse_to_fine",
     refiner: Refiner | None = None,
     world: str | None = None,
+    phrasing: str = "train",
 ) -> EpisodeRecord:
     """Run one episode of ``family`` (variation, seed) with the planner ``planner(env)`` gives.
 
@@ -148,18 +151,22 @@ def run_episode(
             for learned planners, ``privileged`` for the oracle). Only ``privileged`` hands the policy
             the simulator's obstacles and streams their poses; the others give it the cell's
             calibrated fixtures, and ``perceived`` a world it builds from its cameras.
+        phrasing: the task file's instruction (``train``) or a held-out one (``held_out``,
+            :mod:`clapmpc.sim.phrasing`), the same scene either way.
 
     Deterministic: the same arguments give the same record, timings aside.
     """
     started, recording = time.perf_counter(), recording or Recording()
     env = TaskEnv(family, robot, variation, seed)
     coarse = planner(env)
-    rec = EpisodeRecord(family.family, variation, env.task.level, seed, robot.name, coarse.name, env.task.instruction)
+    instruction = instruction_for(env.task, phrasing)
+    rec = EpisodeRecord(family.family, variation, env.task.level, seed, robot.name, coarse.name, instruction)
+    rec.phrasing = phrasing
     if recording.keyframes:
         coarse = _KeyframeTap(coarse, rec.keyframes)
         rec.segments = env.segments()
     rec.world = world = world_for(coarse, world)
-    runner = _policy(policy, world, env, robot, coarse, config, refiner)
+    runner = _policy(policy, world, env, robot, coarse, config, refiner, instruction)
     rec.refiner = "qp" if refiner is None else refiner.name
     streamed = env.moving_obstacles() if world == "privileged" else []
     sent = {name: env.obstacle_pose(name) for name in streamed}  # what the policy was told
@@ -216,7 +223,7 @@ def _run_ticks(env: TaskEnv, horizon: float, runner: Policy, recording: Recordin
 
 
 def _policy(name: str, world: str, env: TaskEnv, robot: RobotModel, coarse: CoarsePlanner,
-            config: PolicyConfig | None, refiner: Refiner | None) -> Policy:  # fmt: skip
+            config: PolicyConfig | None, refiner: Refiner | None, instruction: str) -> Policy:  # fmt: skip
     """The registered policy ``name``, reset at the episode's start, knowing what ``world`` gives it.
 
     ``privileged``: the simulator's obstacles; ``table``: the cell's calibrated fixtures;
@@ -235,7 +242,7 @@ def _policy(name: str, world: str, env: TaskEnv, robot: RobotModel, coarse: Coar
 
             extra["world"] = PerceivedWorld(robot, cell)
     runner: Policy = POLICIES.load(name)(robot, coarse, config, obstacles, dt=env.dt, refiner=refiner, **extra)
-    runner.reset(env.task.instruction, env.sim.q_arm, env.gripper_width())
+    runner.reset(instruction, env.sim.q_arm, env.gripper_width())
     return runner
 
 
@@ -302,6 +309,7 @@ def run_guarded(
         refiner = kw.get("refiner")
         rec.refiner = "qp" if refiner is None else refiner.name
         rec.world = world_for(planner, kw.get("world"))
+        rec.phrasing = kw.get("phrasing", "train")
         return rec
 
 

@@ -50,9 +50,12 @@ def _contact_cells(cell: dict[str, Any]) -> list[str]:
 
 
 def world_line(summary: dict[str, Any]) -> str:
-    """``world: …``, what the fine stage avoided in the episodes, if the summary says; else empty."""
+    """``world: …`` (what the fine stage avoided) and ``phrasing: …`` (the instructions), where the summary says."""
     world = summary.get("world")
-    return f"world: {world}" if world else ""
+    line = f"world: {world}" if world else ""
+    if summary.get("phrasing") and summary["phrasing"] != "train":
+        line += f"{'; ' if line else ''}phrasing: {summary['phrasing']}"
+    return line
 
 
 def tables(summary: dict[str, Any]) -> dict[str, list[list[str]]]:
