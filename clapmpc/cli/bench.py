@@ -216,12 +216,7 @@ def bench_world(
     if "tick" in result:
         _print_tick(result["tick"])
     console.print("targets (overall row):")
-    for name, t in result["targets"].items():
-        mark = "[green]met[/green]   " if t["met"] else "[red]missed[/red]"
-        console.print(f"{mark}  {name}  (measured: {num(t['measured'], '.3g')})")
-    if json_path is not None:
-        write_json(json_path, result)
-    raise typer.Exit(0 if all(t["met"] for t in result["targets"].values()) else 1)
+    _finish(result, json_path, lambda v: num(v, ".3g"))
 
 
 def _print_tick(t: dict[str, Any]) -> None:
@@ -234,6 +229,50 @@ def _print_tick(t: dict[str, Any]) -> None:
         f"refresh {t['perceived_refresh_ms_mean']} ms per planning tick and intent in those episodes",
         highlight=False,
     )
+
+
+@bench_app.command("reliability")
+def bench_reliability(
+    budget: Annotated[
+        int, typer.Option("--budget", min=1, help="mutations, damaged files and targets per campaign")
+    ] = 200,
+    seed: Annotated[int, typer.Option("--seed", min=0)] = 0,
+    campaigns: Annotated[str, typer.Option("--campaigns", help="comma-separated: fuzz, corruption, kills, soak")] = (
+        "fuzz,corruption,kills,soak"
+    ),
+    robot: RobotOption = "panda",
+    json_path: Annotated[Path | None, typer.Option("--json", help="also write the figures as JSON")] = None,
+) -> None:
+    """The fault-and-fuzz suite: spec fuzzing, file corruption, killed collections, a soak of every IK backend.
+
+    Exits 1 when a target is missed.
+    """
+    from clapmpc.errors import UnknownNameError
+    from clapmpc.eval.bench_reliability import _CAMPAIGNS, run_reliability
+
+    chosen = split_list(campaigns)
+    for name in chosen:
+        if name not in _CAMPAIGNS:
+            raise UnknownNameError("campaign", name, list(_CAMPAIGNS))
+    with console.status("running") as status:
+        result = run_reliability(budget, seed, chosen, robot, progress=lambda n: status.update(f"running {n}"))
+    result["command"] = f"clapmpc bench reliability --budget {budget} --seed {seed} --campaigns {','.join(chosen)}"
+    for name, figures in result["campaigns"].items():
+        shown = {k: v for k, v in figures.items() if k != "backends"}
+        console.print(f"[bold]{name}[/bold]: {shown}", highlight=False)
+        for backend, row in figures.get("backends", {}).items():
+            console.print(f"  {backend}: {row}", highlight=False)
+    _finish(result, json_path, str)
+
+
+def _finish(result: dict[str, Any], json_path: Path | None, show: Any) -> None:
+    """Print each target as met or missed, write the JSON, and exit 1 when one is missed."""
+    for name, t in result["targets"].items():
+        mark = "[green]met[/green]   " if t["met"] else "[red]missed[/red]"
+        console.print(f"{mark}  {name}  (measured: {show(t['measured'])})")
+    if json_path is not None:
+        write_json(json_path, result)
+    raise typer.Exit(0 if all(t["met"] for t in result["targets"].values()) else 1)
 
 
 @bench_app.command("scaling")
