@@ -18,6 +18,7 @@ from clapmpc.errors import ClapmpcError
 from clapmpc.geometry.se3 import Array, matrix_to_quat
 
 ShapeKind = Literal["box", "cylinder", "sphere", "convex"]
+UNIT_CUBE = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], dtype=float)  # its 8 corners
 
 
 @dataclass(frozen=True)
@@ -70,6 +71,22 @@ class Obstacle:
         T = np.eye(4)
         T[:3, 3] = center
         return cls(name, "convex", (), T, pts - center)
+
+    def world_box(self) -> tuple[Array, Array]:
+        """The axis-aligned bounding box in the world (lo, hi) [m]."""
+        T = np.asarray(self.T_world_obstacle, dtype=float)
+        if self.kind == "convex":
+            local = np.asarray(self.vertices, dtype=float)
+        else:
+            if self.kind == "box":
+                half = np.asarray(self.size) / 2
+            elif self.kind == "cylinder":
+                half = np.array([self.size[0], self.size[0], self.size[1] / 2])
+            else:
+                half = np.full(3, self.size[0])
+            local = half * UNIT_CUBE
+        world = local @ T[:3, :3].T + T[:3, 3]
+        return world.min(0), world.max(0)
 
     def geometry_object(self) -> pin.GeometryObject:
         """The obstacle as a Pinocchio geometry object fixed to the world (``obstacle/<name>``)."""

@@ -40,23 +40,6 @@ GRIPPER_SLACK = 0.005  # [m] fingers closed this much short of open hold somethi
 HOLDING = 0.003  # [m] fingers stopped this much short of closed after a grasp hold something
 
 
-def _world_box(o: Obstacle) -> tuple[np.ndarray, np.ndarray]:
-    """An obstacle's axis-aligned bounding box in the world (lo, hi) [m]."""
-    T = np.asarray(o.T_world_obstacle, dtype=float)
-    if o.kind == "convex":
-        local = np.asarray(o.vertices, dtype=float)
-    else:
-        if o.kind == "box":
-            half = np.asarray(o.size) / 2
-        elif o.kind == "cylinder":
-            half = np.array([o.size[0], o.size[0], o.size[1] / 2])
-        else:
-            half = np.full(3, o.size[0])
-        local = half * np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], dtype=float)
-    world = local @ T[:3, :3].T + T[:3, 3]
-    return world.min(0), world.max(0)
-
-
 def _distance(box: tuple[np.ndarray, np.ndarray], p: np.ndarray) -> float:
     """Distance from a point to a box (lo, hi) [m] (0 inside)."""
     return float(np.linalg.norm(p - np.clip(p, box[0], box[1])))
@@ -329,7 +312,7 @@ class CoarseToFinePolicy:
         )  # a reach with closed fingers (a lift) carries what they hold
         if intent.allowed_contacts or not cfg.auto_contacts or not (intent.primitive in CONTACT_PRIMITIVES or holding):
             return intent
-        boxes = {o.name: _world_box(o) for o in self._obstacles.values()}
+        boxes = {o.name: o.world_box() for o in self._obstacles.values()}
         movable = {n: b for n, b in boxes.items() if float((b[1] - b[0]).max()) <= SUPPORT_SIZE}
         names: set[str] = set()
         region = target_region(intent)

@@ -19,9 +19,9 @@ import numpy as np
 from scipy import ndimage
 from scipy.spatial import ConvexHull, QhullError
 
+from clapmpc.fine.obstacles import UNIT_CUBE
 from clapmpc.observation import Camera
 
-_CORNERS = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], dtype=float)
 _NEIGHBOURS = np.ones((3, 3, 3), dtype=bool)
 SPARSE_PROBE = 4096  # voxels in a piece's box above which its free space is probed at every other voxel
 
@@ -240,7 +240,7 @@ def hull_vertices(voxels: np.ndarray, grid: VoxelGrid, grow: float) -> np.ndarra
     with contextlib.suppress(QhullError, ValueError):  # fewer than 4 voxels, or all on a line: every one counts
         centers = centers[ConvexHull(centers, qhull_options="QJ").vertices]
     half = 0.5 * grid.resolution + grow
-    corners = (centers[:, None, :] + half * _CORNERS[None]).reshape(-1, 3)
+    corners = (centers[:, None, :] + half * UNIT_CUBE[None]).reshape(-1, 3)
     try:
         return corners[ConvexHull(corners).vertices]
     except QhullError:  # cannot happen for cubes of positive size; keep every corner then

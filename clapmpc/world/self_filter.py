@@ -17,6 +17,7 @@ import pinocchio as pin
 from scipy.spatial import ConvexHull
 
 from clapmpc.errors import PerceptionError
+from clapmpc.fine.obstacles import UNIT_CUBE
 from clapmpc.robot.model import RobotModel
 
 
@@ -49,8 +50,7 @@ def geometry_vertices(geometry: coal.CollisionGeometry) -> np.ndarray:
         return np.asarray(geometry.points(), dtype=float)
     geometry.computeLocalAABB()
     lo, hi = np.asarray(geometry.aabb_local.min_), np.asarray(geometry.aabb_local.max_)
-    corners = np.array([[x, y, z] for x in (0, 1) for y in (0, 1) for z in (0, 1)], dtype=float)
-    return lo + corners * (hi - lo)
+    return lo + (UNIT_CUBE + 1.0) / 2.0 * (hi - lo)
 
 
 class SelfFilter:
