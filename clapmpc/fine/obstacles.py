@@ -15,10 +15,9 @@ import numpy as np
 import pinocchio as pin
 
 from clapmpc.errors import ClapmpcError
-from clapmpc.geometry.se3 import Array, matrix_to_quat
+from clapmpc.geometry.se3 import UNIT_CUBE, Array, matrix_to_quat
 
 ShapeKind = Literal["box", "cylinder", "sphere", "convex"]
-UNIT_CUBE = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], dtype=float)  # its 8 corners
 
 
 @dataclass(frozen=True)

@@ -18,6 +18,9 @@ Array = NDArray[np.float64]
 TCP_DOWN: Array = np.array([[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]])
 """The top-down tool rotation: TCP z pointing down, the fingers closing along world y."""
 
+UNIT_CUBE: Array = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], dtype=float)
+"""The 8 corners of the cube [-1, 1]³ (a box's corners are ``center + half * UNIT_CUBE``)."""
+
 
 def rz(angle: float) -> Array:
     """Rotation by ``angle`` [rad] about z."""

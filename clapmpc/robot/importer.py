@@ -22,12 +22,10 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import pinocchio as pin
 
 from clapmpc.errors import RobotSpecError
-from clapmpc.robot.import_files import copy_urdf, package_reference, remove_copies, toml_value
-from clapmpc.robot.pinocchio_model import build_pinocchio, colliding_link_pairs, link_of, set_collision_pairs
-from clapmpc.robot.spec import SPEC_FILENAME, load_spec
+from clapmpc.robot.collision_sampling import DEFAULT_SAMPLES, CollisionSampler, disabled_pairs_by_sampling
+from clapmpc.robot.tool_point import ToolGeometry, finger_groups, fixed_jaw_links, propose_tool_point
 from clapmpc.robot.urdf import (
     ACTUATED_TYPES,
     UrdfDoc,
@@ -42,7 +40,6 @@ from clapmpc.robot.urdf import (
 GRIPPER_WORDS = ("gripper", "finger", "jaw", "claw")
 TCP_WORDS = ("tcp", "tool", "eef", "ee", "end_effector", "grasp", "hand")
 DEFAULT_VELOCITY = 1.0  # [rad/s] where the URDF gives none
-DEFAULT_SAMPLES = 1000
 
 
 @dataclass
@@ -61,6 +58,9 @@ class ImportPlan:
     disabled_pairs: list[tuple[str, str]] = field(default_factory=list)
     srdf_path: Path | None = None
     notes: list[str] = field(default_factory=list)
+    tcp_xyz: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    tcp_rpy: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    tool: str = "gripper"  # "gripper", "fixed_jaw" or "flange"
 
 
 def _is_actuated(doc: UrdfDoc, name: str) -> bool:
@@ -133,73 +133,6 @@ def find_srdf(urdf_path: Path) -> Path | None:
     return None
 
 
-class CollisionSampler:
-    """Self-collision statistics of a URDF over random configurations."""
-
-    def __init__(self, doc: UrdfDoc):
-        self.doc = doc
-        self.model, self.geom = build_pinocchio(doc.to_string(), doc.source, np.eye(4))
-        self.data = self.model.createData()
-        self.links = [link_of(self.model, o) for o in self.geom.geometryObjects]
-        set_collision_pairs(self.model, self.geom, ())  # every pair of shapes on different joints
-        self.gdata = pin.GeometryData(self.geom)
-
-    def adjacent_pairs(self) -> set[frozenset[str]]:
-        """Links on parent/child joints (skipping joints that carry no geometry)."""
-        with_geom = {o.parentJoint for o in self.geom.geometryObjects}
-        links_of_joint: dict[int, set[str]] = {}
-        for o, link in zip(self.geom.geometryObjects, self.links, strict=True):
-            links_of_joint.setdefault(o.parentJoint, set()).add(link)
-        out: set[frozenset[str]] = set()
-        for jid in with_geom:
-            parent = self.model.parents[jid] if jid > 0 else -1
-            while parent > 0 and parent not in with_geom:
-                parent = self.model.parents[parent]
-            if parent < 0 or parent not in with_geom:
-                continue
-            for a in links_of_joint[jid]:
-                for b in links_of_joint[parent]:
-                    if a != b:
-                        out.add(frozenset((a, b)))
-        return out
-
-    def colliding(self, q: np.ndarray) -> set[frozenset[str]]:
-        return {frozenset(p) for p in colliding_link_pairs(self.model, self.data, self.geom, self.gdata, q)}
-
-    def all_pairs(self) -> set[frozenset[str]]:
-        return {frozenset((self.links[p.first], self.links[p.second])) for p in self.geom.collisionPairs}
-
-    def random_q(self, rng: np.random.Generator) -> np.ndarray:
-        lo, hi = self.model.lowerPositionLimit.copy(), self.model.upperPositionLimit.copy()
-        lo = np.where(np.isfinite(lo), lo, -math.pi)
-        hi = np.where(np.isfinite(hi), hi, math.pi)
-        return rng.uniform(lo, hi)
-
-    def q_from(self, values: dict[str, float]) -> np.ndarray:
-        q = pin.neutral(self.model)
-        for name, value in values.items():
-            if self.model.existJointName(name):
-                q[self.model.joints[self.model.getJointId(name)].idx_q] = value
-        return q
-
-
-def disabled_pairs_by_sampling(
-    sampler: CollisionSampler, home_q: np.ndarray, samples: int = DEFAULT_SAMPLES, seed: int = 0
-) -> list[tuple[str, str]]:
-    """Adjacent pairs, pairs never or always in contact over ``samples`` configurations, and
-    pairs in contact at home (MoveIt's 'Default')."""
-    rng = np.random.default_rng(seed)
-    pairs = sampler.all_pairs()
-    counts = dict.fromkeys(pairs, 0)
-    for _ in range(samples):
-        for pair in sampler.colliding(sampler.random_q(rng)):
-            counts[pair] += 1
-    disabled = sampler.adjacent_pairs() & pairs
-    disabled |= {p for p, n in counts.items() if n == 0 or n == samples}
-    disabled |= sampler.colliding(home_q)
-    return sorted(tuple(sorted(p)) for p in disabled)  # type: ignore[misc]
-
-
 def _choose_home(
     doc: UrdfDoc, arm: list[str], srdf_state: dict[str, float], sampler: CollisionSampler, ignore: set[frozenset[str]]
 ) -> list[float]:
@@ -242,8 +175,13 @@ def plan_import(
     tcp: str | None = None,
     gripper: str = "auto",
     samples: int = DEFAULT_SAMPLES,
+    tcp_offset: tuple[float, ...] | None = None,
 ) -> ImportPlan:
-    """Analyse a URDF (and an optional gripper URDF) into an :class:`ImportPlan`."""
+    """Analyse a URDF (and an optional gripper URDF) into an :class:`ImportPlan`.
+
+    ``tcp_offset`` (x y z [roll pitch yaw], in the TCP frame) places the TCP by hand; without it
+    and without ``tcp``, the TCP is proposed between the fingertips (:mod:`clapmpc.robot.tool_point`).
+    """
     urdf_path = Path(urdf_path).resolve()
     doc = read_urdf(urdf_path)
     notes: list[str] = []
@@ -283,6 +221,12 @@ def plan_import(
         for j in gripper_joints:
             mimic = work.joints[j].mimic
             home_values[j] = mimic[1] * drive + mimic[2] if mimic else drive
+    tool = _tool_point(work, wrist, gripper_joints, tcp_frame, sampler.q_from(home_values), sampler, notes)
+    if tcp_offset is not None:
+        xyz, rpy = _offset(tcp_offset)
+        tool = ("gripper" if gripper_joints else tool[0], xyz, rpy)
+    elif tcp is not None:
+        tool = (tool[0], (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
     pairs = set(disabled_pairs_by_sampling(sampler, sampler.q_from(home_values), samples))
     pairs |= {tuple(sorted(p)) for p in srdf_pairs if p[0] in work.links and p[1] in work.links}  # type: ignore[misc]
     vel = [work.joints[j].velocity or DEFAULT_VELOCITY for j in arm]
@@ -300,8 +244,41 @@ def plan_import(
         gripper=gspec,
         disabled_pairs=sorted(pairs),
         srdf_path=srdf,
-        notes=notes,  # type: ignore[arg-type]
+        notes=notes,
+        tool=tool[0],
+        tcp_xyz=tool[1],
+        tcp_rpy=tool[2],
     )
+
+
+def _offset(values: tuple[float, ...]) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+    if len(values) not in (3, 6) or not all(math.isfinite(v) for v in values):
+        raise RobotSpecError(f"expected 3 or 6 finite numbers (x y z [roll pitch yaw]), got {list(values)}",
+                             field="--tcp-offset")  # fmt: skip
+    v = [float(x) for x in values] + [0.0] * (6 - len(values))
+    return (v[0], v[1], v[2]), (v[3], v[4], v[5])
+
+
+def _tool_point(
+    doc: UrdfDoc, wrist: str, gripper_joints: list[str], flange: str, q: np.ndarray, sampler: CollisionSampler,
+    notes: list[str],
+) -> tuple[str, tuple[float, float, float], tuple[float, float, float]]:  # fmt: skip
+    """(tool kind, TCP xyz, rpy on ``flange``): between the fingertips, at fixed jaws' tips, or the flange itself."""
+    jaws = [] if gripper_joints else fixed_jaw_links(doc, wrist)
+    kind = "gripper" if gripper_joints else "fixed_jaw" if jaws else "flange"
+    groups = finger_groups(doc, gripper_joints) if gripper_joints else [jaws]
+    if kind == "flange":
+        return kind, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)
+    geometry = ToolGeometry(sampler.model, sampler.geom, q, flange)
+    driver = gripper_joints[0] if gripper_joints and doc.joints[gripper_joints[0]].type == "prismatic" else None
+    point = propose_tool_point(geometry, doc, wrist, groups, driver, fixed=kind == "fixed_jaw")
+    if kind == "fixed_jaw":
+        notes.append(f"a fixed-jaw tool ({', '.join(jaws)}): no gripper; the TCP is at the jaw tips")
+    if point is None or point.near(geometry.frame_pose(flange), tol=0.005 if kind == "fixed_jaw" else 0.015):
+        return kind, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)
+    notes.append(f"TCP proposed between the {'jaw' if kind == 'fixed_jaw' else 'finger'}tips: "
+                 f"xyz {list(point.xyz)} rpy {list(point.rpy)} on {flange}")  # fmt: skip
+    return kind, point.xyz, point.rpy
 
 
 def _merged(doc: UrdfDoc, part: UrdfDoc, parent: str) -> UrdfDoc:
@@ -318,63 +295,4 @@ def _bounded(doc: UrdfDoc) -> UrdfDoc:
     return parse_urdf(ET.tostring(root, encoding="unicode"), doc.source)
 
 
-def write_spec(plan: ImportPlan, out_dir: Path) -> Path:
-    """Write ``out_dir/<name>/robot.toml`` and return its path; nothing is left behind on error.
-
-    A URDF outside an installed package, and every attached URDF, is copied into the new folder
-    with its meshes: a spec names only paths inside its folder or a package.
-    """
-    if not re.fullmatch(r"[A-Za-z0-9_\-]+", plan.name):
-        raise RobotSpecError("a robot name may hold only letters, digits, '_' and '-'", field="--name")
-    folder = Path(out_dir) / plan.name
-    try:
-        folder.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise RobotSpecError(f"cannot create {folder}: {exc.strerror}", field="--out") from None
-    copied: list[Path] = []
-    try:
-        lines = _spec_lines(plan, folder, copied)
-        path = folder / SPEC_FILENAME
-        tmp = path.with_suffix(".toml.tmp")
-        tmp.write_text("\n".join(lines))
-        copied.append(tmp)
-        load_spec(tmp)  # what we write must parse
-    except RobotSpecError:
-        remove_copies(copied)
-        raise
-    tmp.replace(path)
-    return path
-
-
-def _spec_lines(plan: ImportPlan, folder: Path, copied: list[Path]) -> list[str]:
-    lines = [f"# Imported by `clapmpc robot import` from {plan.urdf_path.name}.", f"name = {toml_value(plan.name)}", ""]
-    lines.append("[urdf]")
-    ref = package_reference(plan.urdf_path)
-    if ref is not None:
-        lines += [f"package = {toml_value(ref[0])}", f"path = {toml_value(ref[1])}"]
-        srdf_ref = package_reference(plan.srdf_path) if plan.srdf_path else None
-        if srdf_ref is not None and srdf_ref[0] == ref[0]:
-            lines.append(f"srdf = {toml_value(srdf_ref[1])}")
-    else:
-        lines.append(f"file = {toml_value(copy_urdf(plan.urdf_path, folder, copied))}")
-    for att in plan.attach:
-        rel = copy_urdf(Path(att["file"]).resolve(), folder, copied)
-        lines += ["", "[[attach]]", f"file = {toml_value(rel)}", f"parent = {toml_value(att['parent'])}"]
-    lines += [
-        "",
-        "[arm]",
-        f"joints = {toml_value(plan.arm_joints)}",
-        f"home = {toml_value(plan.home)}",
-        f"velocity_limits = {toml_value(plan.velocity_limits)}",
-        "",
-        "[tcp]",
-        f"frame = {toml_value(plan.tcp_frame)}",
-    ]
-    if plan.gripper is not None:
-        lines += ["", "[gripper]"] + [f"{k} = {toml_value(v)}" for k, v in plan.gripper.items()]
-    lines += ["", "[collision]", "disabled_pairs = ["]
-    lines += [f"  {toml_value(list(p))}," for p in plan.disabled_pairs]
-    return [*lines, "]", ""]
-
-
-__all__ = ["ImportPlan", "find_arm_chain", "plan_import", "propose_tcp", "write_spec"]
+__all__ = ["ImportPlan", "find_arm_chain", "plan_import", "propose_tcp"]

@@ -13,7 +13,7 @@ import numpy as np
 import pinocchio as pin
 
 from clapmpc.errors import RobotSpecError
-from clapmpc.geometry.se3 import Array
+from clapmpc.geometry.se3 import UNIT_CUBE, Array
 
 TCP_FRAME = "tcp"
 
@@ -48,18 +48,26 @@ def _make_convex(obj: pin.GeometryObject) -> None:
         obj.geometry = shape.convex
 
 
+def geometry_vertices(geometry: coal.CollisionGeometry) -> np.ndarray:
+    """Vertices whose hull contains a coal geometry, in its own frame."""
+    if isinstance(geometry, coal.ConvexBase) and geometry.num_points >= 4:
+        return np.asarray(geometry.points(), dtype=float)
+    geometry.computeLocalAABB()
+    lo, hi = np.asarray(geometry.aabb_local.min_), np.asarray(geometry.aabb_local.max_)
+    return lo + (UNIT_CUBE + 1.0) / 2.0 * (hi - lo)
+
+
 def add_tcp_frame(model: pin.Model, frame_name: str, T_frame_tcp: Array, source: str) -> int:
     """Add the operational frame ``tcp`` at a fixed offset from an existing frame."""
-    if not model.existFrame(frame_name):
+    if not model.existFrame(frame_name, pin.FrameType.BODY):  # a link's frame: a joint may share its name
         names = sorted({f.name for f in model.frames if f.type == pin.FrameType.BODY})
         raise RobotSpecError(
             f"unknown frame {frame_name!r}; available links: {', '.join(names)}", file=source, field="tcp.frame"
         )
-    parent = model.frames[model.getFrameId(frame_name)]
+    parent_id = model.getFrameId(frame_name, pin.FrameType.BODY)
+    parent = model.frames[parent_id]
     offset = pin.SE3(T_frame_tcp[:3, :3].copy(), T_frame_tcp[:3, 3].copy())
-    frame = pin.Frame(
-        TCP_FRAME, parent.parentJoint, model.getFrameId(frame_name), parent.placement * offset, pin.FrameType.OP_FRAME
-    )
+    frame = pin.Frame(TCP_FRAME, parent.parentJoint, parent_id, parent.placement * offset, pin.FrameType.OP_FRAME)
     return int(model.addFrame(frame))
 
 

@@ -23,7 +23,7 @@ import math
 import os
 from collections.abc import Iterator
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Annotated, Any, Literal
 
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, model_validator
 
@@ -195,6 +195,7 @@ class RobotSpec(_Frozen):
 
     name: str = Field(pattern=r"^[A-Za-z0-9_\-]+$")
     description: str = ""
+    tool: Literal["gripper", "fixed_jaw", "flange"] | None = None  # None: a gripper if [gripper] is given
     urdf: UrdfSource
     attach: tuple[Attachment, ...] = Field(default=(), max_length=8)
     arm: ArmSpec
@@ -204,6 +205,19 @@ class RobotSpec(_Frozen):
     base: BasePose = BasePose()
     collision: CollisionSpec = CollisionSpec()
     spec_path: Path | None = Field(default=None, exclude=True)
+
+    @model_validator(mode="after")
+    def _tool(self) -> RobotSpec:
+        if self.tool is not None and (self.tool == "gripper") != (self.gripper is not None):
+            raise ValueError(
+                f"'tool = \"{self.tool}\"' needs {'a' if self.tool == 'gripper' else 'no'} [gripper] section"
+            )
+        return self
+
+    @property
+    def tool_kind(self) -> str:
+        """What the arm carries: ``gripper``, ``fixed_jaw`` (jaws that do not move) or ``flange`` (nothing)."""
+        return self.tool or ("gripper" if self.gripper is not None else "flange")
 
     @property
     def spec_dir(self) -> Path:
@@ -245,7 +259,7 @@ def _iter_specs() -> Iterator[tuple[str, Path]]:
     for d in robots_dirs():
         for spec in sorted(d.glob(f"*/{SPEC_FILENAME}")):
             name = spec.parent.name
-            if name not in seen:
+            if name not in seen and not name.startswith("."):  # an import's staging folder
                 seen.add(name)
                 yield name, spec
 

@@ -10,8 +10,6 @@ from __future__ import annotations
 
 import copy
 import math
-import sys
-import sysconfig
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 from pathlib import Path
@@ -20,11 +18,14 @@ import numpy as np
 
 from clapmpc.errors import RobotSpecError
 from clapmpc.geometry.se3 import Array, make_transform
+from clapmpc.robot.mesh_convert import MUJOCO_MESH_FORMATS
+from clapmpc.robot.packages import package_file, package_paths, resolve_package_path, share_dirs
 from clapmpc.robot.spec import RobotSpec
 from clapmpc.specfile import is_inside
 
+__all__ = ["package_file", "package_paths", "resolve_package_path", "share_dirs"]  # re-exported
+
 ACTUATED_TYPES = ("revolute", "prismatic", "continuous")
-MUJOCO_MESH_FORMATS = (".stl", ".obj", ".msh")
 
 
 @dataclass(frozen=True)
@@ -83,44 +84,6 @@ class UrdfDoc:
 
     def to_string(self) -> str:
         return ET.tostring(self.root, encoding="unicode")
-
-
-def share_dirs() -> list[Path]:
-    """Folders that hold installed data packages (cmeel's ``share``, ``<prefix>/share``)."""
-    roots = {Path(p) for p in sys.path if p} | {Path(sysconfig.get_paths()["purelib"])}
-    dirs = [r / "cmeel.prefix" / "share" for r in sorted(roots)]
-    dirs.append(Path(sys.prefix) / "share")
-    return [d for d in dirs if d.is_dir()]
-
-
-def package_file(package: str, path: str) -> tuple[Path, Path] | None:
-    """(package root, file) of ``path`` inside an installed data package or Python package, if it exists there."""
-    roots = [share / package for share in share_dirs()]
-    roots += [Path(p) / package.replace("-", "_") for p in sys.path if p]
-    for root in roots:
-        candidate = root / path
-        if candidate.exists():
-            return root, candidate
-    return None
-
-
-def resolve_package_path(package: str, path: str, source: str | Path, field: str) -> Path:
-    """A file inside an installed data package (``example-robot-data``) or Python package.
-
-    Raises:
-        RobotSpecError: no such file, or ``path`` leads out of the package (``..``, a link).
-    """
-    found = package_file(package, path)
-    if found is None:
-        raise RobotSpecError(
-            f"no file {path!r} in package {package!r} (searched {[str(d) for d in share_dirs()]})",
-            file=source,
-            field=field,
-        )
-    root, candidate = found
-    if not is_inside(candidate, [root]):
-        raise RobotSpecError(f"{path!r} leads out of package {package!r}", file=source, field=field)
-    return candidate
 
 
 def resolve_uri(uri: str, base_dir: Path, source: str | Path, roots: list[Path] | None = None) -> Path:

@@ -13,16 +13,10 @@ from __future__ import annotations
 
 import mujoco
 import numpy as np
-import pinocchio as pin
 
 from clapmpc.robot.model import RobotModel
+from clapmpc.robot.reach import solve_tcp
 
-IK_ITERATIONS = 200
-IK_DAMPING = 1e-4  # [m²] of the damped least squares
-IK_STEP = 0.5  # fraction of the Newton step taken per iteration
-POSITION_TOLERANCE = 5e-4  # [m]
-ROTATION_TOLERANCE = 2e-3  # [rad]
-STALL = 25  # iterations without 1 % progress that end an attempt
 RANDOM_STARTS = 40
 ENOUGH = 8  # solutions found before the search stops
 PATH_SAMPLES = 24  # configurations checked along the joint-space path
@@ -117,26 +111,7 @@ class PostureFinder:
 
     def _ik(self, q0: np.ndarray, T: np.ndarray) -> np.ndarray | None:
         """Damped least squares from ``q0`` within the joint limits; None if it does not converge."""
-        robot = self.robot
-        model, data, frame = robot.model, self._pdata, robot.tcp_frame_id
-        target = pin.SE3(T[:3, :3].copy(), T[:3, 3].copy())
-        q = np.clip(q0, robot.lower, robot.upper)
-        cols = robot.arm.pin_v
-        best, since = np.inf, 0
-        for _ in range(IK_ITERATIONS):
-            full = robot.full_q(q)
-            pin.framesForwardKinematics(model, data, full)
-            err = pin.log6(data.oMf[frame].actInv(target)).vector  # in the TCP frame
-            if np.linalg.norm(err[:3]) < POSITION_TOLERANCE and np.linalg.norm(err[3:]) < ROTATION_TOLERANCE:
-                return q
-            size = float(np.linalg.norm(err))
-            best, since = (size, 0) if size < 0.99 * best else (best, since + 1)
-            if since > STALL:  # stuck against a joint limit: another start will do better
-                return None
-            J = pin.computeFrameJacobian(model, data, full, frame, pin.LOCAL)[:, cols]
-            dq = J.T @ np.linalg.solve(J @ J.T + IK_DAMPING * np.eye(6), err)
-            q = np.clip(q + IK_STEP * dq, robot.lower, robot.upper)
-        return None
+        return solve_tcp(self.robot, self._pdata, q0, T)
 
     def _touches(self, q: np.ndarray, qpos: np.ndarray) -> bool:
         """Does the arm at ``q`` touch anything (itself included) in MuJoCo?"""

@@ -19,7 +19,7 @@ import numpy as np
 from scipy import ndimage
 from scipy.spatial import ConvexHull, QhullError
 
-from clapmpc.fine.obstacles import UNIT_CUBE
+from clapmpc.geometry.se3 import UNIT_CUBE
 from clapmpc.observation import Camera
 
 _NEIGHBOURS = np.ones((3, 3, 3), dtype=bool)

@@ -11,14 +11,13 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-import coal
 import numpy as np
 import pinocchio as pin
 from scipy.spatial import ConvexHull
 
 from clapmpc.errors import PerceptionError
-from clapmpc.fine.obstacles import UNIT_CUBE
 from clapmpc.robot.model import RobotModel
+from clapmpc.robot.pinocchio_model import geometry_vertices
 
 
 @dataclass(frozen=True)
@@ -42,15 +41,6 @@ class Polytope:
     def inside(self, points_local: np.ndarray) -> np.ndarray:
         """Which points (local frame, N×3) lie inside."""
         return np.all(points_local @ self.A.T + self.b <= 0.0, axis=1)
-
-
-def geometry_vertices(geometry: coal.CollisionGeometry) -> np.ndarray:
-    """Vertices whose hull contains a coal geometry, in its own frame."""
-    if isinstance(geometry, coal.ConvexBase) and geometry.num_points >= 4:
-        return np.asarray(geometry.points(), dtype=float)
-    geometry.computeLocalAABB()
-    lo, hi = np.asarray(geometry.aabb_local.min_), np.asarray(geometry.aabb_local.max_)
-    return lo + (UNIT_CUBE + 1.0) / 2.0 * (hi - lo)
 
 
 class SelfFilter:

@@ -9,7 +9,9 @@ import pytest
 
 from clapmpc.errors import RobotSpecError
 from clapmpc.robot.check import run_checks
-from clapmpc.robot.importer import find_arm_chain, plan_import, propose_tcp, write_spec
+from clapmpc.robot.import_files import needs_copy
+from clapmpc.robot.import_spec import write_spec
+from clapmpc.robot.importer import find_arm_chain, plan_import, propose_tcp
 from clapmpc.robot.model import RobotModel
 from clapmpc.robot.spec import load_spec
 from clapmpc.robot.urdf import parse_urdf, read_urdf
@@ -38,7 +40,10 @@ def test_import_example_robot_data_arm(name: str, erd_robots: Path, tmp_path: Pa
     assert len(plan.arm_joints) == dof
     assert plan.gripper_joints == gripper
     spec = load_spec(write_spec(plan, tmp_path))
-    assert spec.urdf.package == "example-robot-data"
+    converted = needs_copy(erd_robots / rel)  # a mesh MuJoCo cannot read (the UR's COLLADA visuals)
+    assert (spec.urdf.package == "example-robot-data") != converted
+    if converted:
+        assert spec.urdf.file is not None and list((tmp_path / name / "meshes").rglob("*.stl"))
     failed = [r for r in run_checks(RobotModel.from_spec(spec)) if not r.passed]
     assert not failed
 

@@ -4,7 +4,8 @@ import numpy as np
 import pinocchio as pin
 
 from clapmpc.robot.model import RobotModel
-from clapmpc.world.self_filter import Polytope, SelfFilter, geometry_vertices
+from clapmpc.robot.pinocchio_model import geometry_vertices
+from clapmpc.world.self_filter import Polytope, SelfFilter
 
 
 def _surface_points(robot: RobotModel, q: np.ndarray, per_link: int = 60) -> np.ndarray:
