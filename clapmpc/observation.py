@@ -42,6 +42,10 @@ class Observation:
         instruction: the task instruction in natural language.
         cameras: the fixed calibrated views by name (may be empty on ticks where nothing is rendered).
         wrist: the wrist camera's view, on ticks where a refiner asked for it (else None).
+        time: when the state was measured [s], on any monotonic clock. Given, the policy's clock
+            follows it: :meth:`~clapmpc.policy.runtime.CoarseToFinePolicy.act` called at 20 Hz
+            advances the fine stage by 50 ms (25 ticks of 2 ms), so timeouts, limits and holds
+            keep their meaning at any call rate. None: one control tick per call.
     """
 
     q: np.ndarray
@@ -50,3 +54,4 @@ class Observation:
     instruction: str
     cameras: dict[str, Camera] = field(default_factory=dict)
     wrist: Camera | None = None
+    time: float | None = None

@@ -32,6 +32,7 @@ from clapmpc.policy.runtime import PolicyConfig
 from clapmpc.robot.model import RobotModel
 from clapmpc.sim.env import TaskEnv
 from clapmpc.sim.phrasing import instruction_for
+from clapmpc.sim.robot_fit import check_can_run
 from clapmpc.sim.task_spec import TaskFamily
 from clapmpc.sim.video import VideoRecorder
 
@@ -157,6 +158,7 @@ def run_episode(
     Deterministic: the same arguments give the same record, timings aside.
     """
     started, recording = time.perf_counter(), recording or Recording()
+    check_can_run([family], robot)
     env = TaskEnv(family, robot, variation, seed)
     coarse = planner(env)
     instruction = instruction_for(env.task, phrasing)

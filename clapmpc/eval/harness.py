@@ -246,8 +246,11 @@ def _rewrite_clean(out: Path) -> None:
 def _check_runnable(config: EvalConfig) -> None:
     """The robot builds and the checkpoint folders exist: what the workers would otherwise find out too late."""
     from clapmpc.robot.model import RobotModel
+    from clapmpc.sim.robot_fit import check_can_run
+    from clapmpc.sim.task_spec import available_families, find_family
 
-    RobotModel.from_name(config.robot)
+    robot = RobotModel.from_name(config.robot)
+    check_can_run([find_family(t) for t in config.tasks or sorted(available_families())], robot)
     for option, folder in (("--checkpoint", config.checkpoint), ("--refiner-checkpoint", config.refiner_checkpoint)):
         if folder and not Path(folder).is_dir():
             raise ClapmpcError(f"{option} {folder}: no such folder")

@@ -20,10 +20,9 @@ one. A non-finite state or intent is an ObservationError or a TargetError, and a
 velocity from a backend a SolverError: a command is always finite.
 
 Status each tick: ``tracking``, ``reached`` (every waypoint done), ``blocked`` (stalled against
-an obstacle, or past the intent's timeout), ``unreachable`` (stalled with no obstacle in the way:
-outside the arm's reach or its joint limits), ``infeasible`` (the constrained QP had no solution:
-braking). An arm held back (resyncing) without measured progress for ``stall_time`` stalls too.
-"""
+an obstacle, or past the intent's timeout), ``unreachable`` (stalled with no obstacle in the way,
+or short of a pose no configuration within the joint limits reaches), ``infeasible`` (the QP had
+no solution: braking). An arm held back (resyncing) without measured progress stalls too."""
 
 from __future__ import annotations
 
@@ -46,6 +45,7 @@ from clapmpc.fine.steering import Steering
 from clapmpc.geometry.se3 import pose_error
 from clapmpc.intent import Intent
 from clapmpc.robot.model import RobotModel
+from clapmpc.robot.reach import reachable
 
 __all__ = ["GRIPPER_RESOLUTION", "Command", "FineConfig", "FineStage", "RobotState", "Status"]
 
@@ -72,7 +72,8 @@ class FineStage:
         self._sync = ArmSync(robot, config)
         self._obstacle_names = tuple(o.name for o in obstacles)
         self.backend = make_backend(config.backend, robot, obstacles, config.ik, config.solver)
-        self._probe = CollisionModel(robot, obstacles, self_collision=config.ik.self_collision)
+        self.probe = CollisionModel(robot, obstacles, self_collision=config.ik.self_collision)
+        self._probe_data = robot.model.createData()  # for the reachability asked at a stall
         tcp = robot.spec.tcp
         self.reference = PoseReference(
             (tcp.linear_velocity, tcp.linear_acceleration, tcp.linear_jerk),
@@ -83,8 +84,7 @@ class FineStage:
         self._joint_ref = JointReference(
             robot.velocity_limits, robot.acceleration_limits, robot.jerk_limits, dt, robot.lower, robot.upper
         )
-        g = robot.spec.gripper
-        self.open_width = g.open_width if g is not None else 0.0
+        self.open_width = robot.spec.gripper.open_width if robot.spec.gripper is not None else 0.0
         self.reset(robot.home)
 
     def __repr__(self) -> str:
@@ -119,14 +119,13 @@ class FineStage:
         self.backend.set_obstacles(obstacles)
         self._backend_gripper = float("nan")  # a rebuilt backend holds its default width
         self._set_backend_gripper(self.gripper)
-        self._probe.set_obstacles(obstacles)
+        self.probe.set_obstacles(obstacles)
         self._contacts = None
         self._set_contacts(self._wanted_contacts())
 
-    def move_obstacle(self, name: str, T_world_obstacle: np.ndarray) -> None:
-        """Move an obstacle (one being carried, say) without rebuilding anything."""
+    def move_obstacle(self, name: str, T_world_obstacle: np.ndarray) -> None:  # a carried one: nothing rebuilt
         self.backend.move_obstacle(name, T_world_obstacle)
-        self._probe.move_obstacle(name, T_world_obstacle)
+        self.probe.move_obstacle(name, T_world_obstacle)
 
     def attach(self, held: Obstacle | None) -> bool:
         """Carry ``held`` (pose relative to the TCP) as part of the hand, or nothing; False if the backend cannot.
@@ -138,7 +137,7 @@ class FineStage:
             self.backend.attach(held)
         except ConfigError:
             return False
-        self._probe.attach(held)
+        self.probe.attach(held)
         self._contacts = None
         self._set_contacts(self._wanted_contacts())
         return True
@@ -319,8 +318,8 @@ class FineStage:
 
     def _near_obstacle(self) -> bool:
         """Is anything watched within the influence distance? (Asked once, when the arm stalls.)"""
-        self._probe.allow_contacts(self._contacts or ())
-        d = self._probe.distances(self.robot.full_q(self.q, self.gripper))
+        self.probe.allow_contacts(self._contacts or ())
+        d = self.probe.distances(self.robot.full_q(self.q, self.gripper))
         return bool(d.size and d.min() < self.config.ik.influence_distance)
 
     def _wanted_contacts(self) -> tuple[str, ...]:
@@ -393,6 +392,8 @@ class FineStage:
         stalled = finished and self._since_progress > self.config.stall_time
         if stalled or held or timed_out:
             blocked = timed_out or (joint and stalled and not held) or self._near_obstacle()
+            if blocked and not joint:  # short of a pose no configuration reaches, whatever it brushed
+                blocked = reachable(self.robot, self._probe_data, self.waypoints[self.index].T_world_tcp, self.q)
             self.status = Status.BLOCKED if blocked else Status.UNREACHABLE
             return True
         self.status = Status.TRACKING

@@ -9,13 +9,14 @@ built as ``cls(robot, planner, config, obstacles, dt=dt, refiner=refiner)`` (a
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from functools import cached_property
 from typing import Protocol, runtime_checkable
 
 import numpy as np
 
+from clapmpc.fine.obstacles import Obstacle
 from clapmpc.fine.stage import Status
 from clapmpc.intent import Intent
 from clapmpc.observation import Observation
@@ -36,6 +37,7 @@ class Action:
         forward_kinematics: arm joints and gripper width → the TCP pose (see :attr:`T_world_tcp`).
         label: the fine stage's waypoint being tracked ("pre-grasp", "grasp" …; "" when idle).
         min_distance: the fine stage's closest watched pair this tick [m] (inf: none within reach).
+        reason: why the step stopped or failed ("blocked", "unreachable", "timeout", …; "" while fine).
     """
 
     q: np.ndarray
@@ -46,6 +48,7 @@ class Action:
     forward_kinematics: Callable[[np.ndarray, float | None], np.ndarray] = field(repr=False)
     label: str = ""
     min_distance: float = float("inf")
+    reason: str = ""
 
     @cached_property
     def T_world_tcp(self) -> np.ndarray:
@@ -100,6 +103,8 @@ class Policy(Protocol):
     def hold(self) -> Action: ...
 
     def move_obstacle(self, name: str, T_world_obstacle: np.ndarray) -> None: ...
+
+    def set_obstacles(self, obstacles: Sequence[Obstacle]) -> None: ...
 
     @property
     def done(self) -> bool: ...

@@ -28,21 +28,16 @@ from clapmpc.fine.stage import FineConfig, FineStage, RobotState, Status
 from clapmpc.intent import Intent, IntentBuffer, Primitive
 from clapmpc.observation import Observation
 from clapmpc.policy.base import Action, Latency, StepRecord
+from clapmpc.policy.contacts import CONTACT_PRIMITIVES, contacts_by_geometry
+from clapmpc.policy.grasp_yaw import other_yaws
 from clapmpc.policy.planner import CoarsePlanner
+from clapmpc.policy.runtime_setup import RuntimeSetup
 from clapmpc.robot.model import RobotModel
-from clapmpc.world.perceived import PerceivedWorld, fused_cloud, target_region
+from clapmpc.world.perceived import PerceivedWorld, fused_cloud
 
-CONTACT_PRIMITIVES = (Primitive.GRASP, Primitive.PLACE, Primitive.RELEASE, Primitive.PUSH, Primitive.PULL,
-                      Primitive.PRESS)  # fmt: skip
-SUPPORT_SIZE = 0.4  # [m] obstacles with a side longer than this are supports, never auto-allowed
 LOCAL_HALF = 0.12  # [m] half the side of the cube around the target that a refiner's local cloud covers
 GRIPPER_SLACK = 0.005  # [m] fingers closed this much short of open hold something
 HOLDING = 0.003  # [m] fingers stopped this much short of closed after a grasp hold something
-
-
-def _distance(box: tuple[np.ndarray, np.ndarray], p: np.ndarray) -> float:
-    """Distance from a point to a box (lo, hi) [m] (0 inside)."""
-    return float(np.linalg.norm(p - np.clip(p, box[0], box[1])))
 
 
 class Phase(StrEnum):
@@ -93,7 +88,7 @@ class PolicyConfig:
             raise ConfigError(f"PolicyConfig.min_confidence must lie in [0, 1], got {self.min_confidence}")
 
 
-class CoarseToFinePolicy:
+class CoarseToFinePolicy(RuntimeSetup):
     """See the module docstring.
 
     Without a ``config``, a planner that says how often it wants to be asked again
@@ -164,15 +159,8 @@ class CoarseToFinePolicy:
         self._need_plan = True
         self._retry = False
         self._planner_done = False
-
-    def set_obstacles(self, obstacles: Sequence[Obstacle]) -> None:
-        self.fine.set_obstacles(obstacles)
-        self._obstacles = {o.name: o for o in obstacles}
-
-    def move_obstacle(self, name: str, T_world_obstacle: np.ndarray) -> None:
-        self.fine.move_obstacle(name, T_world_obstacle)
-        if name in self._obstacles:
-            self._obstacles[name] = replace(self._obstacles[name], T_world_obstacle=np.asarray(T_world_obstacle))
+        self._clock: float | None = None  # the last Observation.time consumed [s]
+        self._yaws: list[Intent] | None = None  # the turned grasps left to try before re-planning
 
     # -- per tick -------------------------------------------------------------------------
     def act(self, obs: Observation) -> Action:
@@ -193,17 +181,25 @@ class CoarseToFinePolicy:
                     )
                 self.world.update(obs)
             self._run_planner(obs)
-        local = self._local(obs) if self.refiner.needs_local and self.fine.refiner_due else None
-        t0 = time.perf_counter()
-        cmd = self.fine.step(RobotState(obs.q, obs.dq, obs.gripper), local=local)
-        self.latency.fine_us.append((time.perf_counter() - t0) * 1e6)
-        self._ticks += 1
-        self._since_plan += 1
-        if self.current is not None:
-            self._intent_time += self.dt
-            self._after_step(cmd.status)
+        state: RobotState | None = RobotState(obs.q, obs.dq, obs.gripper)
+        for _ in range(self._ticks_due(obs.time)):  # the measured state on the first, the command's own after
+            local = self._local(obs) if self.refiner.needs_local and self.fine.refiner_due else None
+            t0 = time.perf_counter()
+            cmd = self.fine.step(state, local=local)
+            self.latency.fine_us.append((time.perf_counter() - t0) * 1e6)
+            state = None
+            self._ticks += 1
+            self._since_plan += 1
+            if self.current is not None:
+                self._intent_time += self.dt
+                self._after_step(cmd.status)
+            if self.phase is not Phase.RUNNING or self._plan_due():
+                break  # the planner needs this tick's cameras: the next call
+        reason = self.failure or (
+            "" if cmd.status in (Status.TRACKING, Status.REACHED, Status.IDLE) else cmd.status.value
+        )
         return Action(cmd.q, cmd.dq, cmd.gripper_width, cmd.status, self.current, self.robot.tcp_pose, cmd.label,
-                      cmd.min_distance)  # fmt: skip
+                      cmd.min_distance, reason)  # fmt: skip
 
     def hold(self) -> Action:
         """The command that holds the arm where the fine stage left it (after the episode)."""
@@ -296,7 +292,7 @@ class CoarseToFinePolicy:
                 self._record(intent, Status.UNREACHABLE.value)
                 self._fail_step(Status.UNREACHABLE.value)
                 return
-            self.current = intent
+            self.current, self._yaws = intent, None
             self._intent_time = 0.0
             return
 
@@ -306,24 +302,18 @@ class CoarseToFinePolicy:
             obstacles, allowed = self.world.obstacles(intent)
             self.fine.set_obstacles(obstacles)
             return replace(intent, allowed_contacts=allowed)
-        cfg = self.config
         holding = intent.primitive in (Primitive.PLACE, Primitive.RELEASE) or (
             intent.primitive is Primitive.REACH and self.fine.gripper < self.fine.open_width - GRIPPER_SLACK
         )  # a reach with closed fingers (a lift) carries what they hold
-        if intent.allowed_contacts or not cfg.auto_contacts or not (intent.primitive in CONTACT_PRIMITIVES or holding):
+        if (
+            intent.allowed_contacts
+            or not self.config.auto_contacts
+            or not (intent.primitive in CONTACT_PRIMITIVES or holding)
+        ):
             return intent
-        boxes = {o.name: o.world_box() for o in self._obstacles.values()}
-        movable = {n: b for n, b in boxes.items() if float((b[1] - b[0]).max()) <= SUPPORT_SIZE}
-        names: set[str] = set()
-        region = target_region(intent)
-        if region is not None:
-            names = {n for n, (lo, hi) in movable.items() if np.all(lo <= region.hi) and np.all(hi >= region.lo)}
-        if holding:
-            tcp = self.robot.tcp_pose(self.fine.q, self.fine.gripper)[:3, 3]
-            near = [(_distance(b, tcp), n) for n, b in movable.items()]
-            if near and min(near)[0] < cfg.held_radius:
-                names.add(min(near)[1])
-        return replace(intent, allowed_contacts=tuple(sorted(names)))
+        tcp = self.robot.tcp_pose(self.fine.q, self.fine.gripper)[:3, 3]
+        names = contacts_by_geometry(intent, self._obstacles, tcp, holding, self.config.held_radius)
+        return replace(intent, allowed_contacts=names)
 
     def _carry(self, intent: Intent) -> None:
         """After a grasp, the perceived piece the fingers closed on joins the hand; after a place, it leaves."""
@@ -349,7 +339,24 @@ class CoarseToFinePolicy:
         elif self._intent_time >= self.current.timeout or status in (Status.BLOCKED, Status.UNREACHABLE):
             outcome = "timeout" if self._intent_time >= self.current.timeout else status.value
             self._record(self.current, outcome)
+            if status is Status.BLOCKED and self._turn_hand():
+                return
             self._fail_step(outcome)
+
+    def _turn_hand(self) -> bool:
+        """After a blocked grasp or place: start the same intent with the hand turned, if a turn is left."""
+        assert self.current is not None
+        if self._yaws is None:
+            self._yaws = other_yaws(self.current, self.robot, self.fine.probe, self.fine.q, self.fine.gripper)
+        while self._yaws:
+            intent = self._with_contacts(self._yaws.pop(0))
+            try:
+                self.fine.set_intent(intent)
+            except TargetError:
+                continue
+            self.current, self._intent_time = intent, 0.0
+            return True
+        return False
 
     def _fail_step(self, outcome: str) -> None:
         self.current = None

@@ -14,11 +14,11 @@ import numpy as np
 import pinocchio as pin
 
 from clapmpc.errors import RobotSpecError
-from clapmpc.geometry.se3 import Array, make_transform
+from clapmpc.geometry.se3 import Array, make_transform, matrix_to_rpy
 from clapmpc.robot import mujoco_model
 from clapmpc.robot.pinocchio_model import add_tcp_frame, build_pinocchio, set_collision_pairs
 from clapmpc.robot.sources import compose_urdf, spec_srdf_path
-from clapmpc.robot.spec import RobotSpec, find_spec
+from clapmpc.robot.spec import BasePose, RobotSpec, find_spec
 from clapmpc.robot.urdf import UrdfDoc, gripper_coupling, read_srdf
 
 DEFAULT_ACCELERATION_PER_VELOCITY = 4.0  # [1/s]: a_max = 4 · v_max unless the spec says
@@ -120,6 +120,20 @@ class RobotModel:
             home=home,
             T_world_base=T_world_base,
         )
+
+    def mounted(self, T_world_base: Array | None = None, T_flange_tcp: Array | None = None) -> RobotModel:
+        """The same robot standing at ``T_world_base`` and/or with its TCP at ``T_flange_tcp`` in the
+        spec's TCP frame (4×4 each; None keeps the spec's): a robot measured in its own cell."""
+        update: dict[str, object] = {}
+        if T_world_base is not None:
+            update["base"] = BasePose(
+                xyz=_floats3(T_world_base[:3, 3]), rpy=_floats3(matrix_to_rpy(T_world_base[:3, :3]))
+            )
+        if T_flange_tcp is not None:
+            xyz, rpy = _floats3(T_flange_tcp[:3, 3]), _floats3(matrix_to_rpy(T_flange_tcp[:3, :3]))
+            update["tcp"] = self.spec.tcp.model_copy(update={"xyz": xyz, "rpy": rpy})
+        spec = RobotSpec.model_validate({**self.spec.model_dump(), **update, "spec_path": self.spec.spec_path})
+        return RobotModel.from_spec(spec)
 
     @property
     def name(self) -> str:
@@ -365,3 +379,7 @@ def _joint_map(spec: RobotSpec, model: pin.Model, mjmodel: mujoco.MjModel, names
         mj_q.append(mjmodel.jnt_qposadr[mj_id])
         mj_v.append(mjmodel.jnt_dofadr[mj_id])
     return JointMap(tuple(names), np.array(pin_q), np.array(pin_v), np.array(mj_q), np.array(mj_v))
+
+
+def _floats3(v: np.ndarray) -> tuple[float, float, float]:
+    return (float(v[0]), float(v[1]), float(v[2]))

@@ -174,7 +174,7 @@ def propose_base(
     y = sum(area.y) / 2
     best: tuple[float, tuple[float, float, float]] | None = None
     for back in np.arange(0.0, 0.75, 0.05):
-        xyz = (round(float(area.x[0] - standoff - back), 3), float(y), 0.0)
+        xyz = (round(float(area.x[0] - standoff - back), 3), round(float(y), 3), 0.0)
         reacher = Reacher(robot, make_transform(xyz, (0.0, 0.0, 0.0)), starts=6, seed=seed)
         score = float(np.mean(reacher.reached(corners)))
         if best is None or score > best[0] + 1e-9:
@@ -183,3 +183,18 @@ def propose_base(
             break
     assert best is not None
     return best[1], 0.0, best[0]
+
+
+def reachable(robot: RobotModel, data: pin.Data, T: Array, q0: Array, starts: int = 6, seed: int = 0) -> bool:
+    """Can the TCP get to ``T`` at all (the joint limits only; turned by π about its axis counts)?
+
+    Asked once when a move stalls: a stall short of an unreachable target is ``unreachable``,
+    not a collision, whatever the arm brushed on its way.
+    """
+    rng = np.random.default_rng(seed)
+    flipped = T.copy()
+    flipped[:3, :2] = -flipped[:3, :2]
+    for q in [q0, robot.home, *(robot.random_configuration(rng) for _ in range(starts))]:
+        if solve_tcp(robot, data, q, T) is not None or solve_tcp(robot, data, q, flipped) is not None:
+            return True
+    return False

@@ -14,6 +14,7 @@ from collections.abc import Iterable
 
 import numpy as np
 
+from clapmpc.errors import ConfigError
 from clapmpc.geometry.se3 import TCP_DOWN, Array, rz
 from clapmpc.robot.check import CheckResult
 from clapmpc.robot.model import RobotModel
@@ -50,6 +51,26 @@ def needs_gripper(family: TaskFamily) -> bool:
     return any(step.primitive in GRASPING for step in family.plan)
 
 
+def _tool_words(robot: RobotModel) -> str:
+    return "a fixed-jaw tool" if robot.spec.tool_kind == "fixed_jaw" else "no tool but its flange"
+
+
+def check_can_run(families: Iterable[TaskFamily], robot: RobotModel) -> None:
+    """Refuse, in one line, tasks whose plan grasps on a robot without a gripper.
+
+    Raises:
+        ConfigError: naming the tasks and the robot's tool.
+    """
+    grasping = sorted(f.family for f in families if needs_gripper(f))
+    if grasping and robot.spec.gripper is None:
+        tool = _tool_words(robot)
+        raise ConfigError(
+            f"task{'s' if len(grasping) > 1 else ''} {', '.join(grasping)} need{'' if len(grasping) > 1 else 's'} a "
+            f"gripper (the plan grasps); robot {robot.name!r} has {tool} (`clapmpc robot check {robot.name} --scene` "
+            "lists what it can do)"
+        )
+
+
 def _handles(family: TaskFamily, robot: RobotModel) -> list[Array]:
     """Where the hand takes the cabinets' handles in the family's first scene: closed, and drawers pulled out."""
     env = make_env(family, robot, 0, 0)
@@ -79,7 +100,7 @@ def family_targets(family: TaskFamily, robot: RobotModel) -> list[tuple[Array, l
 def family_limit(robot: RobotModel, family: TaskFamily, reacher: Reacher) -> str | None:
     """One line naming what stops the robot doing ``family``, or None when nothing does."""
     if needs_gripper(family) and robot.spec.gripper is None:
-        return f"{family.family}: needs a gripper (its plan grasps); {robot.name} has a {robot.spec.tool_kind}"
+        return f"{family.family}: needs a gripper (its plan grasps); {robot.name} has {_tool_words(robot)}"
     if robot.dof < 6:
         return (f"{family.family}: degrees of freedom: {robot.dof} arm joints cannot hold the tool at a free "
                 "yaw and pointing down (6 needed)")  # fmt: skip

@@ -66,7 +66,7 @@ def test_a_perceived_episode_reads_no_scene_geometry_and_names_nothing(
     assert rec.world_updates >= 1 and rec.world_ms_per_update > 0
     policy = seen[0]
     assert policy.world is not None
-    names = list(policy.fine._probe.obstacles)
+    names = list(policy.fine.probe.obstacles)
     assert names and all(n.startswith(("fixture/", "perceived/")) for n in names)
     assert any(n.startswith("perceived/") for n in names)  # the blocks were seen
 

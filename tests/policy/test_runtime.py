@@ -161,3 +161,34 @@ def test_a_reach_with_closed_fingers_may_touch_what_they_hold(panda: RobotModel)
     assert policy._with_contacts(lift).allowed_contacts == ("obj/block",)
     policy.config = PolicyConfig(auto_contacts=False)
     assert policy._with_contacts(lift).allowed_contacts == ()
+
+
+def test_a_blocked_grasp_turns_the_hand_before_asking_the_planner(panda: RobotModel) -> None:
+    T = _target(panda, 0.1, 0.0, -0.25)  # tool down, low over the table
+    x, y, z = T[:3, 3]
+    walls = [Obstacle.box(f"wall{s}", (0.12, 0.02, 0.12), (x, y + s * 0.055, z)) for s in (-1, 1)]  # beside the fingers
+    fingers_y = T[:3, 1]
+    assert abs(fingers_y[1]) > 0.99  # the fingers open towards the walls at this yaw
+    planner = ScriptedPlanner([Intent(Primitive.GRASP, T, gripper_width=0.0, timeout=6.0)])
+    policy = CoarseToFinePolicy(panda, planner, PolicyConfig(auto_contacts=False), obstacles=walls)
+    policy.reset("grasp between the walls")
+    KinematicArm(panda).run(policy, 12000)
+    outcomes = [s.status for s in policy.steps]
+    assert outcomes[0] == "blocked" and "reached" in outcomes, outcomes
+    assert "replan" not in planner.calls  # the runtime turned the hand itself
+    final = panda.tcp_pose(policy.fine.q)
+    assert abs(final[:3, 1] @ fingers_y) < 0.75  # it grasped turned
+
+
+def test_obstacles_are_added_moved_and_removed_by_name(panda: RobotModel) -> None:
+    policy = CoarseToFinePolicy(panda, ScriptedPlanner([]))
+    policy.add_obstacle(Obstacle.box("crate", (0.1, 0.1, 0.1), (0.5, 0.0, 0.05)))
+    assert list(policy.obstacles) == ["crate"]
+    T = np.eye(4)
+    T[:3, 3] = (0.4, 0.2, 0.05)
+    policy.move_obstacle("crate", T)
+    assert policy.obstacles["crate"].T_world_obstacle[1, 3] == pytest.approx(0.2)
+    policy.remove_obstacle("crate")
+    assert policy.obstacles == {}
+    with pytest.raises(ClapmpcError, match="no obstacle 'crate'"):
+        policy.remove_obstacle("crate")

@@ -1,0 +1,80 @@
+"""What :class:`~clapmpc.policy.runtime.CoarseToFinePolicy` lets a user set at runtime: where the
+robot stands, where its tool point is, what it avoids, and the clock the observations keep."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import replace
+from typing import Any
+
+import numpy as np
+
+from clapmpc.errors import ConfigError, ObservationError
+from clapmpc.fine.obstacles import Obstacle
+from clapmpc.fine.stage import FineStage
+from clapmpc.world.perceived import PerceivedWorld
+
+MAX_TICKS = 500  # [ticks] the most one act() advances the fine stage (1 s at 2 ms): a longer pause is not replayed
+
+
+class RuntimeSetup:
+    """The mounting, obstacle and clock half of the coarse-to-fine runtime (see the module docstring)."""
+
+    # set by CoarseToFinePolicy
+    robot: Any
+    config: Any
+    refiner: Any
+    fine: FineStage
+    world: PerceivedWorld | None
+    dt: float
+    instruction: str
+    _obstacles: dict[str, Obstacle]
+    _clock: float | None
+
+    def reset(self, instruction: str, q: np.ndarray | None = None, gripper: float | None = None) -> None: ...
+
+    def remount(self, T_world_base: np.ndarray | None = None, T_flange_tcp: np.ndarray | None = None) -> None:
+        """The robot stands at ``T_world_base`` and/or its TCP is at ``T_flange_tcp`` in the spec's TCP frame
+        (4×4, None: unchanged): the fine stage is rebuilt for it, keeping its obstacles and refiner. Then reset."""
+        self.robot = self.robot.mounted(T_world_base, T_flange_tcp)
+        obstacles = list(self._obstacles.values())
+        self.fine = FineStage(self.robot, obstacles, self.config.fine, dt=self.dt, refiner=self.refiner)
+        if self.world is not None:
+            self.world = PerceivedWorld(self.robot, self.world.cell, self.world.config)
+        self.reset(self.instruction)
+
+    @property
+    def obstacles(self) -> dict[str, Obstacle]:
+        """The obstacles the fine stage avoids, by name (a copy: change them with the methods below)."""
+        return dict(self._obstacles)
+
+    def add_obstacle(self, obstacle: Obstacle) -> None:
+        """Avoid one more obstacle (replacing one of the same name)."""
+        self.set_obstacles([*(o for n, o in self._obstacles.items() if n != obstacle.name), obstacle])
+
+    def remove_obstacle(self, name: str) -> None:
+        if name not in self._obstacles:
+            raise ConfigError(f"no obstacle {name!r}; known: {sorted(self._obstacles)}")
+        self.set_obstacles([o for n, o in self._obstacles.items() if n != name])
+
+    def set_obstacles(self, obstacles: Sequence[Obstacle]) -> None:
+        self.fine.set_obstacles(obstacles)
+        self._obstacles = {o.name: o for o in obstacles}
+
+    def move_obstacle(self, name: str, T_world_obstacle: np.ndarray) -> None:
+        self.fine.move_obstacle(name, T_world_obstacle)
+        if name in self._obstacles:
+            self._obstacles[name] = replace(self._obstacles[name], T_world_obstacle=np.asarray(T_world_obstacle))
+
+    def _ticks_due(self, now: float | None) -> int:
+        """Control ticks that ``now`` [s] asks for since the last call (1 without a clock; at most MAX_TICKS)."""
+        if now is None:
+            return 1
+        if not math.isfinite(now) or (self._clock is not None and now < self._clock - self.dt / 2):
+            raise ObservationError(f"Observation.time must be finite and never go back, got {now} after {self._clock}")
+        if self._clock is None:
+            self._clock = now - self.dt
+        ticks = int(np.clip(round((now - self._clock) / self.dt), 1, MAX_TICKS))
+        self._clock += ticks * self.dt if ticks < MAX_TICKS else now - self._clock
+        return ticks

@@ -1,0 +1,58 @@
+"""``robot check --scene`` and the refusal of tasks a robot cannot do."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from clapmpc.errors import ConfigError
+from clapmpc.robot.import_spec import write_spec
+from clapmpc.robot.importer import plan_import
+from clapmpc.robot.model import RobotModel
+from clapmpc.robot.reach import Reacher
+from clapmpc.robot.spec import load_spec
+from clapmpc.sim.robot_fit import check_can_run, family_limit, needs_gripper, scene_checks
+from clapmpc.sim.task_spec import find_family
+from tests.robot.toy import toy_urdf
+
+
+@pytest.fixture(scope="module")
+def flange_arm(tmp_path_factory: pytest.TempPathFactory) -> RobotModel:
+    folder = tmp_path_factory.mktemp("flange")
+    jaws = toy_urdf().replace('type="prismatic"', 'type="fixed"').replace('\n    <mimic joint="left_finger_joint"/>', "")
+    (folder / "arm.urdf").write_text(jaws)
+    plan = plan_import(folder / "arm.urdf", "flange_arm", samples=100)
+    return RobotModel.from_spec(load_spec(write_spec(plan, folder / "robots")))
+
+
+def test_which_families_need_a_gripper() -> None:
+    assert needs_gripper(find_family("put_on")) and needs_gripper(find_family("open_drawer"))
+    assert not needs_gripper(find_family("press_button"))
+
+
+def test_a_grasping_task_on_an_arm_without_a_gripper_is_refused(flange_arm: RobotModel) -> None:
+    with pytest.raises(ConfigError, match=r"put_on needs a gripper.*flange_arm.*fixed-jaw tool"):
+        check_can_run([find_family("put_on")], flange_arm)
+    check_can_run([find_family("press_button")], flange_arm)  # pressing needs no gripper
+
+
+def test_the_limit_is_named_in_one_line(flange_arm: RobotModel) -> None:
+    reacher = Reacher(flange_arm, starts=2)
+    assert "needs a gripper" in (family_limit(flange_arm, find_family("put_on"), reacher) or "")
+    line = family_limit(flange_arm, find_family("press_button"), reacher) or ""
+    assert line.startswith("press_button: degrees of freedom: 3 arm joints") and "\n" not in line
+
+
+def test_the_panda_fits_every_family(panda: RobotModel) -> None:
+    rows, limits = scene_checks(panda)
+    assert limits == []
+    assert all(r.passed for r in rows), [r for r in rows if not r.passed]
+
+
+def test_a_home_in_the_table_fails_the_scene_check(panda: RobotModel, tmp_path: Path) -> None:
+    text = panda.spec.spec_path.read_text().replace("\nxyz = [0.0, 0.0, 0.0]\n", "\nxyz = [0.0, 0.0, -0.3]\n", 1)
+    assert "-0.3" in text
+    (tmp_path / "robot.toml").write_text(text.replace('name = "panda"', 'name = "sunk"'))
+    rows, _ = scene_checks(RobotModel.from_spec(load_spec(tmp_path / "robot.toml")), [find_family("put_on")])
+    assert not next(r for r in rows if r.name == "scene_home_contact").passed
