@@ -1,4 +1,4 @@
-"""The quickstart notebook runs from top to bottom (in a small setting) and is stored without outputs."""
+"""Every notebook runs from top to bottom (in a small setting) and is stored without outputs."""
 
 from __future__ import annotations
 
@@ -6,23 +6,53 @@ import os
 from pathlib import Path
 
 import nbformat
+import pytest
 from nbclient import NotebookClient
 
-NOTEBOOK = Path(__file__).parents[1] / "notebooks" / "01_quickstart.ipynb"
+NOTEBOOKS = Path(__file__).parents[1] / "notebooks"
+
+# notebook: (environment for its small setting, what its outputs must say)
+CASES = {
+    "01_quickstart.ipynb": (
+        {"CLAPMPC_CHECKPOINT": "none"},  # the notebook trains its tiny one
+        ["success: True", "coarse", "per tick"],  # the oracle episode; the learned one reported its latency
+    ),
+    "02_refiners.ipynb": (
+        {"CLAPMPC_QUICK": "1"},
+        [
+            "residual: 4 steps",
+            "diffusion: 4 steps",
+            "qp: refiner",
+            "residual: refiner",
+            "diffusion: refiner",
+            "qp         success",
+        ],
+    ),
+    "04_new_robot.ipynb": (
+        {"CLAPMPC_CHECKPOINT": "none"},  # a tiny Panda-trained planner
+        ["wrote", "→ success: True", "learned on xarm7_nb", "per tick"],  # imported; oracle; learned zero-shot
+    ),
+}
 
 
-def test_quickstart_is_stored_without_outputs() -> None:
-    nb = nbformat.read(NOTEBOOK, as_version=4)
+@pytest.mark.parametrize("name", sorted(CASES))
+def test_notebook_is_stored_without_outputs(name: str) -> None:
+    nb = nbformat.read(NOTEBOOKS / name, as_version=4)
     assert all(not c.get("outputs") and c.get("execution_count") is None for c in nb.cells if c.cell_type == "code")
 
 
-def test_quickstart_executes(tmp_path: Path, monkeypatch) -> None:
-    nb = nbformat.read(NOTEBOOK, as_version=4)
+@pytest.mark.parametrize("name", sorted(CASES))
+def test_notebook_executes(name: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    env, expected = CASES[name]
+    nb = nbformat.read(NOTEBOOKS / name, as_version=4)
     monkeypatch.setenv("CLAPMPC_NOTEBOOK_OUT", str(tmp_path))
-    monkeypatch.setenv("CLAPMPC_CHECKPOINT", str(tmp_path / "none"))  # the notebook trains its tiny one
     monkeypatch.setenv("MPLBACKEND", "Agg")
-    client = NotebookClient(nb, timeout=600, kernel_name="python3", resources={"metadata": {"path": os.getcwd()}})
+    for key, value in env.items():
+        monkeypatch.setenv(key, str(tmp_path / value) if key == "CLAPMPC_CHECKPOINT" else value)
+    client = NotebookClient(nb, timeout=900, kernel_name="python3", resources={"metadata": {"path": os.getcwd()}})
     client.execute()
     text = "".join(o.get("text", "") for c in nb.cells for o in c.get("outputs", []))
-    assert "success: True" in text  # the oracle episode
-    assert "coarse" in text and "per tick" in text  # the learned episode ran and reported its latency
+    missing = [e for e in expected if e not in text]
+    assert not missing, missing
+    if name == "04_new_robot.ipynb":
+        assert "cannot:" not in text  # the imported arm can do every family
