@@ -44,11 +44,12 @@ def write_spec(plan: ImportPlan, out_dir: Path, area: TaskArea | None = None) ->
     except OSError as exc:
         raise RobotSpecError(f"cannot create a folder in {out_dir}: {exc.strerror}", field="--out") from None
     try:
-        (staging / SPEC_FILENAME).write_text("\n".join(_spec_lines(plan, staging, [])))
-        robot = RobotModel.from_spec(load_spec(staging / SPEC_FILENAME))  # both models must compile
+        spec_file = staging / SPEC_FILENAME
+        spec_file.write_text("\n".join(_spec_lines(plan, staging, [])))
+        robot = RobotModel.from_spec(load_spec(spec_file))  # both models must compile
         if area is not None and ready_home(robot, plan, area):
-            (staging / SPEC_FILENAME).write_text("\n".join(_spec_lines(plan, staging, [])))
-            RobotModel.from_spec(load_spec(staging / SPEC_FILENAME))
+            spec_file.write_text(_set_toml(spec_file.read_text(), "arm", "home", toml_value(plan.home)))
+            RobotModel.from_spec(load_spec(spec_file))
         _swap_in(staging, out_dir / plan.name)
     except BaseException:
         shutil.rmtree(staging, ignore_errors=True)

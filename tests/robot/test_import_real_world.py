@@ -157,3 +157,17 @@ def test_the_command_reports_a_bad_import_on_one_line(tmp_path: Path) -> None:
     assert run.returncode == 2
     assert "Traceback" not in run.stderr and len(run.stderr.strip().splitlines()) == 1
     assert _nothing_left(out)
+
+
+def test_home_is_a_ready_pose_over_the_task_area(erd_robots: Path, tmp_path: Path) -> None:
+    from clapmpc.robot.import_spec import is_ready
+    from clapmpc.robot.reach import Reacher, TaskArea
+
+    gripper = Path(__file__).parents[2] / "robots" / "ur5" / "gripper.urdf"
+    plan = plan_import(erd_robots / "xarm_description/urdf/xarm7.urdf", "x7", gripper=str(gripper), samples=100)
+    area = TaskArea()
+    robot = RobotModel.from_spec(load_spec(write_spec(plan, tmp_path, area=area)))
+    assert any("home: chosen by IK" in n for n in plan.notes)  # the URDF's zero is no ready pose with this hand
+    assert is_ready(robot, robot.home, area, Reacher(robot))
+    T = robot.tcp_pose(robot.home)
+    assert T[2, 2] < -0.9 and 0.1 <= T[2, 3] <= 0.45  # pointing down, above the table
