@@ -135,12 +135,15 @@ def build_container(world: mujoco.MjsBody, c: ContainerSpec) -> None:
             )
 
 
+BUTTON_BASE = 1.4  # a button's base radius per cap radius
+
+
 def build_button(world: mujoco.MjsBody, b: ButtonSpec) -> None:
     """A fixed base ``button/<name>/base`` and its cap ``button/<name>`` on a sprung slide joint."""
     base = world.add_body(name=f"button/{b.name}/base", pos=[b.position[0], b.position[1], 0.0])
     base.add_geom(
         type=mujoco.mjtGeom.mjGEOM_CYLINDER,
-        size=[b.radius * 1.4, 0.01, 0],
+        size=[b.radius * BUTTON_BASE, 0.01, 0],
         pos=[0, 0, 0.01],
         rgba=[0.2, 0.2, 0.2, 1],
     )

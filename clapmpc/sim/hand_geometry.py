@@ -20,11 +20,11 @@ def _geom_boxes(robot: RobotModel, bodies: set[str], width: float) -> tuple[np.n
 
     The arm is at home and the gripper open ``width`` [m]; a geom's box is its MuJoCo bounding box.
     """
-    assert robot.gripper is not None
     m = robot.mjmodel
     data = mujoco.MjData(m)
     data.qpos[robot.arm.mj_qpos] = robot.home
-    data.qpos[robot.gripper.mj_qpos] = robot.gripper_joint_values(width)
+    if robot.gripper is not None:
+        data.qpos[robot.gripper.mj_qpos] = robot.gripper_joint_values(width)
     mujoco.mj_kinematics(m, data)
     tcp = data.site(TCP_SITE)
     boxes = []
@@ -52,14 +52,37 @@ def hand_half_extents(robot: RobotModel) -> tuple[float, float]:
     return float(extent[0]), float(extent[1])
 
 
+def _tool_links(robot: RobotModel) -> set[str]:
+    """The wrist's link and the links fixed to it: a fixed-jaw tool, or a bare flange."""
+    out, stack = set(), [robot.urdf.joints[robot.spec.arm.joints[-1]].child]
+    while stack:
+        link = stack.pop()
+        out.add(link)
+        stack += [j.child for j in robot.urdf.child_joints(link) if j.type == "fixed"]
+    return out
+
+
 def tip_below_tcp(robot: RobotModel) -> float:
-    """How far the closed fingertips reach beyond the TCP along its z axis [m]."""
-    if robot.gripper is None:
-        return 0.0
-    fingers = {robot.urdf.joints[j].child for j in robot.gripper.names}
+    """How far the closed fingertips (without a gripper: the tool's links) reach beyond the TCP along its z [m]."""
+    fingers = _tool_links(robot) if robot.gripper is None else {robot.urdf.joints[j].child for j in robot.gripper.names}
     R_tcp, origin, boxes = _geom_boxes(robot, fingers, 0.0)
     axis = R_tcp[:, 2]
     lowest = 0.0
     for points in boxes:
         lowest = max(lowest, float(((points - origin) @ axis).max()))
     return lowest
+
+
+def tool_face_radius(robot: RobotModel, depth: float = 0.01) -> float:
+    """How far from the TCP's axis the tool reaches within ``depth`` [m] of its tip, fingers closed [m].
+
+    What presses a button: the closed fingertips, or a flange's whole face.
+    """
+    links = _tool_links(robot) if robot.gripper is None else {robot.urdf.joints[j].child for j in robot.gripper.names}
+    R_tcp, origin, boxes = _geom_boxes(robot, links, 0.0)
+    points = np.vstack(boxes) - origin if boxes else np.zeros((0, 3))
+    along = points @ R_tcp[:, 2]
+    if not len(points):
+        return 0.0
+    face = points[along >= along.max() - depth] @ R_tcp[:, :2]
+    return float(np.linalg.norm(face, axis=1).max())

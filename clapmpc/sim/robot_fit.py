@@ -19,7 +19,9 @@ from clapmpc.geometry.se3 import TCP_DOWN, Array, rz
 from clapmpc.robot.check import CheckResult
 from clapmpc.robot.model import RobotModel
 from clapmpc.robot.reach import Reacher, TaskArea
+from clapmpc.sim.entities import BUTTON_BASE, ButtonSpec
 from clapmpc.sim.env import make_env
+from clapmpc.sim.hand_geometry import tool_face_radius
 from clapmpc.sim.handle_geometry import FORWARD, MAX_SKEW
 from clapmpc.sim.task_spec import TaskFamily, available_families, load_family
 
@@ -101,6 +103,11 @@ def family_limit(robot: RobotModel, family: TaskFamily, reacher: Reacher) -> str
     """One line naming what stops the robot doing ``family``, or None when nothing does."""
     if needs_gripper(family) and robot.spec.gripper is None:
         return f"{family.family}: needs a gripper (its plan grasps); {robot.name} has {_tool_words(robot)}"
+    if any(step.primitive == "press" for step in family.plan):
+        face, base = tool_face_radius(robot), BUTTON_BASE * ButtonSpec.radius
+        if face > base:
+            return (f"{family.family}: tool: its face reaches {100 * face:.1f} cm from the TCP's axis, wider than "
+                    f"a button's base ({100 * base:.1f} cm): it meets the base before the button's stop")  # fmt: skip
     if robot.dof < 6:
         return (f"{family.family}: degrees of freedom: {robot.dof} arm joints cannot hold the tool at a free "
                 "yaw and pointing down (6 needed)")  # fmt: skip

@@ -20,7 +20,9 @@ from tests.robot.toy import toy_urdf
 @pytest.fixture(scope="module")
 def flange_arm(tmp_path_factory: pytest.TempPathFactory) -> RobotModel:
     folder = tmp_path_factory.mktemp("flange")
-    jaws = toy_urdf().replace('type="prismatic"', 'type="fixed"').replace('\n    <mimic joint="left_finger_joint"/>', "")
+    jaws = (
+        toy_urdf().replace('type="prismatic"', 'type="fixed"').replace('\n    <mimic joint="left_finger_joint"/>', "")
+    )
     (folder / "arm.urdf").write_text(jaws)
     plan = plan_import(folder / "arm.urdf", "flange_arm", samples=100)
     return RobotModel.from_spec(load_spec(write_spec(plan, folder / "robots")))
@@ -56,3 +58,21 @@ def test_a_home_in_the_table_fails_the_scene_check(panda: RobotModel, tmp_path: 
     (tmp_path / "robot.toml").write_text(text.replace('name = "panda"', 'name = "sunk"'))
     rows, _ = scene_checks(RobotModel.from_spec(load_spec(tmp_path / "robot.toml")), [find_family("put_on")])
     assert not next(r for r in rows if r.name == "scene_home_contact").passed
+
+
+def test_a_tool_wider_than_a_button_is_told_it_cannot_press(tmp_path: Path, panda: RobotModel) -> None:
+    from clapmpc.sim.hand_geometry import tool_face_radius
+
+    plate = (
+        toy_urdf().replace('type="prismatic"', 'type="fixed"').replace('\n    <mimic joint="left_finger_joint"/>', "")
+    )
+    plate = plate.replace('xyz="0 0.01 0.1"', 'xyz="0 0.06 0.1"').replace('xyz="0 -0.01 0.1"', 'xyz="0 -0.06 0.1"')
+    (tmp_path / "plate.urdf").write_text(plate)  # two fixed jaws 12 cm apart: wider than a button's base
+    wide = RobotModel.from_spec(load_spec(write_spec(plan_import(tmp_path / "plate.urdf", "plate", samples=100),
+                                                     tmp_path / "robots")))  # fmt: skip
+    assert tool_face_radius(wide) > 0.035
+    line = family_limit(wide, find_family("press_button"), Reacher(wide, starts=2)) or ""
+    assert line.startswith("press_button: tool: its face reaches") and "button's base (3.5 cm)" in line
+    assert tool_face_radius(panda) < 0.025  # the closed fingertips fit on a cap
+    reacher = Reacher(panda, starts=2)
+    assert family_limit(panda, find_family("press_button"), reacher) is None
