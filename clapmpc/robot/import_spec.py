@@ -101,7 +101,10 @@ def _swap_in(staging: Path, folder: Path) -> None:
 
 
 def _spec_lines(plan: ImportPlan, folder: Path, copied: list[Path]) -> list[str]:
-    lines = [f"# Imported by `clapmpc robot import` from {plan.urdf_path.name}.", f"name = {toml_value(plan.name)}", ""]
+    what = plan.urdf_path.name + "".join(f" with {Path(a['file']).name}" for a in plan.attach)
+    tool = {"fixed_jaw": ", a fixed-jaw tool", "flange": ", no gripper"}.get(plan.tool, "")
+    lines = [f"# Imported by `clapmpc robot import` from {plan.urdf_path.name}.", f"name = {toml_value(plan.name)}",
+             f"description = {toml_value(f'{len(plan.arm_joints)} joints from {what}{tool}')}", ""]  # fmt: skip
     if plan.tool != "gripper":
         lines += [f"tool = {toml_value(plan.tool)}", ""]
     lines.append("[urdf]")
