@@ -119,9 +119,18 @@ class Reacher:
         span = self.robot.upper - self.robot.lower
         return float(np.min(np.minimum(q - self.robot.lower, self.robot.upper - q) / span))
 
-    def reach(self, xyz: Array, rotations: list[Array] | None = None) -> Array | None:
+    def elbows_height(self, q: Array) -> float:
+        """The mean height of the arm's inner joints (all but the first and the last two) [m]: high is elbow-up."""
+        inner = [self.robot.model.getJointId(j) for j in self.robot.spec.arm.joints[1:-2]]
+        if not inner:
+            return 0.0
+        pin.forwardKinematics(self.robot.model, self.data, self.robot.full_q(q))
+        return float(np.mean([self.data.oMi[j].translation[2] for j in inner]))
+
+    def reach(self, xyz: Array, rotations: list[Array] | None = None, upright: bool = False) -> Array | None:
         """A free configuration with the TCP at ``xyz`` (world) in one of ``rotations`` (default: tool down at
-        :data:`YAWS`); the roomiest of those found."""
+        :data:`YAWS`): the roomiest of those found, or with ``upright`` the one with its elbows highest
+        (a ready pose: the arm above its work, not reaching round it)."""
         robot = self.robot
         starts = [robot.home, (robot.lower + robot.upper) / 2]
         starts += [robot.random_configuration(self.rng) for _ in range(self.starts)]
@@ -132,9 +141,12 @@ class Reacher:
             T = self._to_model @ T
             for q0 in starts:
                 q = solve_tcp(robot, self.data, q0, T)
-                if q is not None and self.free(q) and (best is None or self.room(q) > best[0]):
-                    best = (self.room(q), q)
-            if best is not None and best[0] > 0.15:
+                if q is None or not self.free(q) or (upright and self.room(q) < 0.05):
+                    continue
+                score = self.elbows_height(q) + 0.1 * self.room(q) if upright else self.room(q)
+                if best is None or score > best[0]:
+                    best = (score, q)
+            if best is not None and not upright and best[0] > 0.15:
                 break
         return None if best is None else best[1]
 
@@ -155,7 +167,7 @@ def ready_pose(robot: RobotModel, area: TaskArea, seed: int = 0) -> tuple[Array,
         for towards in (0.0, 0.25, 0.5):
             xy = centre[:2] + towards * (base[:2] - centre[:2])
             point = np.array([xy[0], xy[1], height])
-            q = reacher.reach(point, rotations=[TCP_DOWN, rz(math.pi) @ TCP_DOWN])
+            q = reacher.reach(point, rotations=[TCP_DOWN, rz(math.pi) @ TCP_DOWN], upright=True)
             if q is not None:
                 return q, point
     return None
