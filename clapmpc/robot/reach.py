@@ -33,6 +33,8 @@ STALL = 25  # iterations without 1 % progress that end an attempt
 TABLE_CLEARANCE = 0.01  # [m] the moving links' lowest point above the table top
 YAWS = (0.0, math.pi / 2, -math.pi / 2, math.pi)  # tool-down yaws tried for a point
 READY_HEIGHTS = (0.30, 0.25, 0.20, 0.15, 0.10)  # [m] of the TCP above the table, tried in turn
+FOLLOW_TURN = 1.5  # [rad] the most a joint may turn on the way from a ready pose to a point of the task area
+FOLLOW_YAWS = (0.0, math.pi / 4, -math.pi / 4, math.pi / 2)  # [rad] grasp yaws a ready pose must reach them at
 
 
 @dataclass(frozen=True)
@@ -127,10 +129,28 @@ class Reacher:
         pin.forwardKinematics(self.robot.model, self.data, self.robot.full_q(q))
         return float(np.mean([self.data.oMi[j].translation[2] for j in inner]))
 
-    def reach(self, xyz: Array, rotations: list[Array] | None = None, upright: bool = False) -> Array | None:
+    def follows(self, q: Array, points: list[Array]) -> float:
+        """The fraction of (point, yaw) pairs of ``points`` × :data:`FOLLOW_YAWS` reached tool-down from ``q`` (or
+        turned by π, for a parallel gripper) by IK started there alone, each joint turning less than
+        :data:`FOLLOW_TURN`: what the fine stage's local IK gets to from this posture, at any grasp yaw."""
+        reached = 0
+        for p, yaw in ((p, yaw) for p in points for yaw in FOLLOW_YAWS):
+            for R in (rz(yaw) @ TCP_DOWN, rz(yaw + math.pi) @ TCP_DOWN):
+                T = np.eye(4)
+                T[:3, :3], T[:3, 3] = R, p
+                sol = solve_tcp(self.robot, self.data, q, self._to_model @ T)
+                if sol is not None and float(np.max(np.abs(sol - q))) < FOLLOW_TURN and self.free(sol):
+                    reached += 1
+                    break
+        return reached / (len(points) * len(FOLLOW_YAWS)) if points else 1.0
+
+    def reach(
+        self, xyz: Array, rotations: list[Array] | None = None, upright: bool = False, follow: list[Array] = ()
+    ) -> Array | None:
         """A free configuration with the TCP at ``xyz`` (world) in one of ``rotations`` (default: tool down at
-        :data:`YAWS`): the roomiest of those found, or with ``upright`` the one with its elbows highest
-        (a ready pose: the arm above its work, not reaching round it)."""
+        :data:`YAWS`): the roomiest of those found, or with ``upright`` the one from which most ``follow``
+        points are reached locally, then with its elbows highest (a ready pose: the arm above its work,
+        not reaching round it)."""
         robot = self.robot
         starts = [robot.home, (robot.lower + robot.upper) / 2]
         starts += [robot.random_configuration(self.rng) for _ in range(self.starts)]
@@ -143,7 +163,9 @@ class Reacher:
                 q = solve_tcp(robot, self.data, q0, T)
                 if q is None or not self.free(q) or (upright and self.room(q) < 0.05):
                     continue
-                score = self.elbows_height(q) + 0.1 * self.room(q) if upright else self.room(q)
+                score = self.room(q)
+                if upright:
+                    score = 2.0 * self.follows(q, list(follow)) + self.elbows_height(q) + 0.1 * self.room(q)
                 if best is None or score > best[0]:
                     best = (score, q)
             if best is not None and not upright and best[0] > 0.15:
@@ -167,7 +189,8 @@ def ready_pose(robot: RobotModel, area: TaskArea, seed: int = 0) -> tuple[Array,
         for towards in (0.0, 0.25, 0.5):
             xy = centre[:2] + towards * (base[:2] - centre[:2])
             point = np.array([xy[0], xy[1], height])
-            q = reacher.reach(point, rotations=[TCP_DOWN, rz(math.pi) @ TCP_DOWN], upright=True)
+            rotations = [TCP_DOWN, rz(math.pi) @ TCP_DOWN]
+            q = reacher.reach(point, rotations, upright=True, follow=area.corners())
             if q is not None:
                 return q, point
     return None
