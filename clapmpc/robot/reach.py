@@ -15,6 +15,7 @@ knows the tasks themselves: the command line derives the area from the task fami
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -145,7 +146,7 @@ class Reacher:
         return reached / (len(points) * len(FOLLOW_YAWS)) if points else 1.0
 
     def reach(
-        self, xyz: Array, rotations: list[Array] | None = None, upright: bool = False, follow: list[Array] = ()
+        self, xyz: Array, rotations: list[Array] | None = None, upright: bool = False, follow: Sequence[Array] = ()
     ) -> Array | None:
         """A free configuration with the TCP at ``xyz`` (world) in one of ``rotations`` (default: tool down at
         :data:`YAWS`): the roomiest of those found, or with ``upright`` the one from which most ``follow``
