@@ -258,10 +258,10 @@ def bench_reliability(
         result = run_reliability(budget, seed, chosen, robot, progress=lambda n: status.update(f"running {n}"))
     result["command"] = f"clapmpc bench reliability --budget {budget} --seed {seed} --campaigns {','.join(chosen)}"
     for name, figures in result["campaigns"].items():
-        shown = {k: v for k, v in figures.items() if k != "backends"}
+        shown = {k: v for k, v in figures.items() if k not in ("backends", "commands")}
         console.print(f"[bold]{name}[/bold]: {shown}", highlight=False)
-        for backend, row in figures.get("backends", {}).items():
-            console.print(f"  {backend}: {row}", highlight=False)
+        for part, row in (figures.get("backends", {}) | figures.get("commands", {})).items():
+            console.print(f"  {part}: {row}", highlight=False)
     _finish(result, json_path, str)
 
 

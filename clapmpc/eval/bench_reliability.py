@@ -6,8 +6,8 @@ Four campaigns, each in :mod:`clapmpc.eval.reliability`, sized by one ``budget``
   meaningless mutations caught at load (targets: 0, 0, ≥ 99 %);
 * **corruption** (``budget`` damaged demonstration files, checkpoints, training states and JSON
   files): failures, i.e. a raw exception or silently different data (target 0);
-* **kills** (``max(1, budget // 100)`` SIGKILLed and resumed collections): unresumable files, lost,
-  duplicated or different episodes (target 0 of each);
+* **kills** (``max(1, budget // 100)`` SIGKILLed and resumed runs of each of ``collect``, ``eval``
+  and training): unresumable outputs, lost, duplicated or different records (target 0 of each);
 * **soak** (``budget`` random targets per IK backend, Cartesian and joint-space, some inside
   obstacles): joint-limit violations, non-finite commands, the deepest penetration (targets 0, 0,
   ≤ 1 mm).
@@ -25,6 +25,7 @@ from typing import Any
 PENETRATION_TARGET_M = 0.001
 CAUGHT_TARGET = 0.99
 BACKENDS = ("pinocchio", "mink", "placo")
+KILLED_COMMANDS = ("collect", "eval", "train")
 
 
 def run_reliability(
@@ -64,9 +65,11 @@ def _corruption(budget: int, seed: int, tmp: str, robot: str) -> dict[str, Any]:
 def _kills(budget: int, seed: int, tmp: str, robot: str) -> dict[str, Any]:
     from clapmpc.eval.reliability.kills import run_kills
 
-    r = run_kills(f"{tmp}/kills", max(1, budget // 100), seed)
-    return {k: r[k] for k in ("kills", "episodes", "unresumable", "lost", "duplicated", "different", "before_file",
-                              "mid_collection")}  # fmt: skip
+    r = run_kills(f"{tmp}/kills", max(1, budget // 100), seed, commands=KILLED_COMMANDS)
+    per = {name: {k: c[k] for k in ("kills", "items", "unresumable", "lost", "duplicated", "different",
+                                    "before_output", "partial", "reference_s")}
+           for name, c in r["commands"].items()}  # fmt: skip
+    return {k: r[k] for k in ("kills", "unresumable", "lost", "duplicated", "different")} | {"commands": per}
 
 
 def _soak(budget: int, seed: int, tmp: str, robot: str) -> dict[str, Any]:

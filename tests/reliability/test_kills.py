@@ -1,4 +1,4 @@
-"""``clapmpc collect`` and coarse training killed at random moments: resumed, nothing lost or duplicated."""
+"""``clapmpc collect``, ``clapmpc eval`` and coarse training killed at random moments: resumed, nothing lost."""
 
 from __future__ import annotations
 
@@ -6,29 +6,38 @@ from pathlib import Path
 
 import pytest
 
+from clapmpc.errors import UnknownNameError
 from clapmpc.eval.reliability.kills import compare, run_kills
 
 
-def test_killed_collections_resume_to_the_uninterrupted_file(tmp_path: Path) -> None:
-    result = run_kills(tmp_path, kills=3, seed=0, episodes=3)
-    bad = [t for t in result["trials"] if t["unresumable"] or t["lost"] or t["duplicated"] or t["different"]]
-    assert bad == []
-    assert result["unresumable"] == result["lost"] == result["duplicated"] == result["different"] == 0
-    assert all(t["killed"] for t in result["trials"])
+def _clean(figures: dict) -> bool:
+    return figures["unresumable"] == figures["lost"] == figures["duplicated"] == figures["different"] == 0
+
+
+def test_killed_collections_and_evaluations_resume_to_the_uninterrupted_output(tmp_path: Path) -> None:
+    result = run_kills(tmp_path, kills=2, seed=0, episodes=2, commands=("collect", "eval"))
+    for name in ("collect", "eval"):
+        figures = result["commands"][name]
+        bad = [t for t in figures["trials"] if t["unresumable"] or t["lost"] or t["duplicated"] or t["different"]]
+        assert bad == [], name
+        assert all(t["killed"] for t in figures["trials"]), name
+    assert result["commands"]["eval"]["items"] == 3  # two episode records and the summary
+    assert _clean(result) and result["kills"] == 4
 
 
 @pytest.mark.slow
 def test_killed_trainings_resume_to_the_uninterrupted_weights(tmp_path: Path) -> None:
-    result = run_kills(tmp_path, kills=1, seed=1, episodes=2, train_kills=2)
-    assert result["train_unresumable"] == result["train_different"] == 0
-    assert result["unresumable"] == result["lost"] == result["duplicated"] == result["different"] == 0
+    result = run_kills(tmp_path, kills=2, seed=1, episodes=2, commands=("train",))
+    assert _clean(result["commands"]["train"]) and result["commands"]["train"]["items"] > 0
 
 
-def test_lost_duplicated_and_different_episodes_are_counted() -> None:
-    def episode(variation: int, seed: int, checksum: str = "x") -> dict:
-        return {"checksum": checksum, "variation": variation, "seed": seed, "success": True}
+def test_an_unknown_command_is_refused(tmp_path: Path) -> None:
+    with pytest.raises(UnknownNameError, match="report"):
+        run_kills(tmp_path, kills=1, commands=("report",))
 
-    reference = {0: episode(0, 0), 1: episode(1, 0), 2: episode(2, 0)}
-    assert compare(reference, reference) == {"lost": 0, "duplicated": 0, "different": 0}
-    found = {0: episode(0, 0), 1: episode(1, 0, "y"), 3: episode(0, 0)}
+
+def test_lost_duplicated_and_different_items_are_counted() -> None:
+    reference = {"a": "1", "b": "2", "c": "3"}
+    assert compare(list(reference.items()), reference) == {"lost": 0, "duplicated": 0, "different": 0}
+    found = [("a", "1"), ("b", "9"), ("a", "1"), ("d", "4")]  # c lost, a twice, d unknown, b changed
     assert compare(found, reference) == {"lost": 1, "duplicated": 2, "different": 1}

@@ -1,28 +1,35 @@
-"""Kills at random moments: ``clapmpc collect`` (and coarse training) SIGKILLed, rerun, compared.
+"""Kills at random moments: ``clapmpc collect``, ``clapmpc eval`` and coarse training SIGKILLed, rerun, compared.
 
-For collection, a reference file is written by one uninterrupted ``clapmpc collect``. Each kill
-then starts the same command on a fresh path in a subprocess, SIGKILLs its process group after a
-delay drawn uniformly over the reference run's duration (so kills land before the file exists,
-while it is created, during episodes and while they are written), reruns the command to
-completion and compares the file with the reference:
+For each command, an uninterrupted run writes the reference output. Each kill then starts the
+same command on a fresh output path in a subprocess, SIGKILLs its process group after a delay
+drawn uniformly over the reference run's duration (so kills land before the output exists, while
+it is created, during the work and while results are written), reruns the command to completion
+and compares the output with the reference, item by item:
 
-* ``unresumable``: the rerun failed, or the file cannot be read back (``open_demos`` and
-  ``demo_names``, which check every episode against its checksum);
-* ``lost`` / ``duplicated``: episodes of the reference missing, or an episode (its variation and
-  seed) recorded twice or beyond the episodes asked for;
-* ``different``: episodes whose checksum (their every dataset and attribute) differs from the
-  reference's (collection is deterministic, so a resumed file must hold the very same episodes).
+* ``unresumable``: the rerun failed, or its output cannot be read back through the project's
+  checked readers;
+* ``lost`` / ``duplicated``: items of the reference missing, or an item recorded twice or one the
+  reference does not have;
+* ``different``: items whose content differs from the reference's (every command here is
+  deterministic, so a resumed output must hold the very same items).
 
-For training (``train_kills``), :func:`~clapmpc.coarse.train.train_coarse` of the step planner runs
-in a subprocess, saving its state every 2 steps; each kill reruns it to completion and compares
-the final weights with an uninterrupted run's (``train_unresumable``, ``train_different``).
+What an item is depends on the command (:data:`SUBJECTS`):
 
-Run ``python -m clapmpc.eval.reliability.kills --kills 10 --seed 0``.
+* ``collect`` (``clapmpc collect``): an episode of the demonstration file, keyed by its variation
+  and seed; its content is its index, checksum (every dataset and attribute) and success;
+* ``eval`` (``clapmpc eval`` of the oracle): an episode record of ``episodes.jsonl``, keyed by task,
+  level, seed and index; its content is the record less its wall-clock timings, plus the summary's
+  per-level and per-task figures;
+* ``train`` (:func:`~clapmpc.coarse.train.train_coarse` of the step planner, saving its state every
+  2 steps, on the reference collection): each tensor of the final weights, bit for bit.
+
+Run ``python -m clapmpc.eval.reliability.kills --kills 10 --commands collect,eval,train --seed 0``.
 """
 
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import os
 import signal
@@ -31,6 +38,8 @@ import sys
 import tempfile
 import time
 from collections import Counter
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -39,38 +48,26 @@ import numpy as np
 TASK = "press_button"
 RUN_TIMEOUT_S = 600.0  # [s] one run to completion
 TRAIN_STEPS = 12
+Items = list[tuple[str, str]]
+"""An output read back as (key, content digest) pairs, in file order (a key may repeat)."""
 
 
-def _collect_cmd(out: Path, episodes: int) -> list[str]:
-    return [sys.executable, "-m", "clapmpc.cli", "collect", "--task", TASK, "--episodes", str(episodes),
-            "--out", str(out)]  # fmt: skip
+@dataclass(frozen=True)
+class Subject:
+    """A command under test: how to run it into an output path and how to read that output back."""
+
+    name: str
+    output: str  # the output's file or folder name
+    command: Callable[[Path, Path], list[str]]  # (output path, the reference collection) → argv
+    items: Callable[[Path], Items]  # raises ClapmpcError when the output is missing or damaged
 
 
-def _train_cmd(data: Path, out: Path) -> list[str]:
-    code = ("import sys; from pathlib import Path; from clapmpc.coarse.train import TrainSettings, train_coarse; "
-            f"train_coarse(sys.argv[1], 'planner', Path(sys.argv[2]), TrainSettings(steps={TRAIN_STEPS}, "
-            "batch_size=8, save_every=2, eval_every=4, threads=1))")  # fmt: skip
-    return [sys.executable, "-c", code, str(data), str(out)]
+def _cli(*args: str) -> list[str]:
+    return [sys.executable, "-m", "clapmpc.cli", *args]
 
 
-def _run(cmd: list[str], log: Path, kill_after: float | None = None) -> tuple[int | None, float]:
-    """Run ``cmd`` in a session of its own, its errors appended to ``log``; SIGKILL the session after
-    ``kill_after`` [s] (None: let it run to completion).
-
-    Returns:
-        The exit status (None when killed) and the wall time [s].
-    """
-    env = dict(os.environ, MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"))
-    t0 = time.perf_counter()
-    with open(log, "ab") as err:
-        proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=err, env=env, start_new_session=True)
-        try:
-            proc.wait(timeout=kill_after if kill_after is not None else RUN_TIMEOUT_S)
-        except subprocess.TimeoutExpired:
-            os.killpg(proc.pid, signal.SIGKILL)  # the session this call started, by its id
-            proc.wait()
-            return None, time.perf_counter() - t0
-    return proc.returncode, time.perf_counter() - t0
+def _digest(payload: Any) -> str:
+    return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()[:16]
 
 
 def episodes_of(path: Path) -> dict[int, dict[str, Any]]:
@@ -95,118 +92,188 @@ def episodes_of(path: Path) -> dict[int, dict[str, Any]]:
     return out
 
 
-def compare(found: dict[int, dict[str, Any]], reference: dict[int, dict[str, Any]]) -> dict[str, int]:
-    """``lost``, ``duplicated`` and ``different`` episodes of ``found`` against ``reference``."""
-    seen = Counter((e["variation"], e["seed"]) for e in found.values())
-    extra = [i for i in found if i not in reference]
+def _collection_items(path: Path) -> Items:
+    return [(f"variation {e['variation']} seed {e['seed']}", _digest([i, e["checksum"], e["success"]]))
+            for i, e in sorted(episodes_of(path).items())]  # fmt: skip
+
+
+def _timing(key: str) -> bool:
+    """Whether a record's field is a wall-clock measurement (differs between any two runs)."""
+    return key in ("wall_seconds", "loop_us_per_tick", "realtime_factor", "latency") or "_ms_" in key or "_us_" in key
+
+
+def _eval_items(out: Path) -> Items:
+    from clapmpc.errors import ClapmpcError
+    from clapmpc.eval.harness import SUMMARY_FILE, read_records
+
+    items = [(f"{r['task']} {r['level']} seed {r['eval_seed']} #{r['index']}",
+              _digest({k: v for k, v in r.items() if not _timing(k)})) for r in read_records(out)]  # fmt: skip
+    summary = out / SUMMARY_FILE
+    if summary.is_file():
+        try:
+            s = json.loads(summary.read_text())
+            items.append(("summary", _digest({k: s[k] for k in ("levels", "tasks", "episodes")})))
+        except (json.JSONDecodeError, KeyError, TypeError) as exc:
+            raise ClapmpcError(f"{summary}: damaged ({exc})") from None
+    return items
+
+
+def _weight_items(folder: Path) -> Items:
+    from clapmpc.coarse.checkpoint import load_model
+
+    model, _ = load_model(folder, "planner")
+    return [(k, hashlib.sha256(v.detach().cpu().numpy().tobytes()).hexdigest()[:16])
+            for k, v in model.state_dict().items()]  # fmt: skip
+
+
+def _train_cmd(out: Path, data: Path) -> list[str]:
+    code = ("import sys; from pathlib import Path; from clapmpc.coarse.train import TrainSettings, train_coarse; "
+            f"train_coarse(sys.argv[1], 'planner', Path(sys.argv[2]), TrainSettings(steps={TRAIN_STEPS}, "
+            "batch_size=8, save_every=2, eval_every=4, threads=1))")  # fmt: skip
+    return [sys.executable, "-c", code, str(data), str(out)]
+
+
+def subjects(episodes: int) -> dict[str, Subject]:
+    """The commands the campaign kills, each running ``episodes`` episodes of :data:`TASK`."""
+    n = str(episodes)
     return {
-        "lost": sum(1 for i in reference if i not in found),
-        "duplicated": len(extra) + sum(n - 1 for n in seen.values() if n > 1),
-        "different": sum(1 for i, e in found.items() if i in reference and e != reference[i]),
+        "collect": Subject("collect", "demos.h5",
+                           lambda out, _: _cli("collect", "--task", TASK, "--episodes", n, "--out", str(out)),
+                           _collection_items),
+        "eval": Subject("eval", "run",
+                        lambda out, _: _cli("eval", "--tasks", TASK, "--levels", "L1", "--planner", "oracle",
+                                            "--episodes", n, "--seeds", "1", "--workers", "1", "--videos", "0",
+                                            "--out", str(out)),
+                        _eval_items),
+        "train": Subject("train", "checkpoint", _train_cmd, _weight_items),
+    }  # fmt: skip
+
+
+def _run(cmd: list[str], log: Path, kill_after: float | None = None) -> tuple[int | None, float]:
+    """Run ``cmd`` in a session of its own, its errors appended to ``log``; SIGKILL the session after
+    ``kill_after`` [s] (None: let it run to completion).
+
+    Returns:
+        The exit status (None when killed) and the wall time [s].
+    """
+    env = dict(os.environ, MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"))
+    t0 = time.perf_counter()
+    with open(log, "ab") as err:
+        proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=err, env=env, start_new_session=True)
+        try:
+            proc.wait(timeout=kill_after if kill_after is not None else RUN_TIMEOUT_S)
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGKILL)  # the session this call started, by its id
+            proc.wait()
+            return None, time.perf_counter() - t0
+    return proc.returncode, time.perf_counter() - t0
+
+
+def compare(found: Items, reference: dict[str, str]) -> dict[str, int]:
+    """``lost``, ``duplicated`` and ``different`` items of ``found`` against ``reference``."""
+    seen = Counter(k for k, _ in found)
+    content = dict(found)
+    return {
+        "lost": sum(1 for k in reference if k not in seen),
+        "duplicated": sum(1 for k in seen if k not in reference) + sum(n - 1 for n in seen.values() if n > 1),
+        "different": sum(1 for k, v in content.items() if k in reference and v != reference[k]),
     }
 
 
-def _collect_kill(folder: Path, n: int, episodes: int, delay: float, reference: dict[int, Any]) -> dict[str, Any]:
+def _one_kill(subject: Subject, folder: Path, data: Path, delay: float, reference: dict[str, str]) -> dict[str, Any]:
     from clapmpc.errors import ClapmpcError
 
-    path = folder / f"killed_{n}.h5"
-    log = path.with_suffix(".log")
-    status, _ = _run(_collect_cmd(path, episodes), log, delay)
+    folder.mkdir(parents=True, exist_ok=True)
+    out = folder / subject.output
+    log = folder / "run.log"
+    status, _ = _run(subject.command(out, data), log, delay)
     record: dict[str, Any] = {"kill_after_s": round(delay, 2), "killed": status is None,
-                              "file_after_kill": path.exists()}  # fmt: skip
-    if record["file_after_kill"]:
+                              "output_after_kill": out.exists()}  # fmt: skip
+    if record["output_after_kill"]:
         try:
-            record["episodes_after_kill"] = len(episodes_of(path))
+            record["items_after_kill"] = len(subject.items(out))
         except ClapmpcError as exc:
             record["unreadable_after_kill"] = str(exc)
-    status, _ = _run(_collect_cmd(path, episodes), log)
+    status, _ = _run(subject.command(out, data), log)
     try:
-        found = episodes_of(path)
-        record |= {"unresumable": status != 0, **compare(found, reference)}
+        record |= {"unresumable": status != 0, **compare(subject.items(out), reference)}
     except ClapmpcError as exc:
         record |= {"unresumable": True, "error": str(exc), "lost": len(reference), "duplicated": 0, "different": 0}
     return record
 
 
-def _weights(folder: Path) -> dict[str, Any]:
-    from clapmpc.coarse.checkpoint import load_model
-
-    model, _ = load_model(folder, "planner")
-    return {k: v.clone() for k, v in model.state_dict().items()}
-
-
-def _train_kills(folder: Path, data: Path, kills: int, rng: np.random.Generator) -> dict[str, Any]:
-    """``kills`` interrupted trainings on ``data``, each rerun and compared with an uninterrupted one."""
-    import torch
-
-    from clapmpc.errors import ClapmpcError
-
-    log = folder / "train.log"
-    status, duration = _run(_train_cmd(data, folder / "train_reference"), log)
-    if status != 0:
-        raise RuntimeError(f"the uninterrupted training failed (exit status {status})")
-    reference = _weights(folder / "train_reference")
-    out: Counter[str] = Counter()
-    for n in range(kills):
-        out_dir = folder / f"train_killed_{n}"
-        _run(_train_cmd(data, out_dir), log, float(rng.uniform(0.5, duration)))
-        status, _ = _run(_train_cmd(data, out_dir), log)
-        try:
-            weights = _weights(out_dir)
-            same = weights.keys() == reference.keys() and all(torch.equal(weights[k], reference[k]) for k in weights)
-            out["train_unresumable"] += status != 0
-            out["train_different"] += not same
-        except ClapmpcError:
-            out["train_unresumable"] += 1
-    return {"train_kills": kills, "train_unresumable": out["train_unresumable"],
-            "train_different": out["train_different"]}  # fmt: skip
-
-
-def run_kills(
-    tmp_dir: str | Path, kills: int, seed: int = 0, episodes: int = 3, train_kills: int = 0
-) -> dict[str, Any]:
-    """``kills`` killed and resumed collections of ``episodes`` episodes (and ``train_kills`` trainings).
+def kill_campaign(subject: Subject, folder: Path, data: Path, kills: int, rng: np.random.Generator) -> dict[str, Any]:
+    """An uninterrupted run of ``subject``, then ``kills`` killed and resumed ones compared with it.
 
     Returns:
-        ``kills``, ``episodes``, ``unresumable``, ``lost``, ``duplicated``, ``different`` (summed
-        over the kills), ``before_file`` (kills that came before the file existed),
-        ``mid_collection`` (kills that left a file with fewer episodes than asked for),
-        ``reference_s`` (the uninterrupted run's wall time), ``trials`` (one record per kill) and,
-        with ``train_kills``, ``train_kills``, ``train_unresumable``, ``train_different``.
+        ``kills``, ``items`` (in the reference), ``unresumable``, ``lost``, ``duplicated``,
+        ``different`` (summed over the kills), ``before_output`` (kills that came before the output
+        existed), ``partial`` (kills that left fewer items than the reference), ``reference_s``
+        (the uninterrupted run's wall time) and ``trials`` (one record per kill).
     """
-    folder = Path(tmp_dir)
     folder.mkdir(parents=True, exist_ok=True)
-    rng = np.random.default_rng(seed)
-    status, duration = _run(_collect_cmd(folder / "reference.h5", episodes), folder / "reference.log")
+    status, duration = _run(subject.command(folder / subject.output, data), folder / "reference.log")
     if status != 0:
-        raise RuntimeError(f"the uninterrupted `clapmpc collect` failed (exit status {status})")
-    reference = episodes_of(folder / "reference.h5")
-    trials = [_collect_kill(folder, n, episodes, float(rng.uniform(0.3, duration)), reference) for n in range(kills)]
+        raise RuntimeError(f"the uninterrupted {subject.name} run failed (exit status {status}); see {folder}")
+    reference = dict(subject.items(folder / subject.output))
+    trials = []
+    for n in range(kills):
+        delay = float(rng.uniform(0.3, duration))
+        trials.append(_one_kill(subject, folder / f"killed_{n}", data, delay, reference))
     totals = {k: int(sum(t[k] for t in trials)) for k in ("unresumable", "lost", "duplicated", "different")}
-    result: dict[str, Any] = {
+    return {
         "kills": kills,
-        "episodes": episodes,
+        "items": len(reference),
         **totals,
-        "before_file": sum(1 for t in trials if t["killed"] and not t["file_after_kill"]),
-        "mid_collection": sum(1 for t in trials if t["killed"] and t.get("episodes_after_kill", episodes) < episodes),
+        "before_output": sum(1 for t in trials if t["killed"] and not t["output_after_kill"]),
+        "partial": sum(1 for t in trials if t["killed"] and t.get("items_after_kill", len(reference)) < len(reference)),
         "reference_s": round(duration, 1),
         "trials": trials,
     }
-    if train_kills:
-        result |= _train_kills(folder, folder / "reference.h5", train_kills, rng)
-    return result
+
+
+def run_kills(
+    tmp_dir: str | Path, kills: int, seed: int = 0, episodes: int = 3, commands: tuple[str, ...] = ("collect",)
+) -> dict[str, Any]:
+    """``kills`` killed and resumed runs of each of ``commands`` (see :func:`subjects`).
+
+    With ``train``, a collection is run once uninterrupted first: it is the training data.
+
+    Returns:
+        ``commands``: each command's :func:`kill_campaign` figures; and their totals: ``kills``,
+        ``unresumable``, ``lost``, ``duplicated`` and ``different``.
+    """
+    from clapmpc.errors import UnknownNameError
+
+    chosen = subjects(episodes)
+    for name in commands:
+        if name not in chosen:
+            raise UnknownNameError("killed command", name, list(chosen))
+    folder = Path(tmp_dir)
+    data = folder / "data" / "demos.h5"
+    data.parent.mkdir(parents=True, exist_ok=True)
+    if "train" in commands and _run(chosen["collect"].command(data, data), folder / "data.log")[0] != 0:
+        raise RuntimeError(f"the collection of the training data failed; see {folder / 'data.log'}")
+    rng = np.random.default_rng(seed)
+    per = {name: kill_campaign(chosen[name], folder / name, data, kills, rng) for name in commands}
+    totals = {k: sum(r[k] for r in per.values()) for k in ("kills", "unresumable", "lost", "duplicated", "different")}
+    return {"commands": per, "episodes": episodes, **totals}
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--kills", type=int, default=10, help="killed collections")
-    parser.add_argument("--train-kills", type=int, default=0, help="killed trainings")
+    parser.add_argument("--kills", type=int, default=10, help="kills per command")
+    parser.add_argument("--commands", default="collect,eval,train", help="comma-separated: collect, eval, train")
     parser.add_argument("--episodes", type=int, default=3)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--json", type=Path, default=None, help="also write the figures here")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory(prefix="clapmpc-kills-") as tmp:
-        result = run_kills(tmp, args.kills, args.seed, args.episodes, args.train_kills)
-    print(json.dumps(result, indent=2))
+        result = run_kills(tmp, args.kills, args.seed, args.episodes, tuple(args.commands.split(",")))
+    text = json.dumps(result, indent=2)
+    if args.json is not None:
+        args.json.write_text(text)
+    print(text)
 
 
 if __name__ == "__main__":
