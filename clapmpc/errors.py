@@ -96,3 +96,26 @@ class PlannerError(ClapmpcError):
 
 class UsageError(ClapmpcError):
     """An API was called out of order or with arguments that do not fit (``step`` before ``reset``)."""
+
+
+class EncoderMismatchError(CheckpointError):
+    """A checkpoint records another text encoder than the one asked for."""
+
+
+class LowConfidenceError(PlannerError):
+    """The planner did not understand the instruction well enough to act on it.
+
+    Args:
+        phrase: the phrase it could not ground.
+        confidence: how sure it was (a similarity or a probability in [0, 1]).
+        instruction: the whole instruction.
+    """
+
+    failure = "low_confidence"  # the episode's failure reason
+
+    def __init__(self, phrase: str, confidence: float, instruction: str):
+        self.phrase, self.confidence, self.instruction = phrase, confidence, instruction
+        super().__init__(
+            f"low_confidence: could not ground {phrase!r} of the instruction {instruction!r} "
+            f"(confidence {confidence:.2f}); rephrase it with an action and an object the planner knows"
+        )

@@ -28,6 +28,10 @@ CASES = {
             "qp         success",
         ],
     ),
+    "03_studies.ipynb": (
+        {"CLAPMPC_STUDIES": "quick"},  # the notebook runs the quick async study itself
+        ["async (quick): 2 cells", "| every | level | success_mean |", "async/every8: {'every': 8}"],
+    ),
     "04_new_robot.ipynb": (
         {"CLAPMPC_CHECKPOINT": "none"},  # a tiny Panda-trained planner
         ["wrote", "→ success: True", "learned on xarm7_nb", "per tick"],  # imported; oracle; learned zero-shot

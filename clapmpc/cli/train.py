@@ -25,11 +25,14 @@ def train_coarse_cmd(
     batch_size: Annotated[int | None, typer.Option("--batch-size", min=1, max=65_536)] = None,
     lr: Annotated[float | None, typer.Option("--lr", callback=positive_finite, help="learning rate (> 0)")] = None,
     seed: Annotated[int, typer.Option("--seed", min=0, max=2**31 - 1)] = 0,
+    text_encoder: Annotated[
+        str, typer.Option("--text-encoder", help="pretrained (frozen all-MiniLM-L6-v2) or trainable (hashed n-grams)")
+    ] = "pretrained",
 ) -> None:
     """Train one coarse model on L1 demonstrations (progress, TensorBoard, validation, resume)."""
     from clapmpc.coarse.train import TrainSettings, train_coarse
 
-    settings = TrainSettings(steps=steps, batch_size=batch_size, lr=lr, seed=seed)
+    settings = TrainSettings(steps=steps, batch_size=batch_size, lr=lr, seed=seed, text_encoder=text_encoder)
     with _progress_bar(model) as show:
         result = train_coarse(data, model, out, settings, show)
     shown = {k: round(v, 4) for k, v in result["metrics"].items() if k.startswith("val/")}

@@ -28,6 +28,7 @@ from clapmpc.coarse.contract import Progress, TrainDefaults, TrainingData
 from clapmpc.coarse.grounding import Grounded, GroundedViews
 from clapmpc.coarse.layers import argmax_pixels, sample_at
 from clapmpc.coarse.losses import heatmap_kl, info_nce, masked_cross_entropy, masked_mean, normalized_entropy
+from clapmpc.coarse.text import TextConfig
 from clapmpc.errors import DatasetError
 from clapmpc.schema import batch as K
 
@@ -123,7 +124,8 @@ class KeypointModel(nn.Module):
         from clapmpc.coarse.dataset import KeyframeTraining
 
         frames = KeyframeTraining.build(cls.name, files, out, settings, progress)
-        return frames.with_model(cls(KeypointConfig(image_size=settings.image_size)))
+        text = TextConfig(kind=settings.text_encoder)
+        return frames.with_model(cls(KeypointConfig(image_size=settings.image_size, text=text)))
 
     def _run(self, views: torch.Tensor, valid: torch.Tensor, texts: list[str]) -> Grounded:
         check_views(self.name, views, valid, self.config.image_size)
@@ -256,5 +258,5 @@ class ZoomKeypointModel(KeypointModel):
         from clapmpc.coarse.dataset import ZOOM_SCALE, ZOOM_SPLAT, KeyframeTraining
 
         frames = KeyframeTraining.build(cls.name, files, out, settings, progress, zoom=True)
-        model = cls(KeypointConfig(image_size=settings.image_size))
+        model = cls(KeypointConfig(image_size=settings.image_size, text=TextConfig(kind=settings.text_encoder)))
         return frames.with_model(model, zoom={"scale": ZOOM_SCALE, "splat": ZOOM_SPLAT})

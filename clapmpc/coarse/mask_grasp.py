@@ -27,6 +27,7 @@ from clapmpc.coarse.config import GroundingConfig, check_nonnegative, check_posi
 from clapmpc.coarse.contract import Progress, TrainDefaults, TrainingData
 from clapmpc.coarse.grounding import GroundedViews
 from clapmpc.coarse.layers import ConvBlock, FiLM, SubPixel, argmax_pixels
+from clapmpc.coarse.text import TextConfig
 from clapmpc.schema import batch as K
 
 if TYPE_CHECKING:
@@ -122,7 +123,8 @@ class MaskGraspModel(nn.Module):
         from clapmpc.coarse.dataset import KeyframeTraining, seen_from_top
 
         frames = KeyframeTraining.build(cls.name, files, out, settings, progress, keep=seen_from_top)
-        return frames.with_model(cls(MaskGraspConfig(image_size=settings.image_size)))
+        text = TextConfig(kind=settings.text_encoder)
+        return frames.with_model(cls(MaskGraspConfig(image_size=settings.image_size, text=text)))
 
     def _run(self, views: torch.Tensor, valid: torch.Tensor, texts: list[str]) -> tuple[torch.Tensor, torch.Tensor]:
         """Coarse and refined pre-activation maps, each (B, 5, S, S)."""

@@ -26,9 +26,9 @@ from typing import TYPE_CHECKING, Any, ClassVar
 
 import torch
 import torch.nn.functional as F
-from diffusers import DDIMScheduler, DDPMScheduler
 from torch import nn
 
+from clapmpc.coarse.chunk_diffusion import chunk_scale, chunk_schedulers, sample_chunk
 from clapmpc.coarse.config import check_positive_int, check_positive_real, check_probability
 from clapmpc.coarse.contract import Progress, TrainDefaults, TrainingData
 from clapmpc.coarse.refiner_layers import LocalEncoder, RefinerNetConfig, TemporalUNet, check_inputs
@@ -91,11 +91,7 @@ class DiffusionConfig(RefinerNetConfig):
 
 
 def _schedulers(cfg: DiffusionConfig) -> tuple[Any, Any]:
-    common = {"num_train_timesteps": cfg.train_timesteps, "beta_schedule": "squaredcos_cap_v2",
-              "clip_sample": True, "clip_sample_range": cfg.clip, "prediction_type": "epsilon"}  # fmt: skip
-    ddim: Any = DDIMScheduler(**common, set_alpha_to_one=True)
-    ddim.set_timesteps(cfg.inference_steps)
-    return DDPMScheduler(**common), ddim
+    return chunk_schedulers(cfg.train_timesteps, cfg.clip, cfg.inference_steps)
 
 
 class DiffusionRefinerNet(nn.Module):
@@ -117,9 +113,9 @@ class DiffusionRefinerNet(nn.Module):
         self.unet = TemporalUNet(ACTIONS, config.unet, config.hidden, config.time_dim)
         self.ddpm, self.ddim = _schedulers(config)
         self.register_buffer("steps_seen", torch.zeros((), dtype=torch.int64))
-        scale = (config.position_scale,) * 3 + (config.yaw_scale, config.width_scale / 2)
-        self.register_buffer("scale", torch.tensor(scale), persistent=False)
-        self.register_buffer("offset", torch.tensor([0.0, 0.0, 0.0, 0.0, config.width_scale / 2]), persistent=False)
+        scale, offset = chunk_scale(config.position_scale, config.yaw_scale, config.width_scale)
+        self.register_buffer("scale", scale, persistent=False)
+        self.register_buffer("offset", offset, persistent=False)
 
     @classmethod
     def training_data(
@@ -194,13 +190,7 @@ class DiffusionRefinerNet(nn.Module):
     @torch.no_grad()
     def sample(self, cond: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
         """(B, H, 5) physical chunks sampled with DDIM from Gaussian noise under ``cond`` (B, hidden)."""
-        x = torch.randn((cond.shape[0], ACTIONS, self.config.horizon), generator=generator)
-        steps = self.ddim.timesteps
-        films = self.unet.modulations(cond, steps)
-        for i, t in enumerate(steps):
-            eps = self.unet.denoise(x, [(scale[i], shift[i]) for scale, shift in films])
-            x = self.ddim.step(eps, t, x, eta=0.0).prev_sample
-        return self.denormalize(torch.nan_to_num(x).transpose(1, 2))
+        return self.denormalize(sample_chunk(self.unet, self.ddim, cond, ACTIONS, self.config.horizon, generator))
 
     @torch.no_grad()
     def predict(

@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
-from clapmpc.coarse.plan_augment import Task, replace_phrase
+import random
+from collections.abc import Collection, Sequence
+
+from clapmpc.coarse.plan_augment import Task, pseudo_word, replace_phrase
 from clapmpc.coarse.step_examples import StepExample
 
 CONJUNCTION = " and "
@@ -18,6 +21,17 @@ def compose(a: StepExample, b: StepExample, k: int) -> StepExample:
     """Two demonstrations as one task (``"<a> and <b>"``, plan of a then plan of b); its ``k``-th decision."""
     both = StepExample("", (), None, f"{a.task}+{b.task}", a.level)
     return decision((f"{a.instruction}{CONJUNCTION}{b.instruction}", (*a.plan, *b.plan)), k, both)
+
+
+def new_word(rng: random.Random, vocabulary: Sequence[str] = (), avoid: Collection[str] = ()) -> str:
+    """A word to swap in for an object's: a letter string or, half the time when a ``vocabulary``
+    is given (a pretrained encoder's words), a real word of it not in ``avoid``. A frozen encoder's
+    features of real words it never saw next to these objects are what the reader must read past."""
+    if vocabulary and rng.random() < 0.5:
+        word = rng.choice(vocabulary)
+        if word not in avoid:
+            return str(word)
+    return pseudo_word(rng)
 
 
 def substitute(e: StepExample, word: str, new: str) -> StepExample:

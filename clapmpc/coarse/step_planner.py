@@ -10,8 +10,9 @@ a fusion transformer runs over ``[CLS; instruction words; memory words]`` with s
 other side, as in reading-comprehension readers). The CLS state classifies the template; the
 template's embedding queries the instruction words for the span's start and end.
 
-Training examples are read by :mod:`clapmpc.coarse.step_examples` and augmented in training mode
-(:meth:`StepPlanner.augment`); the planner trains through the one loop of :mod:`clapmpc.coarse.train`.
+Examples are read by :mod:`clapmpc.coarse.step_examples`, augmented in training mode
+(:meth:`StepPlanner.augment`) and trained through the one loop of :mod:`clapmpc.coarse.train`.
+:mod:`clapmpc.coarse.step_understanding` says how well the planner understood an instruction.
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ from __future__ import annotations
 import math
 import random
 from collections.abc import Iterable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, ClassVar
 
@@ -29,17 +30,20 @@ from torch.nn import functional as F
 
 from clapmpc.coarse.config import ModelConfig, check_positive_int, check_probability
 from clapmpc.coarse.contract import Progress, TrainDefaults, TrainingData
-from clapmpc.coarse.plan_augment import Task, compose_tasks, coordinate, pseudo_word
-from clapmpc.coarse.step_augment import decision, substitute
+from clapmpc.coarse.plan_augment import Task, compose_tasks, coordinate
+from clapmpc.coarse.rewrite import rewrite
+from clapmpc.coarse.step_augment import decision, new_word, substitute
 from clapmpc.coarse.step_examples import RETRACT_TEXT, StepExample
-from clapmpc.coarse.step_templates import DONE, IGNORE, induce_templates, label_step, render
-from clapmpc.coarse.text import TextConfig, build_text_encoder, normalize, tokenize
+from clapmpc.coarse.step_templates import DONE, IGNORE, SLOT, induce_templates, label_step, render
+from clapmpc.coarse.text import DEFAULT_TRAINED_KIND, TextConfig, build_text_encoder, normalize, tokenize
+from clapmpc.coarse.understanding import NOUN_STOPS, Grounder, decode_frame, snap_to_phrase
 from clapmpc.errors import ConfigError, DatasetError
 
 if TYPE_CHECKING:
     from clapmpc.coarse.train import TrainSettings
 
 MEMORY_SEPARATOR = " ; "
+Scored = tuple[str | None, str, float, tuple[str, ...]]  # step text (None: done), template, its probability, span
 
 
 @dataclass(frozen=True)
@@ -63,6 +67,10 @@ class StepPlannerConfig(ModelConfig):
             (not a template word) is replaced by a random letter string everywhere, so the pointer
             learns to copy by context rather than by word identity
             (:func:`~clapmpc.coarse.step_augment.substitute`).
+        rewrite_prob: in training, chance that an instruction is rephrased by the rules of
+            :mod:`clapmpc.coarse.rewrite` (synonyms, fillers, word order, references).
+        frames: known action frames (training instructions and rewrites, with their plans' templates;
+            :mod:`clapmpc.coarse.step_understanding`); entities: the plans' referred phrases.
     """
 
     templates: tuple[str, ...]
@@ -75,6 +83,9 @@ class StepPlannerConfig(ModelConfig):
     substitute_prob: float = 0.3
     coordinate_prob: float = 0.3
     bind_prob: float = 0.5
+    rewrite_prob: float = 0.3
+    frames: tuple[str, ...] = ()
+    entities: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "templates", tuple(self.templates))
@@ -89,19 +100,17 @@ class StepPlannerConfig(ModelConfig):
         if self.text.dim % self.heads:
             raise ConfigError(f"{owner}.heads: {self.heads} does not divide text.dim={self.text.dim}")
         check_probability(owner, open_high=True, dropout=self.dropout)
-        check_probability(
-            owner,
-            compose_prob=self.compose_prob,
-            substitute_prob=self.substitute_prob,
-            coordinate_prob=self.coordinate_prob,
-            bind_prob=self.bind_prob,
-        )
+        probs = ("compose_prob", "substitute_prob", "coordinate_prob", "bind_prob", "rewrite_prob")
+        check_probability(owner, **{k: getattr(self, k) for k in probs})
+        object.__setattr__(self, "frames", tuple(self.frames))
+        object.__setattr__(self, "entities", tuple(self.entities))
+        [decode_frame(text) for text in self.frames]  # raises on a malformed one
 
     @classmethod
     def from_examples(cls, examples: Iterable[StepExample], **kw: Any) -> StepPlannerConfig:
         """A config whose templates are induced from training examples."""
         text = kw.get("text", TextConfig(max_tokens=64))
-        return cls(templates=induce_templates(examples, text.max_tokens), **kw)
+        return cls(templates=induce_templates(list(examples), text.max_tokens), **kw)
 
 
 class StepPlanner(nn.Module):
@@ -131,6 +140,7 @@ class StepPlanner(nn.Module):
         self.end_from_start = nn.Linear(d, d, bias=False)
         self._literals = {w for t in config.templates for w in t.split(" ")}
         self._phrase_cache: dict[tuple[str, tuple[str, ...]], tuple[tuple[str, ...], ...]] = {}
+        self._grounder: Grounder | None = None
 
     @property
     def device(self) -> torch.device:
@@ -149,6 +159,7 @@ class StepPlanner(nn.Module):
             DatasetError: the files hold no step examples to train on.
         """
         from clapmpc.coarse.step_examples import step_examples
+        from clapmpc.coarse.step_understanding import planner_frames
 
         examples = step_examples(files)
         demos = sorted({e.demo for e in examples})
@@ -158,13 +169,16 @@ class StepPlanner(nn.Module):
         val = [i for i, e in enumerate(examples) if e.demo in held]
         if not train:
             raise DatasetError(f"{', '.join(map(str, files))}: no planner examples to train on")
-        model = cls(StepPlannerConfig.from_examples([examples[i] for i in train]))
+        text = TextConfig(kind=settings.text_encoder or DEFAULT_TRAINED_KIND, max_tokens=64)
+        model = cls(StepPlannerConfig.from_examples([examples[i] for i in train], text=text))
+        frames, entities = planner_frames(model, [examples[i] for i in train])
+        model = cls(replace(model.config, frames=frames, entities=entities))
         return examples_training_data(model, examples, train, val)
 
     # ------------------------------------------------------------ batches
 
     def augment(self, examples: Sequence[StepExample], rng: random.Random) -> list[StepExample]:
-        """Training augmentations: composed tasks and word substitutions (see the config)."""
+        """Training augmentations: composed tasks, rephrasings and word substitutions (see the config)."""
         cfg = self.config
         with_plan = [e for e in examples if e.plan]
         pool = [p for e in with_plan for p in self.phrases(e) if p]
@@ -180,12 +194,15 @@ class StepPlanner(nn.Module):
                     ta, tb = (a.instruction, a.plan), (b.instruction, b.plan)
                     task = compose_tasks(ta, self.phrases(a), tb, self.phrases(b), rng, cfg.bind_prob)
                 e = decision(task, rng.randrange(len(task[1]) + 1), e)
+            elif rng.random() < cfg.rewrite_prob:  # one task rephrased (compositions keep their forms)
+                e = replace(e, instruction=rewrite(e.instruction, rng))
             if rng.random() < cfg.substitute_prob:
                 inst = set(tokenize(e.instruction))
                 used = {w for t in (*e.memory, e.target or "") for w in tokenize(t)}
                 shared = sorted((inst & used) - self._literals)
                 if shared:
-                    e = substitute(e, rng.choice(shared), pseudo_word(rng))
+                    vocabulary = getattr(getattr(self.text, "backbone", None), "words", ())
+                    e = substitute(e, rng.choice(shared), new_word(rng, vocabulary, self._literals | NOUN_STOPS))
             out.append(e)
         return out
 
@@ -310,8 +327,8 @@ class StepPlanner(nn.Module):
     # ------------------------------------------------------------ prediction
 
     @torch.no_grad()
-    def predict_batch(self, instructions: Sequence[str], memories: Sequence[Sequence[str]]) -> list[str | None]:
-        """Next step text (None = done) for each (instruction, memory) pair; retracts in memory are ignored."""
+    def predict_scored(self, instructions: Sequence[str], memories: Sequence[Sequence[str]]) -> list[Scored]:
+        """Next step of each (instruction, memory): (text or None = done, template, its probability, span words)."""
         was_training = self.training
         self.eval()
         exs = [
@@ -320,7 +337,8 @@ class StepPlanner(nn.Module):
         ]
         batch = self.make_batch(exs)
         cls, words, mask = self._encode(batch)
-        template = self.template_head(cls).argmax(-1)
+        probs = F.softmax(self.template_head(cls), -1)
+        prob, template = probs.max(-1)
         s_log, e_log = self._span_logits(cls, words, mask, template)
         # best span with start <= end < start + max_span
         t = s_log.shape[1]
@@ -329,30 +347,46 @@ class StepPlanner(nn.Module):
         ok = (i[None, :] >= i[:, None]) & (i[None, :] < i[:, None] + self.config.max_span)
         pair = pair.masked_fill(~ok[None], torch.finfo(pair.dtype).min)
         best = pair.reshape(len(exs), -1).argmax(-1)
-        out: list[str | None] = []
+        out: list[Scored] = []
         for b, k in enumerate(template.tolist()):
             name = self.config.templates[k]
             if name == DONE:
-                out.append(None)
+                out.append((None, name, float(prob[b]), ()))
                 continue
-            s, e = divmod(int(best[b]), t)
-            out.append(render(name, batch["instruction_words"][b][s : e + 1]))
+            words = batch["instruction_words"][b]
+            s, e = snap_to_phrase(words, *divmod(int(best[b]), t), s_log[b], e_log[b], self.config.max_span)
+            span = tuple(words[s : e + 1])
+            out.append((render(name, span), name, float(prob[b]), span if SLOT in name.split() else ()))
         self.train(was_training)
         return out
+
+    def predict_batch(self, instructions: Sequence[str], memories: Sequence[Sequence[str]]) -> list[str | None]:
+        """Next step text (None = done) for each (instruction, memory) pair; retracts in memory are ignored."""
+        return [p[0] for p in self.predict_scored(instructions, memories)]
 
     def predict(self, instruction: str, memory: Sequence[str]) -> str | None:
         """Next step text given the completed steps, or None when the task is done."""
         return self.predict_batch([instruction], [memory])[0]
 
-    def rollout(self, instruction: str, max_steps: int = 12) -> list[str]:
-        """The whole plan, feeding each predicted step back as memory (stops at done or ``max_steps``)."""
+    def rollout_scored(self, instruction: str, max_steps: int = 12) -> tuple[list[str], list[str], float, list]:
+        """The whole plan with its templates, the lowest template probability and the spans pointed at."""
         plan: list[str] = []
+        templates: list[str] = []
+        spans: list[tuple[str, ...]] = []
+        lowest = 1.0
         for _ in range(max_steps):
-            step = self.predict(instruction, plan)
+            step, template, prob, span = self.predict_scored([instruction], [plan])[0]
+            lowest = min(lowest, prob)
             if step is None:
                 break
             plan.append(step)
-        return plan
+            templates.append(template)
+            spans.append(span)
+        return plan, templates, lowest, spans
+
+    def rollout(self, instruction: str, max_steps: int = 12) -> list[str]:
+        """The whole plan, feeding each predicted step back as memory (stops at done or ``max_steps``)."""
+        return self.rollout_scored(instruction, max_steps)[0]
 
 
 def examples_training_data(

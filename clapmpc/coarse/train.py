@@ -32,6 +32,7 @@ from clapmpc.coarse.checkpoint import save_model
 from clapmpc.coarse.config import check_nonnegative, check_positive_int, check_probability
 from clapmpc.coarse.contract import TrainDefaults, TrainingData
 from clapmpc.coarse.registry import MODELS, model_class
+from clapmpc.coarse.text import TEXT_KINDS
 from clapmpc.coarse.train_state import load_state, save_state
 from clapmpc.errors import ConfigError, DatasetError, UnknownNameError
 
@@ -58,6 +59,7 @@ class TrainSettings:
     save_every: int = 250
     image_size: int = 96
     threads: int = 1  # two threads are many times slower than one on this 2-core machine when it is busy
+    text_encoder: str = "pretrained"  # the models' text encoder: "pretrained" (frozen MiniLM) or "trainable"
 
     def __post_init__(self) -> None:
         owner = type(self).__name__
@@ -71,6 +73,8 @@ class TrainSettings:
         check_probability(owner, open_high=True, val_fraction=self.val_fraction)
         check_positive_int(owner, eval_every=self.eval_every, save_every=self.save_every, threads=self.threads)
         check_positive_int(owner, image_size=self.image_size)
+        if self.text_encoder not in TEXT_KINDS:
+            raise UnknownNameError("text encoder", self.text_encoder, TEXT_KINDS)
         if not isinstance(self.seed, int) or isinstance(self.seed, bool):
             raise ConfigError(f"{owner}.seed: expected an integer, got {self.seed!r}")
 

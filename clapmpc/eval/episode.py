@@ -118,7 +118,8 @@ class EpisodeRecord:
                ) -> EpisodeRecord:  # fmt: skip
         """The record of an episode that an error ended (the error's type and message in ``error``)."""
         message = f"{type(exc).__name__}: {' '.join(str(exc).split())}"
-        return cls(task, variation, level, seed, robot, planner, "", failure="error", error=message)
+        failure = str(getattr(exc, "failure", "error"))  # a LowConfidenceError says "low_confidence"
+        return cls(task, variation, level, seed, robot, planner, "", failure=failure, error=message)
 
 
 def run_episode(
@@ -157,8 +158,8 @@ def run_episode(
 
     Deterministic: the same arguments give the same record, timings aside.
     """
-    started, recording = time.perf_counter(), recording or Recording()
     check_can_run([family], robot)
+    started, recording = time.perf_counter(), recording or Recording()
     env = TaskEnv(family, robot, variation, seed)
     coarse = planner(env)
     instruction = instruction_for(env.task, phrasing)

@@ -27,6 +27,8 @@ PLANNERS = Registry(
         "oracle": "clapmpc.sim.oracle:OraclePlanner",
         "learned": "clapmpc.policy.learned:LearnedPlanner",
         "tokens": "clapmpc.policy.learned:TokenPlanner",
+        "flat": "clapmpc.policy.flat:FlatPlanner",
+        "tokens_every": "clapmpc.policy.token_rate:TokenRatePlanner",
     },
 )
 

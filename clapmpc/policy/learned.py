@@ -24,8 +24,10 @@ import torch
 
 from clapmpc.coarse.checkpoint import load_model
 from clapmpc.coarse.plan_order import support_first
+from clapmpc.coarse.step_understanding import understand
 from clapmpc.coarse.templates import template_row
-from clapmpc.errors import CheckpointError, ObservationError, PlannerError
+from clapmpc.coarse.understanding import Understanding
+from clapmpc.errors import CheckpointError, EncoderMismatchError, LowConfidenceError, ObservationError, PlannerError
 from clapmpc.geometry.cavity import find_cavity, top_height_map
 from clapmpc.geometry.lifting import lift_heatmaps, roi_box, zoom_workspace
 from clapmpc.geometry.pointcloud import fuse_cameras
@@ -66,18 +68,26 @@ class LearnedPlanner:
         self.workspace = DEFAULT_WORKSPACE
         self.reset("")
 
+    @property
+    def text_encoder(self) -> str:
+        """The kind of text encoder the models use (``pretrained`` or ``trainable``)."""
+        return str(self.planner.config.text.kind)
+
     @classmethod
-    def load(cls, directory: str | Path, robot: RobotModel) -> LearnedPlanner:
+    def load(cls, directory: str | Path, robot: RobotModel, text_encoder: str | None = None) -> LearnedPlanner:
         """The models of a checkpoint folder (``planner`` and ``keypoint`` required, ``mask`` optional).
 
-        ``keypoint_zoom`` (the zoom stage) is used when present.
+        ``keypoint_zoom`` (the zoom stage) is used when present. Every model's manifest records its
+        text encoder (``config.text.kind``); the step planner's must match ``text_encoder`` if given.
 
         Raises:
             CheckpointError: a missing, corrupt or mismatched model file.
+            EncoderMismatchError: the step planner uses another text encoder than asked.
         """
         directory = Path(directory)
         if not directory.is_dir():
             raise CheckpointError(f"{directory}: no such checkpoint folder (train with `clapmpc train coarse`)")
+        check_text_encoder(directory, text_encoder)
         planner, _ = load_model(directory, "planner")
         keypoint, extra = load_model(directory, "keypoint")
         templates = extra.get("templates")
@@ -102,6 +112,7 @@ class LearnedPlanner:
         self._attempt = 0  # of the current step: 0, then 1, 2 … after each re-plan
         self._written: tuple[str, list[str]] | None = None  # (instruction, its plan in support order)
         self.last_prediction: dict[str, Any] = {}
+        self.understanding = Understanding()  # of the last instruction whose plan was written
 
     def plan(self, obs: Observation) -> Intent | None:
         """The next step's intent (the previous one was carried out), or None when done."""
@@ -147,7 +158,10 @@ class LearnedPlanner:
         (each step from the ones before it) and put in support order (:mod:`clapmpc.coarse.plan_order`).
         """
         if self._written is None or self._written[0] != instruction:
-            written = self.planner.rollout(instruction, MAX_PLAN)
+            written, self.understanding = understand(self.planner, instruction, MAX_PLAN)
+            if self.understanding.low_confidence:  # say so rather than act on the wrong object
+                u = self.understanding
+                raise LowConfidenceError(u.phrase or instruction, u.confidence, instruction)
             self._written = (instruction, support_first(written, self._primitive_of))
         plan, k = self._written[1], len(self.memory)
         return plan[k] if k < len(plan) else None
@@ -241,6 +255,32 @@ class LearnedPlanner:
             out[2] = max(out[2], cavity.center[2] + above_floor)
         self.last_prediction["cavity"] = cavity
         return out
+
+
+def check_text_encoder(directory: Path, expected: str | None = None) -> str:
+    """The text encoder of the step planner in ``directory`` (its manifest's ``config.text.kind``).
+
+    The step planner is the model that reads the user's words; the view models read only the step
+    texts it writes, so they may use either encoder (each manifest records its own).
+
+    Raises:
+        EncoderMismatchError: the planner records another encoder than ``expected``.
+        CheckpointError: a manifest that cannot be read.
+    """
+    from clapmpc.coarse.checkpoint import read_manifest
+
+    kinds = {}
+    for name in ("planner", "keypoint", "keypoint_zoom", "mask"):
+        if (directory / f"{name}.json").is_file():
+            text = read_manifest(directory, name)["config"].get("text", {})
+            kinds[name] = str(text.get("kind", "trainable")) if isinstance(text, dict) else "trainable"
+    found = kinds.get("planner", "trainable")
+    if expected is not None and found != expected:
+        raise EncoderMismatchError(
+            f"{directory / 'planner.json'}: trained with the {found!r} text encoder, not {expected!r} "
+            f"(models: {kinds}); use a checkpoint trained with --text-encoder {expected}"
+        )
+    return found
 
 
 def _roi(point: np.ndarray) -> tuple[tuple[float, float, float], tuple[float, float, float]]:

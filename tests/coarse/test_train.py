@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -119,8 +120,8 @@ def test_collect_train_and_run_a_learned_episode(demos: Path, tmp_path: Path) ->
     from clapmpc.robot.model import RobotModel
     from clapmpc.sim.task_spec import find_family
 
-    for model in ("planner", "keypoint", "keypoint_zoom", "mask", "tokens"):
-        assert train_coarse(demos, model, tmp_path, TINY)["finished"]
+    for model in ("planner", "keypoint", "keypoint_zoom", "mask", "tokens"):  # a planner sure enough to act
+        assert train_coarse(demos, model, tmp_path, replace(TINY, steps=60) if model == "planner" else TINY)["finished"]
     robot = RobotModel.from_name("panda")
     rec = run_episode(find_family("press_button"), robot, 0, 0, planner_factory("learned", str(tmp_path), robot))
     assert rec.planner == "learned" and rec.coarse_calls >= 1 and rec.ticks > 0

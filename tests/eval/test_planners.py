@@ -23,7 +23,7 @@ def test_every_planner_is_privileged_or_loads_a_checkpoint(name: str) -> None:
 def test_a_learned_planner_needs_a_checkpoint(panda: RobotModel) -> None:
     with pytest.raises(ClapmpcError, match="needs --checkpoint"):
         planner_factory("learned", "", panda)
-    with pytest.raises(UnknownNameError, match="available: learned, oracle, tokens"):
+    with pytest.raises(UnknownNameError, match="available: flat, learned, oracle, tokens, tokens_every"):
         check_planner("magic", "")
 
 

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from clapmpc.coarse import plan_augment
+from clapmpc.coarse import plan_augment, rewrite
 from clapmpc.errors import TaskSpecError, UnknownNameError
 from clapmpc.robot.model import RobotModel
 from clapmpc.sim.phrasing import held_out_templates, instruction_for, placeholders
@@ -30,7 +30,8 @@ def _grams(text: str) -> set[tuple[str, ...]]:
 
 def _training_texts() -> list[str]:
     """Every training instruction and step text, as templates and rendered for every variation,
-    with the augmentation's sequences, *afters*, references back and coordinations of them."""
+    with the augmentation's sequences, *afters*, references back and coordinations of them, and
+    every rewrite of :mod:`clapmpc.coarse.rewrite` (synonyms, fillers, word order, references)."""
     robot = RobotModel.from_name("panda")
     templates: list[str] = []
     rendered: list[str] = []
@@ -41,8 +42,10 @@ def _training_texts() -> list[str]:
         for v in range(len(family.variations)):
             descriptions = instantiate(family, robot, v, 0).descriptions
             rendered += [render(t, descriptions) for t in texts]
+            rendered += [r for t in family.instructions for r in rewrite.rewrites(render(t, descriptions))]
+        rendered += [r for t in family.instructions for r in rewrite.rewrites(t)]
     out = templates + rendered
-    instructions = templates
+    instructions = templates  # compositions join the task files' forms, not their rewrites (StepPlanner.augment)
     forms = [*plan_augment.SEQUENCE_FORMS, *plan_augment.AFTER_FORMS]
     for a, b in itertools.product(instructions, repeat=2):
         out += [form.format(a=a, b=b) for form in forms]
