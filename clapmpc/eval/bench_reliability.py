@@ -7,7 +7,7 @@ Four campaigns, each in :mod:`clapmpc.eval.reliability`, sized by one ``budget``
 * **corruption** (``budget`` damaged demonstration files, checkpoints, training states and JSON
   files): failures, i.e. a raw exception or silently different data (target 0);
 * **kills** (``max(1, budget // 100)`` SIGKILLed and resumed runs of each of ``collect``, ``eval``
-  and training): unresumable outputs, lost, duplicated or different records (target 0 of each);
+  ``study`` and training): unresumable outputs, lost, duplicated or different records (target 0 of each);
 * **soak** (``budget`` random targets per IK backend, Cartesian and joint-space, some inside
   obstacles): joint-limit violations, non-finite commands, the deepest penetration (targets 0, 0,
   ≤ 1 mm).
@@ -25,7 +25,7 @@ from typing import Any
 PENETRATION_TARGET_M = 0.001
 CAUGHT_TARGET = 0.99
 BACKENDS = ("pinocchio", "mink", "placo")
-KILLED_COMMANDS = ("collect", "eval", "train")
+KILLED_COMMANDS = ("collect", "eval", "train", "study")
 
 
 def run_reliability(

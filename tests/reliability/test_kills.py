@@ -1,4 +1,4 @@
-"""``clapmpc collect``, ``clapmpc eval`` and coarse training killed at random moments: resumed, nothing lost."""
+"""``clapmpc collect``, ``eval``, ``study`` and coarse training killed at random moments: resumed, nothing lost."""
 
 from __future__ import annotations
 
@@ -29,6 +29,13 @@ def test_killed_collections_and_evaluations_resume_to_the_uninterrupted_output(t
 def test_killed_trainings_resume_to_the_uninterrupted_weights(tmp_path: Path) -> None:
     result = run_kills(tmp_path, kills=2, seed=1, episodes=2, commands=("train",))
     assert _clean(result["commands"]["train"]) and result["commands"]["train"]["items"] > 0
+
+
+@pytest.mark.slow
+def test_killed_studies_resume_to_the_uninterrupted_cells(tmp_path: Path) -> None:
+    result = run_kills(tmp_path, kills=2, seed=2, commands=("study",))
+    figures = result["commands"]["study"]
+    assert _clean(figures) and figures["items"] == 3  # two cells and study.json
 
 
 def test_an_unknown_command_is_refused(tmp_path: Path) -> None:

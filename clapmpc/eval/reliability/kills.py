@@ -1,4 +1,4 @@
-"""Kills at random moments: ``clapmpc collect``, ``clapmpc eval`` and coarse training SIGKILLed, rerun, compared.
+"""Kills at random moments: ``clapmpc collect``, ``eval``, ``study`` and coarse training SIGKILLed, rerun, compared.
 
 For each command, an uninterrupted run writes the reference output. Each kill then starts the
 same command on a fresh output path in a subprocess, SIGKILLs its process group after a delay
@@ -21,9 +21,11 @@ What an item is depends on the command (:data:`SUBJECTS`):
   level, seed and index; its content is the record less its wall-clock timings, plus the summary's
   per-level and per-task figures;
 * ``train`` (:func:`~clapmpc.coarse.train.train_coarse` of the step planner, saving its state every
-  2 steps, on the reference collection): each tensor of the final weights, bit for bit.
+  2 steps, on the reference collection): each tensor of the final weights, bit for bit;
+* ``study`` (``clapmpc study async --quick``: it collects, trains and evaluates inside its cells):
+  each cell's result file and ``study.json``'s cells and rows, less their timings.
 
-Run ``python -m clapmpc.eval.reliability.kills --kills 10 --commands collect,eval,train --seed 0``.
+Run ``python -m clapmpc.eval.reliability.kills --kills 10 --commands collect,eval,train,study --seed 0``.
 """
 
 from __future__ import annotations
@@ -98,8 +100,18 @@ def _collection_items(path: Path) -> Items:
 
 
 def _timing(key: str) -> bool:
-    """Whether a record's field is a wall-clock measurement (differs between any two runs)."""
-    return key in ("wall_seconds", "loop_us_per_tick", "realtime_factor", "latency") or "_ms_" in key or "_us_" in key
+    """Whether a record's field is a wall-clock measurement (differs between any two runs) or the machine's."""
+    timed = ("seconds", "wall_seconds", "loop_us_per_tick", "realtime_factor", "latency", "machine")
+    return key in timed or "_ms_" in key or "_us_" in key
+
+
+def _untimed(value: Any) -> Any:
+    """``value`` without its wall-clock fields, at any depth."""
+    if isinstance(value, dict):
+        return {k: _untimed(v) for k, v in value.items() if not _timing(k)}
+    if isinstance(value, list):
+        return [_untimed(v) for v in value]
+    return value
 
 
 def _eval_items(out: Path) -> Items:
@@ -115,6 +127,18 @@ def _eval_items(out: Path) -> Items:
             items.append(("summary", _digest({k: s[k] for k in ("levels", "tasks", "episodes")})))
         except (json.JSONDecodeError, KeyError, TypeError) as exc:
             raise ClapmpcError(f"{summary}: damaged ({exc})") from None
+    return items
+
+
+def _study_items(out: Path) -> Items:
+    from clapmpc.eval.studies.runner import CELLS_DIR
+    from clapmpc.eval.studies.schema import load_cell, load_study
+
+    items = [(f"cell {p.stem}", _digest(_untimed(load_cell(p).model_dump(mode="json"))))
+             for p in sorted((out / CELLS_DIR).glob("*.json"))]  # fmt: skip
+    if (out / "study.json").is_file():
+        study = load_study(out / "study.json").model_dump(mode="json")
+        items.append(("study.json", _digest(_untimed({k: study[k] for k in ("cells", "rows")}))))
     return items
 
 
@@ -146,6 +170,9 @@ def subjects(episodes: int) -> dict[str, Subject]:
                                             "--out", str(out)),
                         _eval_items),
         "train": Subject("train", "checkpoint", _train_cmd, _weight_items),
+        "study": Subject("study", "study",
+                         lambda out, _: _cli("study", "async", "--quick", "--workers", "1", "--out", str(out)),
+                         _study_items),
     }  # fmt: skip
 
 
@@ -263,7 +290,8 @@ def run_kills(
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--kills", type=int, default=10, help="kills per command")
-    parser.add_argument("--commands", default="collect,eval,train", help="comma-separated: collect, eval, train")
+    names = ", ".join(subjects(1))
+    parser.add_argument("--commands", default=names.replace(", ", ","), help=f"comma-separated: {names}")
     parser.add_argument("--episodes", type=int, default=3)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--json", type=Path, default=None, help="also write the figures here")
