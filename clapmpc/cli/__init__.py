@@ -11,7 +11,19 @@ import sys
 
 os.environ.setdefault("MUJOCO_GL", "egl")  # offscreen rendering on a CPU; before mujoco loads
 
-from clapmpc.cli import bench, collect, demo, eval, robot, run, study, task, train, train_flat  # noqa: F401 (registers the verbs)
+from clapmpc.cli import (  # noqa: F401 (registers the verbs)
+    bench,
+    bench_coarse,
+    collect,
+    demo,
+    eval,
+    robot,
+    run,
+    study,
+    task,
+    train,
+    train_flat,
+)
 from clapmpc.cli.app import app
 from clapmpc.errors import ClapmpcError
 
