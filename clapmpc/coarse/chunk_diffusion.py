@@ -14,8 +14,11 @@ from typing import Any
 
 import torch
 from diffusers import DDIMScheduler, DDPMScheduler
+from torch.nn import functional as F
 
 from clapmpc.coarse.refiner_layers import TemporalUNet
+
+ACTIONS = 5  # a chunk's dimensions: dx, dy, dz, dyaw, width
 
 
 def chunk_schedulers(train_timesteps: int, clip: float, inference_steps: int) -> tuple[Any, Any]:
@@ -45,3 +48,46 @@ def sample_chunk(
         eps = unet.denoise(x, [(scale[i], shift[i]) for scale, shift in films])
         x = ddim.step(eps, t, x, eta=0.0).prev_sample
     return torch.nan_to_num(x).transpose(1, 2)
+
+
+class ChunkDenoiser:
+    """Normalization, DDIM sampling and the denoising loss of a module that denoises chunks.
+
+    The module holds ``config`` (``clip``, ``horizon``, ``train_timesteps``), the ``scale`` and
+    ``offset`` buffers, ``unet``, ``ddpm`` and ``ddim``.
+    """
+
+    config: Any
+    scale: torch.Tensor
+    offset: torch.Tensor
+    unet: TemporalUNet
+    ddpm: Any
+    ddim: Any
+    training: bool
+
+    def normalize(self, chunk: torch.Tensor) -> torch.Tensor:
+        """(B, H, 5) physical chunk → normalized, clipped to ±clip."""
+        return ((chunk - self.offset) / self.scale).clamp(-self.config.clip, self.config.clip)
+
+    def denormalize(self, x: torch.Tensor) -> torch.Tensor:
+        """(B, H, 5) normalized chunk → physical (dx, dy, dz [m], dyaw [rad], width [m])."""
+        return x.clamp(-self.config.clip, self.config.clip) * self.scale + self.offset
+
+    @torch.no_grad()
+    def sample(self, cond: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
+        """(B, H, 5) physical chunks sampled with DDIM from Gaussian noise under ``cond`` (B, hidden)."""
+        return self.denormalize(sample_chunk(self.unet, self.ddim, cond, ACTIONS, self.config.horizon, generator))
+
+    def denoising_loss(self, chunk: torch.Tensor, cond: torch.Tensor) -> tuple[torch.Tensor, dict[str, float]]:
+        """ε-MSE at random DDPM steps; out of training also sampled chunks scored against ``chunk`` [cm]."""
+        x0 = self.normalize(chunk.float()).transpose(1, 2)
+        noise = torch.randn_like(x0)
+        t = torch.randint(0, self.config.train_timesteps, (x0.shape[0],))
+        loss = F.mse_loss(self.unet(self.ddpm.add_noise(x0, noise, t), t, cond), noise)
+        metrics = {"noise_mse": loss.item()}
+        if not self.training:
+            with torch.no_grad():
+                sampled = self.sample(cond, torch.Generator().manual_seed(0))
+            err = (sampled[..., :3] - chunk[..., :3].float()).norm(dim=-1)
+            metrics |= {"chunk_err_cm": 100.0 * err.mean().item(), "final_err_cm": 100.0 * err[:, -1].mean().item()}
+        return loss, metrics

@@ -26,7 +26,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from clapmpc.coarse.checks import check_views, require_keys
-from clapmpc.coarse.chunk_diffusion import chunk_scale, chunk_schedulers, sample_chunk
+from clapmpc.coarse.chunk_diffusion import ACTIONS, ChunkDenoiser, chunk_scale, chunk_schedulers
 from clapmpc.coarse.config import VIEWS, ViewHeadConfig, check_positive_int, check_positive_real
 from clapmpc.coarse.contract import Progress, TrainDefaults, TrainingData
 from clapmpc.coarse.grounding import TextInputs
@@ -40,7 +40,6 @@ from clapmpc.schema import batch as K
 if TYPE_CHECKING:
     from clapmpc.coarse.train import TrainSettings
 
-ACTIONS = 5  # dx, dy, dz, dyaw, width
 FLAT_MODELS = {"flat": "clapmpc.coarse.flat_policy:FlatPolicyNet"}
 """The registry :func:`clapmpc.coarse.checkpoint.load_model` reads flat checkpoints with."""
 
@@ -94,7 +93,7 @@ class FlatConfig(ViewHeadConfig):
             raise ConfigError(f"{owner}.pooled_side: {self.pooled_side} exceeds the token grid {self.image_size // 8}")
 
 
-class FlatPolicyNet(nn.Module):
+class FlatPolicyNet(ChunkDenoiser, nn.Module):
     """A chunk of H TCP states denoised under the canonical views, the instruction and the proprioception."""
 
     name: ClassVar[str] = "flat"
@@ -138,14 +137,6 @@ class FlatPolicyNet(nn.Module):
             raise DatasetError(f"{', '.join(map(str, files))}: no rows to train the flat policy on")
         return TrainingData(cls(config), train, val, rows.batch, {"rows": len(rows), "demos": int(rows.demo.max()) + 1})
 
-    def normalize(self, chunk: torch.Tensor) -> torch.Tensor:
-        """(B, H, 5) physical chunk → normalized, clipped to ±clip."""
-        return ((chunk - self.offset) / self.scale).clamp(-self.config.clip, self.config.clip)
-
-    def denormalize(self, x: torch.Tensor) -> torch.Tensor:
-        """(B, H, 5) normalized chunk → physical (dx, dy, dz [m], dyaw [rad], width [m])."""
-        return x.clamp(-self.config.clip, self.config.clip) * self.scale + self.offset
-
     def condition(
         self, views: torch.Tensor, valid: torch.Tensor, texts: list[str], proprio: torch.Tensor
     ) -> torch.Tensor:
@@ -173,22 +164,7 @@ class FlatPolicyNet(nn.Module):
                 f"{self.name}: expected {K.CHUNK!r} of shape (B, {h}, {ACTIONS}), got {tuple(chunk.shape)}"
             )
         cond = self.condition(batch[K.VIEWS], batch[K.VALID], list(batch[K.TEXT]), batch[K.PROPRIO])
-        x0 = self.normalize(chunk).transpose(1, 2)
-        noise = torch.randn_like(x0)
-        t = torch.randint(0, self.config.train_timesteps, (x0.shape[0],))
-        loss = F.mse_loss(self.unet(self.ddpm.add_noise(x0, noise, t), t, cond), noise)
-        metrics = {"noise_mse": loss.item()}
-        if not self.training:
-            with torch.no_grad():
-                sampled = self.sample(cond, torch.Generator().manual_seed(0))
-            err = (sampled[..., :3] - chunk[..., :3]).norm(dim=-1)
-            metrics |= {"chunk_err_cm": 100.0 * err.mean().item(), "final_err_cm": 100.0 * err[:, -1].mean().item()}
-        return loss, metrics
-
-    @torch.no_grad()
-    def sample(self, cond: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
-        """(B, H, 5) physical chunks sampled with DDIM from Gaussian noise under ``cond`` (B, hidden)."""
-        return self.denormalize(sample_chunk(self.unet, self.ddim, cond, ACTIONS, self.config.horizon, generator))
+        return self.denoising_loss(chunk, cond)
 
     @torch.no_grad()
     def predict(

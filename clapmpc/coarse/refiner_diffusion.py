@@ -25,10 +25,9 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, ClassVar
 
 import torch
-import torch.nn.functional as F
 from torch import nn
 
-from clapmpc.coarse.chunk_diffusion import chunk_scale, chunk_schedulers, sample_chunk
+from clapmpc.coarse.chunk_diffusion import ACTIONS, ChunkDenoiser, chunk_scale, chunk_schedulers
 from clapmpc.coarse.config import check_positive_int, check_positive_real, check_probability
 from clapmpc.coarse.contract import Progress, TrainDefaults, TrainingData
 from clapmpc.coarse.refiner_layers import LocalEncoder, RefinerNetConfig, TemporalUNet, check_inputs
@@ -37,8 +36,6 @@ from clapmpc.schema import batch as K
 
 if TYPE_CHECKING:
     from clapmpc.coarse.train import TrainSettings
-
-ACTIONS = 5  # dx, dy, dz, dyaw, width
 
 
 @dataclass(frozen=True)
@@ -94,7 +91,7 @@ def _schedulers(cfg: DiffusionConfig) -> tuple[Any, Any]:
     return chunk_schedulers(cfg.train_timesteps, cfg.clip, cfg.inference_steps)
 
 
-class DiffusionRefinerNet(nn.Module):
+class DiffusionRefinerNet(ChunkDenoiser, nn.Module):
     """A chunk of H TCP states, denoised from noise under the local map, intent and step text."""
 
     name: ClassVar[str] = "diffusion"
@@ -150,14 +147,6 @@ class DiffusionRefinerNet(nn.Module):
         ramp = (done - cfg.curriculum_start) / max(1e-9, cfg.curriculum_full - cfg.curriculum_start)
         return cfg.curriculum_max * min(1.0, max(0.0, ramp))
 
-    def normalize(self, chunk: torch.Tensor) -> torch.Tensor:
-        """(B, H, 5) physical chunk → normalized, clipped to ±clip."""
-        return ((chunk - self.offset) / self.scale).clamp(-self.config.clip, self.config.clip)
-
-    def denormalize(self, x: torch.Tensor) -> torch.Tensor:
-        """(B, H, 5) normalized chunk → physical (dx, dy, dz [m], dyaw [rad], width [m])."""
-        return x.clamp(-self.config.clip, self.config.clip) * self.scale + self.offset
-
     def condition(self, local_map: torch.Tensor, intent: torch.Tensor, sentence: torch.Tensor) -> torch.Tensor:
         """(B, hidden) the condition of the denoiser."""
         return self.encoder(local_map.float(), intent.float(), sentence)
@@ -171,26 +160,11 @@ class DiffusionRefinerNet(nn.Module):
             got = None if chunk is None else tuple(chunk.shape)
             raise DatasetError(f"{self.name}: expected {K.CHUNK!r} of shape (B, {h}, {ACTIONS}), got {got}")
         cond = self.condition(batch[K.LOCAL_MAP], batch[K.INTENT], self.encoder.sentence(batch[K.TEXT]))
-        x0 = self.normalize(chunk.float()).transpose(1, 2)
-        noise = torch.randn_like(x0)
-        t = torch.randint(0, self.config.train_timesteps, (x0.shape[0],))
-        noisy = self.ddpm.add_noise(x0, noise, t)
-        loss = F.mse_loss(self.unet(noisy, t, cond), noise)
-        metrics = {"noise_mse": loss.item()}
+        loss, metrics = self.denoising_loss(chunk, cond)
         if self.training:
             self.steps_seen += 1
             metrics["predicted_fraction"] = self.predicted_fraction()
-        else:
-            with torch.no_grad():
-                sampled = self.sample(cond, torch.Generator().manual_seed(0))
-            err = (sampled[..., :3] - chunk[..., :3].float()).norm(dim=-1)
-            metrics |= {"chunk_err_cm": 100.0 * err.mean().item(), "final_err_cm": 100.0 * err[:, -1].mean().item()}
         return loss, metrics
-
-    @torch.no_grad()
-    def sample(self, cond: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
-        """(B, H, 5) physical chunks sampled with DDIM from Gaussian noise under ``cond`` (B, hidden)."""
-        return self.denormalize(sample_chunk(self.unet, self.ddim, cond, ACTIONS, self.config.horizon, generator))
 
     @torch.no_grad()
     def predict(
