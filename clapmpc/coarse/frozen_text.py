@@ -83,7 +83,8 @@ class FrozenText:
         """Per text (lower-cased): word states (min(T, max_words), W) and the sentence state (W,)."""
         lowered = [t.lower() for t in texts]
         with self._lock:
-            missing = sorted({t for t in lowered if t not in self._cache})
+            # by length, so that each chunk of the transformer pads little
+            missing = sorted({t for t in lowered if t not in self._cache}, key=lambda t: (len(t), t))
             if missing:
                 self._fill(missing)
             out = []

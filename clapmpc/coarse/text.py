@@ -279,23 +279,28 @@ class PretrainedTextEncoder(TextEncoder):
     def forward(self, texts: list[str]) -> TextFeatures:
         """Encode a batch of texts (B strings) into (B, T, D) word and (B, D) sentence features."""
         device = self._device()
-        outputs = self.backbone.outputs(texts, self.config.max_tokens)
-        b, width = len(texts), self.backbone.width
-        t = max([w.shape[0] for w, _ in outputs] + [1])
-        raw = torch.zeros(b, t, width)
-        for i, (w, _) in enumerate(outputs):
-            raw[i, : w.shape[0]] = w
-        lengths = torch.tensor([w.shape[0] for w, _ in outputs])
-        mask = (torch.arange(t)[None, :] < lengths[:, None]).to(device)
-        sentence_raw = torch.stack([s for _, s in outputs]).to(device)
         surface = self.surface(texts)
-        if surface.words.shape[:2] != (b, t) or not torch.equal(surface.mask, mask):
-            raise ConfigError("PretrainedTextEncoder: the backbone's words are not those of tokenize()")
-        keep = torch.ones(b, 1, device=device)
-        if self.training:
-            keep = (torch.rand(b, 1, device=device) >= FROZEN_DROPOUT).to(keep.dtype)
-        words = surface.words + self.project(raw.to(device)) * mask.unsqueeze(-1).to(raw.dtype) * keep[:, :, None]
-        return TextFeatures(words=words, mask=mask, sentence=surface.sentence + self.project(sentence_raw) * keep)
+        b, t = surface.words.shape[:2]
+        keep = torch.ones(b, dtype=torch.bool)
+        if self.training:  # drawn before the backbone runs: a dropped text never goes through it
+            keep = torch.rand(b, device=device).cpu() >= FROZEN_DROPOUT
+        kept = keep.nonzero().flatten().tolist()
+        raw = torch.zeros(b, t, self.backbone.width)
+        sentence_raw = torch.zeros(b, self.backbone.width)
+        lengths = surface.mask.sum(1).cpu()
+        for i, (w, s) in zip(
+            kept, self.backbone.outputs([texts[i] for i in kept], self.config.max_tokens), strict=True
+        ):
+            if w.shape[0] != lengths[i]:
+                raise ConfigError("PretrainedTextEncoder: the backbone's words are not those of tokenize()")
+            raw[i, : w.shape[0]] = w
+            sentence_raw[i] = s
+        mask = surface.mask
+        keep_f = keep.to(device=device, dtype=raw.dtype)[:, None]
+        words = surface.words + self.project(raw.to(device)) * mask.unsqueeze(-1).to(raw.dtype) * keep_f[:, :, None]
+        return TextFeatures(
+            words=words, mask=mask, sentence=surface.sentence + self.project(sentence_raw.to(device)) * keep_f
+        )
 
 
 TEXT_ENCODERS: dict[str, type[TextEncoder]] = {

@@ -7,8 +7,9 @@
 4. evaluate the planner with the QP fine stage on L1–L4 (the trained families' unseen colours,
    shapes, articulated objects, and a long-horizon composition of their steps), and the oracle on
    the very same episodes as the reference;
-5. run the learned planner with each refiner (``qp``, ``residual``, ``diffusion``,
-   ``diffusion_unfiltered``) on the same, smaller set of episodes (:mod:`clapmpc.eval.bench_refiners`);
+5. run the learned planner with each refiner (``qp``, ``residual``, ``diffusion``) on the same,
+   smaller set of episodes (:mod:`clapmpc.eval.bench_refiners`; ``clapmpc bench refiners`` adds the
+   ``diffusion_unfiltered`` ablation);
 6. write ``summary.json``, the report (Markdown + HTML, plots, videos, the refiner table) and
    print where they are.
 
@@ -49,15 +50,18 @@ class DemoPlan:
     refiner_steps: dict[str, int]
     refiner_episodes: int  # per (task, level) and refiner in the refiner bench
     image_size: int = 96
+    refiners: tuple[str, ...] = ("qp", "residual", "diffusion")
 
 
 FULL = DemoPlan(
     train_tasks=("press_button", "put_in_bin", "put_on", "open_drawer"),
     eval_tasks=("press_button", "put_in_bin", "put_on", "open_drawer", "two_in_bin"),
     demos_per_variation=8,
-    steps={"planner": 300, "keypoint": 1000, "keypoint_zoom": 600, "mask": 300},
+    # the validation errors level off by these step counts (keypoint pixel error 1.85 at 750 and
+    # 1.93 at 1000; the zoom model 5.25 at 450 and 5.44 at 600; the planner is exact from 75)
+    steps={"planner": 300, "keypoint": 750, "keypoint_zoom": 400, "mask": 300},
     episodes=4,
-    refiner_steps={"residual": 400, "diffusion": 1200},  # at 300 steps the diffusion chunks err by 4–5 cm
+    refiner_steps={"residual": 300, "diffusion": 1200},  # at 300 steps the diffusion chunks err by 4–5 cm
     refiner_episodes=1,
 )
 QUICK = DemoPlan(
@@ -106,7 +110,8 @@ def run_demo(
         console.print(f"[bold]5/6 comparing refiners[/bold] with the learned planner: {plan.refiner_episodes} "
                       "episode(s) per task, level and refiner")  # fmt: skip
         bench = bench_refiners(str(checkpoint), str(refiner_checkpoint), plan.eval_tasks, LEVELS,
-                               plan.refiner_episodes, 1, out, workers, "process", "learned", robot)  # fmt: skip
+                               plan.refiner_episodes, 1, out, workers, "process", "learned", robot,
+                               refiners=plan.refiners)  # fmt: skip
 
     with _timed(timings, "report_s"):
         console.print("[bold]6/6 report[/bold]")

@@ -22,9 +22,9 @@ def test_quick_demo_writes_summary_and_report(tmp_path: Path) -> None:
         assert (tmp_path / "checkpoint" / f"{model}.safetensors").is_file()
     for kind in ("residual", "diffusion"):
         assert (tmp_path / "refiner" / f"{kind}.safetensors").is_file()
-    names = ("qp", "residual", "diffusion", "diffusion_unfiltered")
+    names = ("qp", "residual", "diffusion")
     assert [(r["refiner"], r["level"]) for r in saved["refiners"]] == [(n, lv) for n in names for lv in ("L1", "L2")]
     assert all(r["episodes"] == 1 for r in saved["refiners"]) and summary["timings"]["refiner_bench_s"] > 0
     assert json.loads((tmp_path / "refiners.json").read_text())["planner"] == "learned"
-    assert "## Refiners (same episodes)" in report and "| diffusion_unfiltered | L2 |" in report
+    assert "## Refiners (same episodes)" in report and "| diffusion | L2 |" in report
     assert (tmp_path / "refiners.html").is_file() and (tmp_path / "refiners_overlay.png").is_file()
