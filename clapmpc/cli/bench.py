@@ -185,8 +185,8 @@ def bench_world(
         return "-" if value is None else format(value, fmt)
 
     table = Table(
-        "family", "scenes", "update", "build", "refresh", "max", "next", "× fuse", "fuse", "pieces", "samples",
-        "≤ +1 vox", "worst", "runs", "pen.", "ended",
+        "family", "scenes", "update", "build", "refresh", "max", "× fuse", "fuse", "pieces", "samples", "≤ +1 vox",
+        "worst", "runs", "pen.", "ended",
         title=f"clapmpc bench world ({robot}; {scenes} scenes per family, {configs} configurations, "
         f"{targets} REACH runs per scene)",
         box=box.SIMPLE_HEAD,
@@ -198,15 +198,13 @@ def bench_world(
         table.add_row(
             r["family"] if r["family"] != "all" else "[bold]all[/bold]", str(r["scenes"]),
             num(r["update_ms_median"], ".1f"), num(r["build_ms_median"], ".1f"), num(r["refresh_ms_median"], ".1f"),
-            num(r["refresh_ms_max"], ".1f"), num(r["next_refresh_ms_median"], ".1f"),
-            num(r["refresh_ratio_to_fuse"], ".2f"), num(r["fuse_ms_median"], ".1f"),
+            num(r["refresh_ms_max"], ".1f"), num(r["refresh_ratio_to_fuse"], ".2f"), num(r["fuse_ms_median"], ".1f"),
             f"{num(r['pieces_median'], '.0f')}/{r['pieces_max']}", str(r["samples"]), f"{r['within_fraction']:.1%}",
             num(r["worst_excess_mm"], ".1f"), str(r["runs"]), num(r["max_penetration_mm"], ".2f"), ended,
         )  # fmt: skip
     console.print(table)
     console.print(
-        "update, build, refresh (= update + first build; median, max), fuse: ms per planning tick, one torch thread, "
-        "cold; next: the next planning tick's refresh after the arm moved (pieces that come out the same kept); "
+        "update, build, refresh (= update + first build; median, max), fuse: ms per planning tick, one torch thread; "
         "× fuse: median refresh / median fusion of the same cameras (same run)\n"
         "pieces: median/max perceived pieces; samples: (link, configuration) with a true distance "
         f"< {NEAR * 1e3:.0f} mm; ≤ +1 vox: share with perceived ≤ true + 1 voxel; worst: largest perceived − true "

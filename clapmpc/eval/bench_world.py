@@ -1,11 +1,12 @@
 """``clapmpc bench world``: how fast the perceived collision world refreshes, how close it stays to
 the true scene, and whether the fine stage avoiding it alone keeps out of the true objects.
 
-On scenes of every family (levels in turn, a seed per scene), captured at the start pose. Per scene:
+On scenes of every task family (its levels in turn, a new seed per scene), the cloud is captured
+once at the robot's start pose (``env.observe`` right after reset). Per scene:
 
-* **refresh**: ``update(obs)`` + the first ``obstacles(None)`` [ms] (a planning tick), one torch
-  thread, cold (no piece kept), and its ratio to the fusion alone (``fused_cloud``, same run); the
-  **next refresh**, after the arm moved (:func:`.bench_world_tick.next_refresh`), reuses what it can;
+* **refresh**: ``PerceivedWorld.update(obs)`` + the first ``obstacles(None)`` build [ms] (one
+  planning tick), one torch thread; also as a ratio to the cameras' fusion alone
+  (:func:`~clapmpc.world.perceived.fused_cloud`), timed on the same observation in the same run;
 * **conservativeness**: random arm configurations near objects, queried only: per (robot link,
   configuration) with a true distance below :data:`NEAR`, is the distance to the perceived pieces
   (fixtures left out) at most the true one (table left out) + one voxel? And the worst excess [mm];
@@ -15,7 +16,8 @@ On scenes of every family (levels in turn, a seed per scene), captured at the st
   (−the smallest distance from a robot link to the true obstacles; the table, a calibrated
   fixture of the perceived world too, left out). The deepest [mm], and how each run ended.
 
-The metrics are pure functions of obstacle lists (:func:`conservativeness`, :func:`penetration_run`).
+The metrics are pure functions of obstacle lists (:func:`conservativeness`, :func:`penetration_run`),
+so a world that misses an object can be checked directly.
 """
 
 from __future__ import annotations
@@ -33,7 +35,6 @@ from typing import Any
 import numpy as np
 
 from clapmpc.errors import TargetError
-from clapmpc.eval.bench_world_tick import next_refresh
 from clapmpc.fine.collision import CollisionModel
 from clapmpc.fine.obstacles import Obstacle
 from clapmpc.fine.stage import FineStage, RobotState, Status
@@ -227,7 +228,6 @@ class SceneResult:
     update_ms: list[float] = field(default_factory=list)
     build_ms: list[float] = field(default_factory=list)
     fuse_ms: list[float] = field(default_factory=list)
-    next_ms: list[float] = field(default_factory=list)
     pieces: int = 0
     true_obstacles: int = 0
     configs: int = 0
@@ -247,7 +247,6 @@ def measure_scene(robot: RobotModel, scene: Scene, configs: int, targets: int, r
     world = PerceivedWorld(robot)
     out = SceneResult(scene)
     for _ in range(repeats):
-        world.memo.clear()  # cold: every piece worked out again
         t0 = time.perf_counter()
         fused_cloud(obs, world.config.lo, world.config.hi)
         out.fuse_ms.append((time.perf_counter() - t0) * 1e3)
@@ -267,8 +266,6 @@ def measure_scene(robot: RobotModel, scene: Scene, configs: int, targets: int, r
         truth = LinkDistances(robot, {TRUE: true})
         chosen = rng.choice(len(true), size=min(targets, len(true)), replace=False)
         out.runs = [penetration_run(stage, truth, true[int(k)]) for k in chosen]
-    if repeats:
-        out.next_ms.append(next_refresh(env, world))
     return out
 
 
@@ -330,9 +327,6 @@ def family_row(name: str, results: Sequence[SceneResult]) -> dict[str, Any]:
         "build_ms_median": _round(np.median([x for r in results for x in r.build_ms]) if refresh else None, 2),
         "refresh_ms_median": _round(np.median(refresh) if refresh else None, 2),
         "refresh_ms_max": _round(max(refresh) if refresh else None, 2),
-        "next_refresh_ms_median": _round(
-            np.median(nxt) if (nxt := [x for r in results for x in r.next_ms]) else None, 2
-        ),
         "fuse_ms_median": _round(np.median(fuse) if fuse else None, 2),
         "refresh_ratio_to_fuse": _round(np.median(refresh) / np.median(fuse) if fuse else None, 2),
         "pieces_median": _round(np.median([r.pieces for r in results]) if results else None, 1),
@@ -381,7 +375,8 @@ def scene_json(result: SceneResult) -> dict[str, Any]:
     """One scene's figures (for the JSON's ``scenes``; times rounded to 0.01 ms)."""
     out = dataclasses.asdict(result)
     out.update(out.pop("scene"), **out.pop("closeness"))
-    out.update({k: [round(x, 2) for x in out[k]] for k in ("update_ms", "build_ms", "fuse_ms", "next_ms")})
+    for key in ("update_ms", "build_ms", "fuse_ms"):
+        out[key] = [round(x, 2) for x in out[key]]
     out["worst_mm"] = _round(result.closeness.worst_mm if result.closeness.samples else None, 1)
     return out
 

@@ -5,14 +5,10 @@ this process: the fine stage given the simulator's scene (``privileged``), then 
 from the cameras (``perceived``; contacts allowed by geometry). Each episode's median fine-stage
 tick [µs] is kept; the ratio of the medians over the episodes is the figure (target ≤
 :data:`TICK_RATIO_TARGET`), with the episodes' success in both worlds as context.
-
-:func:`next_refresh` times a world's refresh at the next planning tick of a scene: the arm moved,
-the scene at rest.
 """
 
 from __future__ import annotations
 
-import time
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -22,8 +18,6 @@ from clapmpc.eval.episode import run_episode
 from clapmpc.robot.model import RobotModel
 
 TICK_RATIO_TARGET = 1.5  # perceived / privileged median fine tick in episodes
-MOVE = (0.25, -0.15)  # [rad] the first two joints' move before the next refresh
-MOVE_TICKS = 250  # physics ticks of that move
 TICK_FAMILIES = ("press_button", "put_in_bin", "put_on", "open_drawer")
 WORLDS_COMPARED = ("privileged", "perceived")
 
@@ -68,18 +62,3 @@ def tick_comparison(
             "bound": TICK_RATIO_TARGET,
         },
     }
-
-
-def next_refresh(env: Any, world: Any) -> float:
-    """The refresh [ms] of a new capture after the arm moved by :data:`MOVE` on its first joints,
-    the scene at rest (``world`` refreshed before, from an earlier capture of ``env``)."""
-    q = env.observe().q.copy()
-    target = q.copy()
-    target[: len(MOVE)] += MOVE
-    for k in range(MOVE_TICKS):
-        env.step(q + (target - q) * min(1.0, (k + 1) / (0.8 * MOVE_TICKS)), None, None)
-    obs = env.observe(cameras=True)
-    t0 = time.perf_counter()
-    world.update(obs)
-    world.obstacles(None)
-    return (time.perf_counter() - t0) * 1e3

@@ -29,8 +29,7 @@ from clapmpc.intent import Intent, Primitive
 from clapmpc.observation import Observation
 from clapmpc.robot.model import RobotModel
 from clapmpc.world.calibration import CellSpec, load_cell
-from clapmpc.world.piece_memo import PieceMemo
-from clapmpc.world.pieces import FreeSpace, PieceConfig, VoxelGrid, components, hull_vertices
+from clapmpc.world.pieces import FreeSpace, PieceConfig, VoxelGrid, components, decompose, hull_vertices
 from clapmpc.world.self_filter import Polytope, SelfFilter
 
 TARGET_PREFIX = "perceived/target"
@@ -115,12 +114,11 @@ class WorldConfig:
 
 
 def fused_cloud(
-    obs: Observation, lo: tuple[float, ...] | None = None, hi: tuple[float, ...] | None = None, colours: bool = True
+    obs: Observation, lo: tuple[float, ...] | None = None, hi: tuple[float, ...] | None = None
 ) -> tuple[np.ndarray, np.ndarray]:
     """The fixed cameras' fused cloud inside the box ``lo``–``hi`` (default: the workspace).
 
-    Returns world points [m] and their colours (uint8; none without ``colours``); pixels of
-    unknown or non-finite depth are left out.
+    Returns world points [m] and their colours (uint8); pixels of unknown or non-finite depth are left out.
     """
     from clapmpc.geometry.pointcloud import fuse_cameras
     from clapmpc.geometry.workspace import DEFAULT_WORKSPACE, Workspace
@@ -131,10 +129,8 @@ def fused_cloud(
     cloud = fuse_cameras(obs.cameras, box)
     valid = cloud.valid[0].numpy()
     xyz = cloud.xyz[0].numpy()[valid].astype(float)
-    finite = np.all(np.isfinite(xyz), axis=1)
-    if not colours:
-        return xyz[finite], np.zeros((0, 3), dtype=np.uint8)
     rgb = (cloud.rgb[0].numpy()[valid] * 255).round().astype(np.uint8)
+    finite = np.all(np.isfinite(xyz), axis=1)
     return xyz[finite], rgb[finite]
 
 
@@ -155,14 +151,13 @@ class PerceivedWorld:
         self.fixtures = self.cell.fixtures()
         self._filter = SelfFilter(robot, config.self_margin)
         self.update_ms: list[float] = []  # wall time of every update + build [ms]
-        self.memo = PieceMemo()  # pieces kept across refreshes where they come out the same
         self.reset()
 
     def reset(self) -> None:
         """Forget the cloud and any held object."""
         self.points = np.zeros((0, 3))  # the occupied voxels' centres [m]
         self._space: FreeSpace | None = None
-        self.memo.clear()
+        self._memo: dict[bytes, list[np.ndarray]] = {}  # a component's parts, for this cloud
         self._voxels = np.zeros((0, 3), dtype=np.int64)
         self._occupied = np.zeros(self.grid.shape, dtype=bool)
         self.held: Obstacle | None = None  # vertices in the TCP frame (T_world_obstacle: identity)
@@ -180,7 +175,7 @@ class PerceivedWorld:
         """
         t0 = time.perf_counter()
         cfg = self.config
-        xyz, _ = fused_cloud(obs, cfg.lo, cfg.hi, colours=False)
+        xyz, _ = fused_cloud(obs, cfg.lo, cfg.hi)
         voxels = self.grid.voxels(xyz[xyz[:, 2] > self.cell.table_top + cfg.table_clearance])
         centers = self.grid.centers(voxels)
         if len(voxels):  # the robot's own voxels go (the margin covers a voxel's half diagonal)
@@ -196,6 +191,7 @@ class PerceivedWorld:
         self._voxels = voxels
         self._occupied = self.grid.occupancy(self._voxels)
         self._space = FreeSpace(self.grid, self._occupied, obs.cameras)
+        self._memo = {}
         self._version += 1
         self._built = None
         self.update_ms.append((time.perf_counter() - t0) * 1e3)
@@ -214,7 +210,7 @@ class PerceivedWorld:
         out, allowed = list(self.fixtures), []
         for prefix, mask in ((TARGET_PREFIX, inside), (SCENE_PREFIX, ~inside)):
             for k, part in enumerate(self._parts(idx[mask])):
-                out.append(Obstacle.from_points(f"{prefix}{k}", self.memo.hull(part, self.grid, self.config.inflation)))
+                out.append(Obstacle.from_points(f"{prefix}{k}", hull_vertices(part, self.grid, self.config.inflation)))
                 if prefix == TARGET_PREFIX:
                     allowed.append(out[-1].name)
         self._pieces = (out, tuple(allowed))
@@ -223,10 +219,16 @@ class PerceivedWorld:
         return self._pieces
 
     def _parts(self, voxels: np.ndarray) -> list[np.ndarray]:
-        """The convex parts of the voxels' components (:class:`~clapmpc.world.piece_memo.PieceMemo`)."""
-        assert self._space is not None
+        """The convex parts of the voxels' components (a component seen before with this cloud is not redone)."""
         cfg = self.config.pieces
-        return [p for comp in components(voxels, cfg.min_voxels) for p in self.memo.parts(comp, self._space, cfg)]
+        out: list[np.ndarray] = []
+        for comp in components(voxels, cfg.min_voxels):
+            key = np.ascontiguousarray(comp[np.lexsort(comp.T[::-1])]).tobytes()
+            if key not in self._memo:
+                assert self._space is not None
+                self._memo[key] = decompose(comp, self._space, cfg)
+            out += self._memo[key]
+        return out
 
     # -- grasps ------------------------------------------------------------------------------
     def grasp(self, intent: Intent, T_world_tcp: np.ndarray) -> Obstacle | None:

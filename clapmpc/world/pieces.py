@@ -130,7 +130,6 @@ class FreeSpace:
         self.occupied = occupied
         self.cameras = dict(cameras)
         self._state = np.full(grid.shape, -1, dtype=np.int8)  # −1 not asked yet, 0 unknown or occupied, 1 seen free
-        self.asked: list[tuple[np.ndarray, np.ndarray]] | None = None  # a list: every question and answer goes in
 
     def free(self, idx: np.ndarray) -> np.ndarray:
         """Which voxels (indices M×3) some camera saw through."""
@@ -140,10 +139,7 @@ class FreeSpace:
         if ask.any():
             state[ask] = seen_free(self.grid.centers(idx[ask]), self.cameras, self.grid.resolution)
             self._state[tuple(idx[ask].T)] = state[ask]
-        out = state == 1
-        if self.asked is not None:
-            self.asked.append((idx, out))
-        return out
+        return state == 1
 
 
 def decompose(voxels: np.ndarray, space: FreeSpace, config: PieceConfig) -> list[np.ndarray]:

@@ -50,8 +50,7 @@ def test_a_tiny_run_writes_rows_targets_and_json(tmp_path: Path) -> None:
     for row in (*saved["rows"], saved["overall"]):
         assert set(row) >= ROW_KEYS
         assert 0.0 <= row["within_fraction"] <= 1.0 and row["configs"] == 3 and row["samples"] >= 3
-        assert row["refresh_ms_median"] > 0 and row["next_refresh_ms_median"] > 0
-        assert row["pieces_max"] >= 1 and row["runs"] == 1
+        assert row["refresh_ms_median"] > 0 and row["pieces_max"] >= 1 and row["runs"] == 1
         assert row["max_penetration_mm"] >= 0 and sum(row["statuses"].values()) == 1
     assert set(saved["targets"]) == set(TARGETS)
     assert all(isinstance(t["met"], bool) for t in saved["targets"].values())
