@@ -78,17 +78,27 @@ def robot_check(
 
 
 @robot_app.command("place")
-def robot_place(name: Annotated[str, typer.Argument(help="robot name, or a path to a robot.toml")]) -> None:
-    """Propose a base pose from which the arm reaches the task area, and write it (and a ready home) into its spec."""
+def robot_place(
+    name: Annotated[str, typer.Argument(help="robot name, or a path to a robot.toml")],
+    tasks: Annotated[
+        str, typer.Option("--tasks", help="comma-separated families whose area to reach (default: all)")
+    ] = "",
+) -> None:
+    """Propose a base pose from which the arm reaches the task area, and write it (and a ready home) into its spec.
+
+    A small arm may not reach every family's area from one base; ``--tasks`` places it for some.
+    """
     from clapmpc.robot.import_spec import place_robot
     from clapmpc.robot.spec import find_spec
     from clapmpc.sim.robot_fit import task_area
+    from clapmpc.sim.task_spec import find_family
 
     spec = find_spec(name)
     assert spec.spec_path is not None
-    area = task_area()
+    chosen = [find_family(t.strip()) for t in tasks.split(",") if t.strip()]  # an unknown family fails here
+    area = task_area(chosen or None)
     xyz, fraction, home = place_robot(spec.spec_path, area)
-    console.print(f"base: xyz {list(xyz)} rpy [0.0, 0.0, 0.0]; reaches {fraction:.0%} of the task area's corners "
+    console.print(f"base: xyz {list(xyz)} rpy [0.0, 0.0, 0.0]; reaches {fraction:.0%} of the task area's points "
                   f"(x {list(area.x)}, y {list(area.y)}, z {list(area.z)} m) with the tool down")  # fmt: skip
     console.print(f"home: {home}" if home is not None else "home: kept (no ready pose over the task area from there)")
     console.print(f"wrote {spec.spec_path}")

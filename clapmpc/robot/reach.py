@@ -6,7 +6,7 @@
 * :func:`ready_pose`: the "home" an importer chooses: the tool down above the middle of the
   task area, as high as the arm comfortably gets there, with the most room to its joint limits.
 * :func:`propose_base`: where to stand the arm (behind the task area, facing it) so that it
-  reaches the area's corners with the tool down.
+  reaches the area's points (:meth:`TaskArea.points`: corners, edge middles, centre) with the tool down.
 
 The task area is a box in the world frame; the table top is the plane z = 0. Nothing here
 knows the tasks themselves: the command line derives the area from the task families.
@@ -23,7 +23,7 @@ import pinocchio as pin
 
 from clapmpc.geometry.se3 import TCP_DOWN, Array, make_transform, rz
 from clapmpc.robot.model import RobotModel
-from clapmpc.robot.pinocchio_model import colliding_link_pairs, geometry_vertices
+from clapmpc.robot.pinocchio_model import geometry_vertices
 
 IK_ITERATIONS = 200
 IK_DAMPING = 1e-4  # [m²] of the damped least squares
@@ -32,6 +32,7 @@ POSITION_TOLERANCE = 5e-4  # [m]
 ROTATION_TOLERANCE = 2e-3  # [rad]
 STALL = 25  # iterations without 1 % progress that end an attempt
 TABLE_CLEARANCE = 0.01  # [m] the moving links' lowest point above the table top
+SELF_CLEARANCE = 0.005  # [m] between the robot's own links: the fine stage's safety distance, where it stops
 YAWS = (0.0, math.pi / 2, -math.pi / 2, math.pi)  # tool-down yaws tried for a point
 READY_HEIGHTS = (0.30, 0.25, 0.20, 0.15, 0.10)  # [m] of the TCP above the table, tried in turn
 FOLLOW_TURN = 1.5  # [rad] the most a joint may turn on the way from a ready pose to a point of the task area
@@ -53,6 +54,26 @@ class TaskArea:
     def corners(self) -> list[Array]:
         """The box's 8 corners."""
         return [np.array([x, y, z]) for x in self.x for y in self.y for z in self.z]
+
+    def points(self, base: Array | None = None) -> list[Array]:
+        """What an arm must reach of the area, at both heights: a 3 × 3 grid (the corners, the middles
+        of the edges, the centre) and, given the arm's ``base`` (world xy), the area's point nearest
+        to it. The corners are the farthest an arm reaches; an arm standing close behind the area
+        reaches every corner and still not what lies right in front of it, where it has to fold."""
+        return area_points(self.x, self.y, self.z, base)
+
+
+def area_points(
+    x: tuple[float, float], y: tuple[float, float], z: Sequence[float], base: Array | None = None
+) -> list[Array]:
+    """:meth:`TaskArea.points` of the box x × y at the heights ``z``."""
+    xs, ys = [x[0], sum(x) / 2, x[1]], [y[0], sum(y) / 2, y[1]]
+    out = [np.array([a, b, h]) for a in xs for b in ys for h in z]
+    if base is not None:
+        near = np.clip(np.asarray(base, dtype=float)[:2], [x[0], y[0]], [x[1], y[1]])
+        if not any(np.allclose(p[:2], near) for p in out):
+            out += [np.array([near[0], near[1], h]) for h in z]
+    return out
 
 
 def solve_tcp(robot: RobotModel, data: pin.Data, q0: Array, T: Array) -> Array | None:
@@ -112,10 +133,12 @@ class Reacher:
         return low
 
     def free(self, q: Array) -> bool:
-        """No self-contact and clear of the table."""
+        """Clear of the table, and the robot's links at least :data:`SELF_CLEARANCE` apart (where the fine
+        stage's self-collision rows would hold the arm, the pose is as good as blocked)."""
         full = self.robot.full_q(q, self._open)
-        hits = colliding_link_pairs(self.robot.model, self.data, self.robot.collision_model, self.gdata, full)
-        return not hits and self.table_clearance(q) >= TABLE_CLEARANCE
+        return self_clearance(self.robot, self.data, self.gdata, full) >= SELF_CLEARANCE and (
+            self.table_clearance(q) >= TABLE_CLEARANCE
+        )
 
     def room(self, q: Array) -> float:
         """The smallest distance to a joint limit, as a fraction of that joint's range."""
@@ -191,7 +214,7 @@ def ready_pose(robot: RobotModel, area: TaskArea, seed: int = 0) -> tuple[Array,
             xy = centre[:2] + towards * (base[:2] - centre[:2])
             point = np.array([xy[0], xy[1], height])
             rotations = [TCP_DOWN, rz(math.pi) @ TCP_DOWN]
-            q = reacher.reach(point, rotations, upright=True, follow=area.corners())
+            q = reacher.reach(point, rotations, upright=True, follow=area.points(base))
             if q is not None:
                 return q, point
     return None
@@ -200,25 +223,33 @@ def ready_pose(robot: RobotModel, area: TaskArea, seed: int = 0) -> tuple[Array,
 def propose_base(
     robot: RobotModel, area: TaskArea, standoff: float = 0.08, seed: int = 0
 ) -> tuple[tuple[float, float, float], float, float]:
-    """(base xyz, yaw, fraction of the area's corners reached) of the best base pose behind the task area.
+    """(base xyz, yaw, fraction of the area's points reached) of the best base pose behind the task area.
 
     Bases are tried on the line y = area's middle, from ``standoff`` behind the area's near
-    edge backwards, facing +x; the first one that reaches every corner wins, else the one
-    reaching most (the nearest among equals).
+    edge backwards, facing +x; the first one that reaches every point of :meth:`TaskArea.points`
+    wins, else the one reaching most (the nearest among equals).
     """
-    corners = area.corners()
     y = sum(area.y) / 2
     best: tuple[float, tuple[float, float, float]] | None = None
-    for back in np.arange(0.0, 0.75, 0.05):
+    for back in np.arange(0.0, 0.75, 0.025):
         xyz = (round(float(area.x[0] - standoff - back), 3), round(float(y), 3), 0.0)
         reacher = Reacher(robot, make_transform(xyz, (0.0, 0.0, 0.0)), starts=6, seed=seed)
-        score = float(np.mean(reacher.reached(corners)))
+        score = float(np.mean(reacher.reached(area.points(np.asarray(xyz)))))
         if best is None or score > best[0] + 1e-9:
             best = (score, xyz)
         if score == 1.0:
             break
     assert best is not None
     return best[1], 0.0, best[0]
+
+
+def self_clearance(robot: RobotModel, data: pin.Data, gdata: pin.GeometryData, full_q: Array) -> float:
+    """The smallest distance between the robot's own links over its active collision pairs [m] (inf: none)."""
+    geom = robot.collision_model
+    if not geom.collisionPairs:
+        return math.inf
+    pin.computeDistances(robot.model, data, geom, gdata, full_q)
+    return min(float(r.min_distance) for r in gdata.distanceResults)
 
 
 def reachable(robot: RobotModel, data: pin.Data, T: Array, q0: Array, starts: int = 6, seed: int = 0) -> bool:

@@ -18,7 +18,7 @@ from clapmpc.errors import ConfigError
 from clapmpc.geometry.se3 import TCP_DOWN, Array, rz
 from clapmpc.robot.check import CheckResult
 from clapmpc.robot.model import RobotModel
-from clapmpc.robot.reach import Reacher, TaskArea
+from clapmpc.robot.reach import Reacher, TaskArea, area_points
 from clapmpc.sim.entities import BUTTON_BASE, ButtonSpec
 from clapmpc.sim.env import make_env
 from clapmpc.sim.hand_geometry import tool_face_radius
@@ -87,13 +87,15 @@ def _handles(family: TaskFamily, robot: RobotModel) -> list[Array]:
 
 
 def family_targets(family: TaskFamily, robot: RobotModel) -> list[tuple[Array, list[Array]]]:
-    """(point, TCP rotations) the family needs reached: the placement box's corners (tool down), handles (facing)."""
+    """(point, TCP rotations) the family needs reached: the placement box's points (:func:`area_points`: corners,
+    edge middles, centre, the point nearest the base; tool down), handles (facing)."""
     down = [rz(yaw) @ TCP_DOWN for yaw in (0.0, math.pi / 2, -math.pi / 2, math.pi)]
     facing = [rz(skew) @ FORWARD for skew in (0.0, -MAX_SKEW, MAX_SKEW)]
     pts: list[tuple[Array, list[Array]]] = []
     if family.objects or family.containers or family.buttons:
         p = family.placement
-        pts += [(np.array([x, y, z]), down) for x in p.x for y in p.y for z in WORK_HEIGHTS]
+        base = np.asarray(robot.spec.base.xyz, dtype=float)
+        pts += [(point, down) for point in area_points(p.x, p.y, WORK_HEIGHTS, base)]
     if family.cabinets:
         pts += [(h, facing) for h in _handles(family, robot)]
     return pts
@@ -114,10 +116,14 @@ def family_limit(robot: RobotModel, family: TaskFamily, reacher: Reacher) -> str
     targets = family_targets(family, robot)
     missed = [p for p, rotations in targets if reacher.reach(p, rotations) is None]
     if missed:
-        far = max(missed, key=lambda p: float(np.linalg.norm(p[:2] - np.asarray(robot.spec.base.xyz[:2]))))
-        where = [round(float(v), 2) for v in far]
-        return (f"{family.family}: reach: {len(missed)}/{len(targets)} of its poses are out of reach, the farthest at "
-                f"{where} m; `clapmpc robot place {robot.name}` proposes a base")  # fmt: skip
+        base = np.asarray(robot.spec.base.xyz[:2], dtype=float)
+        away = [float(np.linalg.norm(p[:2] - base)) for p in missed]
+        typical = float(np.median([np.linalg.norm(p[:2] - base) for p, _ in targets]))
+        k, word = (int(np.argmin(away)), "nearest") if min(away) < typical else (int(np.argmax(away)), "farthest")
+        where = [round(float(v), 2) for v in missed[k]]
+        return (f"{family.family}: reach: {len(missed)}/{len(targets)} of its poses are out of reach, the {word} at "
+                f"{where} m ({away[k]:.2f} m from the base); `clapmpc robot place {robot.name} --tasks "
+                f"{family.family}` proposes a base")  # fmt: skip
     return None
 
 
@@ -131,9 +137,11 @@ def scene_checks(robot: RobotModel, fams: list[TaskFamily] | None = None) -> tup
     free = clearance >= 0.01 and reacher.free(robot.home)
     rows.append(CheckResult("scene_home_contact", clearance * 1000, 10.0, free, "mm",
                             "the moving links' lowest point above the table at home"))  # fmt: skip
-    reached = reacher.reached(area.corners())
-    rows.append(CheckResult("scene_corners", float(sum(reached)), 8.0, all(reached), "corners",
-                            f"task area x {list(area.x)} y {list(area.y)} z {list(area.z)} m, tool down"))  # fmt: skip
+    points = area.points(np.asarray(robot.spec.base.xyz, dtype=float))
+    reached = reacher.reached(points)
+    rows.append(CheckResult("scene_area", float(sum(reached)), float(len(points)), all(reached), "points",
+                            f"task area x {list(area.x)} y {list(area.y)} z {list(area.z)} m (corners, edge "
+                            "middles, centre, nearest the base), tool down"))  # fmt: skip
     rows += _gripper_rows(robot)
     limits = [line for f in fams if (line := family_limit(robot, f, reacher)) is not None]
     rows.append(CheckResult("scene_families", float(len(fams) - len(limits)), float(len(fams)), not limits, "families",

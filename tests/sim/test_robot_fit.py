@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from clapmpc.errors import ConfigError
@@ -76,3 +77,17 @@ def test_a_tool_wider_than_a_button_is_told_it_cannot_press(tmp_path: Path, pand
     assert tool_face_radius(panda) < 0.025  # the closed fingertips fit on a cap
     reacher = Reacher(panda, starts=2)
     assert family_limit(panda, find_family("press_button"), reacher) is None
+
+
+def test_an_arm_standing_too_close_is_told_what_it_cannot_reach(panda: RobotModel, tmp_path: Path) -> None:
+    """Its area's corners are within reach, but not what lies right in front of its base, where it
+    has to fold: the scene check names that point, and `robot place` moves it back."""
+    text = panda.spec.spec_path.read_text().replace("\nxyz = [0.0, 0.0, 0.0]\n", "\nxyz = [0.36, 0.0, 0.0]\n", 1)
+    assert "0.36" in text
+    (tmp_path / "robot.toml").write_text(text.replace('name = "panda"', 'name = "close"'))
+    close = RobotModel.from_spec(load_spec(tmp_path / "robot.toml"))
+    family = find_family("pick_and_lift")
+    line = family_limit(close, family, Reacher(close, starts=4)) or ""
+    assert line.startswith("pick_and_lift: reach:") and "the nearest at [0.4, 0.0," in line, line
+    far_corner = np.array([family.placement.x[1], family.placement.y[0], 0.03])
+    assert Reacher(close, starts=4).reach(far_corner) is not None  # the corners alone would pass it
