@@ -116,9 +116,9 @@ def family_limit(robot: RobotModel, family: TaskFamily, reacher: Reacher) -> str
     targets = family_targets(family, robot)
     missed = [p for p, rotations in targets if reacher.reach(p, rotations) is None]
     if missed:
-        base = np.asarray(robot.spec.base.xyz[:2], dtype=float)
-        away = [float(np.linalg.norm(p[:2] - base)) for p in missed]
-        typical = float(np.median([np.linalg.norm(p[:2] - base) for p, _ in targets]))
+        at = np.asarray(robot.spec.base.xyz[:2], dtype=float)
+        away = [float(np.linalg.norm(p[:2] - at)) for p in missed]
+        typical = float(np.median([np.linalg.norm(p[:2] - at) for p, _ in targets]))
         k, word = (int(np.argmin(away)), "nearest") if min(away) < typical else (int(np.argmax(away)), "farthest")
         where = [round(float(v), 2) for v in missed[k]]
         return (f"{family.family}: reach: {len(missed)}/{len(targets)} of its poses are out of reach, the {word} at "
