@@ -6,16 +6,18 @@ the arm there in joint space first, and the fine stage takes over from a good po
 
 Damped least squares on the robot's Pinocchio model runs from the current configuration, the
 home posture and random starts; a solution counts only if, in MuJoCo, neither it nor the
-straight joint-space path to it touches anything (the arm itself included).
+straight joint-space path to it touches anything, and the arm's own links stay as far apart as
+the fine stage keeps them (its self-collision rows would hold a joint move that passes closer).
 """
 
 from __future__ import annotations
 
 import mujoco
 import numpy as np
+import pinocchio as pin
 
 from clapmpc.robot.model import RobotModel
-from clapmpc.robot.reach import solve_tcp
+from clapmpc.robot.reach import SELF_CLEARANCE, self_clearance, solve_tcp
 
 RANDOM_STARTS = 40
 ENOUGH = 8  # solutions found before the search stops
@@ -34,6 +36,7 @@ class PostureFinder:
         self.model = model
         self._data = mujoco.MjData(model)
         self._pdata = robot.model.createData()
+        self._gdata = pin.GeometryData(robot.collision_model)
         hand = {robot.urdf.joints[j].child for j in robot.gripper.names} if robot.gripper is not None else set()
         links = set(robot.urdf.links) | hand
         self._robot_bodies = {b for b in range(1, model.nbody) if model.body(b).name in links}
@@ -114,7 +117,10 @@ class PostureFinder:
         return solve_tcp(self.robot, self._pdata, q0, T)
 
     def _touches(self, q: np.ndarray, qpos: np.ndarray) -> bool:
-        """Does the arm at ``q`` touch anything (itself included) in MuJoCo?"""
+        """Does the arm at ``q`` touch anything in MuJoCo, or come closer to itself than :data:`SELF_CLEARANCE`?"""
+        robot = self.robot
+        if self_clearance(robot, self._pdata, self._gdata, robot.full_q(q)) < SELF_CLEARANCE:
+            return True
         m, d = self.model, self._data
         d.qpos[:] = qpos
         d.qpos[self.robot.arm.mj_qpos] = q

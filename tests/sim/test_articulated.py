@@ -6,12 +6,14 @@ from pathlib import Path
 
 import mujoco
 import numpy as np
+import pinocchio as pin
 import pytest
 
 from clapmpc.errors import TaskSpecError
 from clapmpc.eval.episode import Recording
 from clapmpc.geometry.se3 import TCP_DOWN
 from clapmpc.robot.model import RobotModel
+from clapmpc.robot.reach import SELF_CLEARANCE, self_clearance
 from clapmpc.sim.env import TaskEnv
 from clapmpc.sim.grasp_clearance import rect_gap
 from clapmpc.sim.ik import PostureFinder
@@ -159,6 +161,34 @@ def test_posture_finder_reaches_and_touches_nothing(robot: RobotModel) -> None:
     far = T.copy()
     far[:3, 3] = [3.0, 0.0, 0.2]
     assert finder.solve(far, robot.home, env.sim.data.qpos.copy()) is None
+
+
+def test_a_posture_closer_to_itself_than_the_fine_stage_allows_counts_as_touching(panda: RobotModel) -> None:
+    """The fine stage's self-collision rows hold the links 5 mm apart: a joint move to a posture
+    nearer than that would stall there, so the finder refuses it though nothing touches."""
+    env = TaskEnv(find_family("open_door"), panda, 0, 0)
+    finder = PostureFinder(panda, env.model)
+    data, gdata = panda.model.createData(), pin.GeometryData(panda.collision_model)
+    rng = np.random.default_rng(3)
+    close = None
+    qpos = env.sim.data.qpos.copy()
+    for _ in range(20_000):
+        q = panda.random_configuration(rng)
+        if 0.0 < self_clearance(panda, data, gdata, panda.full_q(q)) < 0.8 * SELF_CLEARANCE and not _contacts(env, q):
+            close = q
+            break
+    assert close is not None  # in contact with nothing, in MuJoCo
+    assert finder._touches(close, qpos)
+
+
+def _contacts(env: TaskEnv, q: np.ndarray) -> int:
+    """MuJoCo's penetrating contacts with the arm at ``q``."""
+    d = mujoco.MjData(env.model)
+    d.qpos[:] = env.sim.data.qpos
+    d.qpos[env.robot.arm.mj_qpos] = q
+    mujoco.mj_kinematics(env.model, d)
+    mujoco.mj_collision(env.model, d)
+    return sum(d.contact[i].dist < 0.0 for i in range(d.ncon))
 
 
 def test_door_oracle_moves_to_a_posture_then_pulls_in_chords(panda: RobotModel) -> None:
