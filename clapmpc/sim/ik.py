@@ -6,8 +6,9 @@ the arm there in joint space first, and the fine stage takes over from a good po
 
 Damped least squares on the robot's Pinocchio model runs from the current configuration, the
 home posture and random starts; a solution counts only if, in MuJoCo, neither it nor the
-straight joint-space path to it touches anything, and the arm's own links stay as far apart as
-the fine stage keeps them (its self-collision rows would hold a joint move that passes closer).
+straight joint-space path to it touches anything (the arm itself included), and if its own links
+keep the distance the fine stage keeps them at (its self-collision rows would hold a joint move
+short of a posture closer than that; on the way they only bend the path).
 """
 
 from __future__ import annotations
@@ -75,7 +76,7 @@ class PostureFinder:
             q0 = near if k == 0 else robot.home if k == 1 else robot.random_configuration(rng)
             for T in targets:
                 q = self._ik(q0, T)
-                if q is None or self._touches(q, qpos):
+                if q is None or self._touches(q, qpos) or self._cramped(q):
                     continue
                 room = float(np.min(np.minimum(q - robot.lower, robot.upper - q) / span))
                 if room < MIN_ROOM or not self._goes_on(q, T, then):
@@ -116,11 +117,13 @@ class PostureFinder:
         """Damped least squares from ``q0`` within the joint limits; None if it does not converge."""
         return solve_tcp(self.robot, self._pdata, q0, T)
 
+    def _cramped(self, q: np.ndarray) -> bool:
+        """Are the arm's own links closer at ``q`` than :data:`SELF_CLEARANCE`, where the fine stage's
+        self-collision rows would hold a joint move short of it?"""
+        return self_clearance(self.robot, self._pdata, self._gdata, self.robot.full_q(q)) < SELF_CLEARANCE
+
     def _touches(self, q: np.ndarray, qpos: np.ndarray) -> bool:
-        """Does the arm at ``q`` touch anything in MuJoCo, or come closer to itself than :data:`SELF_CLEARANCE`?"""
-        robot = self.robot
-        if self_clearance(robot, self._pdata, self._gdata, robot.full_q(q)) < SELF_CLEARANCE:
-            return True
+        """Does the arm at ``q`` touch anything (itself included) in MuJoCo?"""
         m, d = self.model, self._data
         d.qpos[:] = qpos
         d.qpos[self.robot.arm.mj_qpos] = q

@@ -163,9 +163,9 @@ def test_posture_finder_reaches_and_touches_nothing(robot: RobotModel) -> None:
     assert finder.solve(far, robot.home, env.sim.data.qpos.copy()) is None
 
 
-def test_a_posture_closer_to_itself_than_the_fine_stage_allows_counts_as_touching(panda: RobotModel) -> None:
+def test_a_posture_closer_to_itself_than_the_fine_stage_allows_is_refused(panda: RobotModel) -> None:
     """The fine stage's self-collision rows hold the links 5 mm apart: a joint move to a posture
-    nearer than that would stall there, so the finder refuses it though nothing touches."""
+    nearer than that would stall short of it, so the finder refuses it though nothing touches."""
     env = TaskEnv(find_family("open_door"), panda, 0, 0)
     finder = PostureFinder(panda, env.model)
     data, gdata = panda.model.createData(), pin.GeometryData(panda.collision_model)
@@ -177,8 +177,8 @@ def test_a_posture_closer_to_itself_than_the_fine_stage_allows_counts_as_touchin
         if 0.0 < self_clearance(panda, data, gdata, panda.full_q(q)) < 0.8 * SELF_CLEARANCE and not _contacts(env, q):
             close = q
             break
-    assert close is not None  # in contact with nothing, in MuJoCo
-    assert finder._touches(close, qpos)
+    assert close is not None and not finder._touches(close, qpos)  # in contact with nothing
+    assert finder._cramped(close) and not finder._cramped(panda.home)
 
 
 def _contacts(env: TaskEnv, q: np.ndarray) -> int:
