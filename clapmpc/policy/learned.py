@@ -28,6 +28,7 @@ from clapmpc.coarse.step_understanding import understand
 from clapmpc.coarse.templates import template_row
 from clapmpc.coarse.understanding import Understanding
 from clapmpc.errors import CheckpointError, EncoderMismatchError, LowConfidenceError, ObservationError, PlannerError
+from clapmpc.fine.alignment import expand
 from clapmpc.geometry.cavity import find_cavity, top_height_map
 from clapmpc.geometry.lifting import lift_heatmaps, roi_box, zoom_workspace
 from clapmpc.geometry.pointcloud import fuse_cameras
@@ -36,6 +37,7 @@ from clapmpc.geometry.views import render_views
 from clapmpc.geometry.workspace import DEFAULT_WORKSPACE
 from clapmpc.intent import Intent, Primitive
 from clapmpc.observation import Observation
+from clapmpc.policy.posture import handle_posture
 from clapmpc.robot.model import RobotModel
 
 RETRACT_AFTER = (Primitive.PUSH, Primitive.PULL)  # sideways handle work: back home before the next step
@@ -114,8 +116,9 @@ class LearnedPlanner:
         self.last_prediction: dict[str, Any] = {}
         self.understanding = Understanding()  # of the last instruction whose plan was written
 
-    def plan(self, obs: Observation) -> Intent | None:
-        """The next step's intent (the previous one was carried out), or None when done."""
+    def plan(self, obs: Observation) -> Intent | list[Intent] | None:
+        """The next step's intent (the previous one was carried out), or None when done; a handle move
+        may come after a joint move to a posture it can start from (:func:`_with_posture`)."""
         if self._last is not None:
             self.memory.append(self._last)
             self._retract_pending = self._last_primitive in RETRACT_AFTER
@@ -125,9 +128,9 @@ class LearnedPlanner:
             return self._retract()
         if self._look_again:  # back home after a failed attempt: the step again, as its next attempt
             self._look_again = False
-            return self._step(obs)
+            return self._with_posture(self._step(obs), obs)
         self._attempt = 0
-        return self._step(obs)
+        return self._with_posture(self._step(obs), obs)
 
     def replan(self, obs: Observation) -> Intent | list[Intent] | None:
         """The step that failed, predicted again from the current views (the memory stays).
@@ -144,9 +147,24 @@ class LearnedPlanner:
             here = self.robot.tcp_pose(obs.q, obs.gripper)
             let_go = Intent(Primitive.RELEASE, here, approach=self._last_approach, step_text="let go")
             return [let_go, self._retract()]
-        return self._step(obs)
+        return self._with_posture(self._step(obs), obs)
 
     # -- internals ------------------------------------------------------------------------------
+    def _with_posture(self, intent: Intent | None, obs: Observation) -> Intent | list[Intent] | None:
+        """A handle move the arm cannot start from where it is goes to a posture in joint space first
+        (:func:`~clapmpc.policy.posture.handle_posture`, on the robot model alone)."""
+        if intent is None or intent.primitive not in RETRACT_AFTER:
+            return intent
+        spec = self.robot.spec.gripper
+        first = expand(intent, self.robot.tcp_pose(obs.q, obs.gripper), spec.open_width if spec else 0.0)[0]
+        q = handle_posture(self.robot, np.asarray(obs.q, dtype=float), first.T_world_tcp, seed=self._attempt)
+        if q is None:
+            return intent
+        move = Intent(
+            Primitive.REACH, self.robot.tcp_pose(q), step_text="move to a posture", q_target=tuple(q.tolist())
+        )
+        return [move, intent]
+
     def _retract(self) -> Intent:
         home = self.robot.home
         return Intent(Primitive.REACH, self.robot.tcp_pose(home), step_text="move back", q_target=tuple(home.tolist()))

@@ -48,17 +48,26 @@ def planner(panda: RobotModel, table: dict[str, dict[str, Any]]) -> LearnedPlann
     return lp
 
 
+def _handle_move(out: Intent | list[Intent] | None) -> Intent | None:
+    """The pull of a planner's answer, after the joint move to a posture where one comes first."""
+    if isinstance(out, list):
+        posture, out = out
+        assert posture.primitive == Primitive.REACH and posture.q_target is not None
+        assert posture.step_text == "move to a posture"
+    return out
+
+
 def test_each_new_attempt_at_a_sideways_step_takes_the_next_demonstrated_rotation(panda: RobotModel) -> None:
     lp = planner(panda, pull_table())
     obs = Observation(panda.home, np.zeros(panda.dof), 0.08, "open the drawer")
-    attempts = [lp.plan(obs)]
+    attempts = [_handle_move(lp.plan(obs))]
     for _ in range(3):  # the first two failures let go and go home before the step is tried again
         again = lp.replan(obs)
-        if isinstance(again, list):
+        if isinstance(again, list) and again[0].primitive == Primitive.RELEASE:
             assert [i.primitive for i in again] == [Primitive.RELEASE, Primitive.REACH]
             assert again[0].approach == (1.0, 0.0, 0.0) and again[1].step_text == "move back"
             again = lp.plan(obs)  # home again: the same step, as its next attempt
-        attempts.append(again)
+        attempts.append(_handle_move(again))
     for intent, rotation in zip(attempts, (TURNS[0], TURNS[1], TURNS[0], TURNS[1]), strict=True):
         assert isinstance(intent, Intent) and intent.primitive == Primitive.PULL
         assert np.allclose(intent.T_world_tcp[:3, :3], rotation) and np.allclose(intent.T_world_tcp[:3, 3], HANDLE)
@@ -75,7 +84,7 @@ def test_a_new_step_starts_again_from_the_most_demonstrated_rotation(panda: Robo
     lp.plan(obs)
     lp.replan(obs)
     lp.reset("open the drawer")
-    intent = lp.plan(obs)
+    intent = _handle_move(lp.plan(obs))
     assert intent is not None and np.allclose(intent.T_world_tcp[:3, :3], TURNS[0])
 
 
@@ -85,9 +94,9 @@ def test_a_table_of_one_rotation_still_works(panda: RobotModel) -> None:
     del table["pull"]["rotations"]
     lp = planner(panda, table)
     obs = Observation(panda.home, np.zeros(panda.dof), 0.08, "open the drawer")
-    first = lp.plan(obs)
+    first = _handle_move(lp.plan(obs))
     lp.replan(obs)
-    again = lp.plan(obs)
+    again = _handle_move(lp.plan(obs))
     assert all(isinstance(i, Intent) and np.allclose(i.T_world_tcp[:3, :3], TURNS[0]) for i in (first, again))
 
 
