@@ -8,8 +8,9 @@ a robot has only its model. :func:`handle_posture` asks the model: if damped lea
 the current configuration reaches the move's first pose, clear of the table and of itself by the
 fine stage's margins and away from its joint limits, nothing is needed; else the nearest such
 configuration from other starts (each joint turned by whole turns to lie nearest, and none
-turning more than :data:`MAX_TURN`). The fine stage then tracks
-the joint move there with its collision rows, as every joint move.
+turning more than :data:`MAX_TURN`). The scene is not consulted: the fine stage tracks the joint
+move there with its collision rows, as every joint move, and a posture it cannot get to ends as
+``blocked`` and is planned again.
 """
 
 from __future__ import annotations
@@ -20,7 +21,7 @@ from clapmpc.geometry.se3 import Array
 from clapmpc.robot.model import RobotModel
 from clapmpc.robot.reach import Reacher, solve_tcp
 
-STARTS = 24  # random IK starts besides home
+STARTS = 24  # random IK starts, besides home and half as many near the current configuration
 MIN_ROOM = 0.04  # fraction of a joint's range a posture keeps to its limits
 MAX_TURN = np.pi  # [rad] the most a joint turns to a posture (farther ones are other IK branches: a long detour)
 

@@ -6,7 +6,8 @@
 * :func:`ready_pose`: the "home" an importer chooses: the tool down above the middle of the
   task area, as high as the arm comfortably gets there, with the most room to its joint limits.
 * :func:`propose_base`: where to stand the arm (behind the task area, facing it) so that it
-  reaches the area's points (:meth:`TaskArea.points`: corners, edge middles, centre) with the tool down.
+  reaches the area's points (:meth:`TaskArea.points`: corners, edge middles, centre, the point
+  nearest the base) with the tool down.
 
 The task area is a box in the world frame; the table top is the plane z = 0. Nothing here
 knows the tasks themselves: the command line derives the area from the task families.
