@@ -52,10 +52,6 @@ class TaskArea:
     def centre(self) -> Array:
         return np.array([sum(self.x) / 2, sum(self.y) / 2, sum(self.z) / 2])
 
-    def corners(self) -> list[Array]:
-        """The box's 8 corners."""
-        return [np.array([x, y, z]) for x in self.x for y in self.y for z in self.z]
-
     def points(self, base: Array | None = None) -> list[Array]:
         """What an arm must reach of the area, at both heights: a 3 × 3 grid (the corners, the middles
         of the edges, the centre) and, given the arm's ``base`` (world xy), the area's point nearest

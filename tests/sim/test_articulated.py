@@ -174,21 +174,13 @@ def test_a_posture_closer_to_itself_than_the_fine_stage_allows_is_refused(panda:
     qpos = env.sim.data.qpos.copy()
     for _ in range(20_000):
         q = panda.random_configuration(rng)
-        if 0.0 < self_clearance(panda, data, gdata, panda.full_q(q)) < 0.8 * SELF_CLEARANCE and not _contacts(env, q):
+        if 0.0 < self_clearance(panda, data, gdata, panda.full_q(q)) < 0.8 * SELF_CLEARANCE and not finder._touches(
+            q, qpos
+        ):
             close = q
             break
     assert close is not None and not finder._touches(close, qpos)  # in contact with nothing
     assert finder._cramped(close) and not finder._cramped(panda.home)
-
-
-def _contacts(env: TaskEnv, q: np.ndarray) -> int:
-    """MuJoCo's penetrating contacts with the arm at ``q``."""
-    d = mujoco.MjData(env.model)
-    d.qpos[:] = env.sim.data.qpos
-    d.qpos[env.robot.arm.mj_qpos] = q
-    mujoco.mj_kinematics(env.model, d)
-    mujoco.mj_collision(env.model, d)
-    return sum(d.contact[i].dist < 0.0 for i in range(d.ncon))
 
 
 def test_door_oracle_moves_to_a_posture_then_pulls_in_chords(panda: RobotModel) -> None:
