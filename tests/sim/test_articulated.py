@@ -174,9 +174,8 @@ def test_a_posture_closer_to_itself_than_the_fine_stage_allows_is_refused(panda:
     qpos = env.sim.data.qpos.copy()
     for _ in range(20_000):
         q = panda.random_configuration(rng)
-        if 0.0 < self_clearance(panda, data, gdata, panda.full_q(q)) < 0.8 * SELF_CLEARANCE and not finder._touches(
-            q, qpos
-        ):
+        near = 0.0 < self_clearance(panda, data, gdata, panda.full_q(q)) < 0.8 * SELF_CLEARANCE
+        if near and not finder._touches(q, qpos):
             close = q
             break
     assert close is not None and not finder._touches(close, qpos)  # in contact with nothing
