@@ -116,6 +116,8 @@ def _spec_lines(plan: ImportPlan, folder: Path, copied: list[Path]) -> list[str]
             lines.append(f"srdf = {toml_value(srdf_ref[1])}")
     else:
         lines.append(f"file = {toml_value(copy_urdf(plan.urdf_path, folder, copied))}")
+    if plan.removed:
+        lines.append(f"remove = {toml_value(plan.removed)}")
     for att in plan.attach:
         rel = copy_urdf(Path(att["file"]).resolve(), folder, copied)
         lines += ["", "[[attach]]", f"file = {toml_value(rel)}", f"parent = {toml_value(att['parent'])}"]

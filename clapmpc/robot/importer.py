@@ -34,6 +34,7 @@ from clapmpc.robot.urdf import (
     bound_continuous_joints,
     parse_urdf,
     read_srdf,
+    remove_links,
     read_urdf,
 )
 
@@ -54,6 +55,7 @@ class ImportPlan:
     home: list[float]
     velocity_limits: list[float]
     attach: list[dict[str, Any]] = field(default_factory=list)
+    removed: list[str] = field(default_factory=list)  # the arm's own tool links an attached gripper replaces
     gripper: dict[str, Any] | None = None
     disabled_pairs: list[tuple[str, str]] = field(default_factory=list)
     srdf_path: Path | None = None
@@ -189,12 +191,17 @@ def plan_import(
     wrist = doc.joints[arm[-1]].child
     attach: list[dict[str, Any]] = []
     work = doc
+    removed: list[str] = []
     if gripper not in ("auto", "none"):
         gpath = Path(gripper).resolve()
         part = read_urdf(gpath)
-        parent = propose_tcp(doc, wrist)  # the flange
+        removed = _own_tool(doc, wrist, gripper_joints)
+        if removed:
+            notes.append(f"the arm's own jaws ({', '.join(removed)}) are removed: {gpath.name} replaces them")
+            work = _cut(doc, removed)
+        parent = propose_tcp(work, wrist)  # the flange
         attach.append({"file": str(gpath), "parent": parent})
-        work = _merged(doc, part, parent)
+        work = _merged(work, part, parent)
         gripper_joints = [j.name for j in _subtree_joints(work, part.root_link) if j.type in ACTUATED_TYPES]
         gripper_joints.sort(key=lambda n: work.joints[n].mimic is not None)
         tcp = propose_tcp(work, part.root_link) if tcp is None else tcp
@@ -221,12 +228,12 @@ def plan_import(
         for j in gripper_joints:
             mimic = work.joints[j].mimic
             home_values[j] = mimic[1] * drive + mimic[2] if mimic else drive
-    tool = _tool_point(work, wrist, gripper_joints, tcp_frame, sampler.q_from(home_values), sampler, notes)
+    q_home = sampler.q_from(home_values)
+    propose = tcp is None and tcp_offset is None  # a named frame (the attached gripper's own TCP) is kept
+    tool = _tool_point(work, wrist, gripper_joints, tcp_frame, q_home, sampler, notes, propose)
     if tcp_offset is not None:
         xyz, rpy = _offset(tcp_offset)
         tool = ("gripper" if gripper_joints else tool[0], xyz, rpy)
-    elif tcp is not None:
-        tool = (tool[0], (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
     pairs = set(disabled_pairs_by_sampling(sampler, sampler.q_from(home_values), samples))
     pairs |= {tuple(sorted(p)) for p in srdf_pairs if p[0] in work.links and p[1] in work.links}  # type: ignore[misc]
     vel = [work.joints[j].velocity or DEFAULT_VELOCITY for j in arm]
@@ -241,6 +248,7 @@ def plan_import(
         home=home,
         velocity_limits=[float(v) for v in vel],
         attach=attach,
+        removed=removed,
         gripper=gspec,
         disabled_pairs=sorted(pairs),
         srdf_path=srdf,
@@ -261,24 +269,41 @@ def _offset(values: tuple[float, ...]) -> tuple[tuple[float, float, float], tupl
 
 def _tool_point(
     doc: UrdfDoc, wrist: str, gripper_joints: list[str], flange: str, q: np.ndarray, sampler: CollisionSampler,
-    notes: list[str],
+    notes: list[str], propose: bool,
 ) -> tuple[str, tuple[float, float, float], tuple[float, float, float]]:  # fmt: skip
-    """(tool kind, TCP xyz, rpy on ``flange``): between the fingertips, at fixed jaws' tips, or the flange itself."""
+    """(tool kind, TCP xyz, rpy on ``flange``): between the fingertips, at fixed jaws' tips, or the flange itself.
+
+    Without ``propose`` the TCP stays on ``flange`` itself (a frame the user or the gripper named).
+    """
     jaws = [] if gripper_joints else fixed_jaw_links(doc, wrist)
     kind = "gripper" if gripper_joints else "fixed_jaw" if jaws else "flange"
     groups = finger_groups(doc, gripper_joints) if gripper_joints else [jaws]
-    if kind == "flange":
+    if kind == "fixed_jaw":
+        tips = "; the TCP is at the jaw tips" if propose else ""
+        notes.append(f"a fixed-jaw tool ({', '.join(jaws)}): no gripper{tips}")
+    if kind == "flange" or not propose:
         return kind, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)
     geometry = ToolGeometry(sampler.model, sampler.geom, q, flange)
     driver = gripper_joints[0] if gripper_joints and doc.joints[gripper_joints[0]].type == "prismatic" else None
     point = propose_tool_point(geometry, doc, wrist, groups, driver, fixed=kind == "fixed_jaw")
-    if kind == "fixed_jaw":
-        notes.append(f"a fixed-jaw tool ({', '.join(jaws)}): no gripper; the TCP is at the jaw tips")
     if point is None or point.near(geometry.frame_pose(flange), tol=0.005 if kind == "fixed_jaw" else 0.015):
         return kind, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)
     notes.append(f"TCP proposed between the {'jaw' if kind == 'fixed_jaw' else 'finger'}tips: "
                  f"xyz {list(point.xyz)} rpy {list(point.rpy)} on {flange}")  # fmt: skip
     return kind, point.xyz, point.rpy
+
+
+def _own_tool(doc: UrdfDoc, wrist: str, gripper_joints: list[str]) -> list[str]:
+    """The topmost links of the arm's own gripper or fixed jaws (what an attached gripper replaces)."""
+    own = [doc.joints[j].child for j in gripper_joints if j in doc.joints] + fixed_jaw_links(doc, wrist)
+    inside = {link for link in own for j in doc.path_to_root(link)[1:] if j.child in own}
+    return [link for link in dict.fromkeys(own) if link not in inside]
+
+
+def _cut(doc: UrdfDoc, links: list[str]) -> UrdfDoc:
+    root = ET.fromstring(doc.to_string())
+    remove_links(root, links)
+    return parse_urdf(ET.tostring(root, encoding="unicode"), doc.source)
 
 
 def _merged(doc: UrdfDoc, part: UrdfDoc, parent: str) -> UrdfDoc:

@@ -25,6 +25,7 @@ from clapmpc.robot.urdf import (
     package_file,
     parse_urdf,
     read_urdf,
+    remove_links,
     resolve_package_path,
 )
 from clapmpc.specfile import is_inside
@@ -72,6 +73,22 @@ def spec_srdf_path(spec: RobotSpec) -> Path | None:
     return _in_spec_dir(spec, src.srdf, "urdf.srdf", "the SRDF")
 
 
+def _remove(spec: RobotSpec, doc: UrdfDoc, root: ET.Element) -> None:
+    """Cut ``urdf.remove``'s links (and all below them) from ``root``; never a link of the arm."""
+    arm_links = {doc.joints[j].child for j in spec.arm.joints if j in doc.joints}
+    arm_links |= {doc.joints[j].parent for j in spec.arm.joints if j in doc.joints}
+    for i, name in enumerate(spec.urdf.remove):
+        field = f"urdf.remove[{i}]"
+        if name not in doc.links:
+            raise RobotSpecError(f"unknown link {name!r}; available: {', '.join(doc.links)}", file=spec.source,
+                                 field=field)  # fmt: skip
+        cut = remove_links(copy.deepcopy(root), [name])
+        if arm_links & set(cut):
+            raise RobotSpecError(f"removing {name!r} would cut the arm (link {sorted(arm_links & set(cut))[0]!r})",
+                                 file=spec.source, field=field)  # fmt: skip
+    remove_links(root, spec.urdf.remove)
+
+
 def mesh_roots(spec: RobotSpec) -> list[Path]:
     """Folders the main URDF's meshes may come from: the spec's folder, or the package's root."""
     if spec.urdf.package is not None and spec.urdf.path is not None:
@@ -95,13 +112,15 @@ def compose_urdf(spec: RobotSpec) -> UrdfDoc:
         doc = read_urdf(main_path)
         root = copy.deepcopy(doc.root)
         absolutize_meshes(root, main_path.parent, str(main_path), mesh_roots(spec))
+    _remove(spec, doc, root)
+    links = {e.get("name") for e in root.findall("link")}
     for i, att in enumerate(spec.attach):
         att_path = _in_spec_dir(spec, att.file, f"attach[{i}].file", "the attached URDF")
         if not att_path.is_file():
             raise RobotSpecError(f"attached URDF not found: {att_path}", file=spec.source, field=f"attach[{i}].file")
-        if att.parent not in doc.links:
+        if att.parent not in links:
             raise RobotSpecError(
-                f"unknown link {att.parent!r}; available: {', '.join(doc.links)}",
+                f"unknown link {att.parent!r}; available: {', '.join(n for n in doc.links if n in links)}",
                 file=spec.source,
                 field=f"attach[{i}].parent",
             )

@@ -65,6 +65,9 @@ class UrdfSource(_Frozen):
     package: PackageName | None = None
     path: SpecPath | None = None
     srdf: SpecPath | None = None  # same convention as the URDF: relative to the spec, or in the package
+    # links cut from the URDF with everything below them, before attachments (the arm's own jaws an
+    # attached gripper replaces)
+    remove: tuple[Name, ...] = Field(default=(), max_length=32)
 
     @model_validator(mode="after")
     def _one_source(self) -> UrdfSource:

@@ -256,6 +256,34 @@ def bound_continuous_joints(root: ET.Element, names: set[str] | None = None) -> 
             limit.set("upper", str(2 * math.pi))
 
 
+def remove_links(root: ET.Element, names: list[str] | tuple[str, ...]) -> list[str]:
+    """Cut ``names`` and every link below them (with their joints) from the URDF tree ``root``.
+
+    Returns the links removed, ``names`` first.
+    """
+    joints = root.findall("joint")
+    below: dict[str, list[str]] = {}
+    for j in joints:
+        parent, child = j.find("parent"), j.find("child")
+        if parent is not None and child is not None:
+            below.setdefault(parent.get("link", ""), []).append(child.get("link", ""))
+    cut, stack = [], list(names)
+    while stack:
+        link = stack.pop(0)
+        if link not in cut:
+            cut.append(link)
+            stack += below.get(link, [])
+    gone = set(cut)
+    for elem in list(root):
+        if elem.tag == "link" and elem.get("name") in gone:
+            root.remove(elem)
+        elif elem.tag == "joint":
+            ends = {e.get("link") for e in (elem.find("parent"), elem.find("child")) if e is not None}
+            if ends & gone:
+                root.remove(elem)
+    return cut
+
+
 def attach_urdf(
     root: ET.Element,
     part: UrdfDoc,

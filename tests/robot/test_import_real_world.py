@@ -146,6 +146,36 @@ def test_a_gripper_of_fixed_links_is_a_fixed_jaw_tool(tmp_path: Path) -> None:
     assert local[2, 3] == pytest.approx(0.14, abs=2e-3)  # at the jaw tips, where it presses
 
 
+def test_an_attached_gripper_replaces_the_arms_own_jaws(tmp_path: Path) -> None:
+    text = (
+        toy_urdf().replace('type="prismatic"', 'type="fixed"').replace('\n    <mimic joint="left_finger_joint"/>', "")
+    )
+    (tmp_path / "jaws.urdf").write_text(text)
+    gripper = Path(__file__).resolve().parents[2] / "robots" / "ur5" / "gripper.urdf"
+    plan = plan_import(tmp_path / "jaws.urdf", "swap", gripper=str(gripper), samples=100)
+    assert plan.removed == ["left_finger", "right_finger"] and plan.tool == "gripper"
+    assert not any("finger" in link for pair in plan.disabled_pairs for link in pair if not link.startswith("gripper"))
+    spec = load_spec(write_spec(plan, tmp_path / "robots"))
+    assert spec.urdf.remove == ("left_finger", "right_finger")
+    robot = RobotModel.from_spec(spec)
+    links = {robot.model.frames[o.parentFrame].name for o in robot.collision_model.geometryObjects}
+    assert "left_finger" not in links and "gripper_left_finger" in links
+    assert robot.gripper is not None
+
+
+@pytest.mark.parametrize(
+    ("remove", "message"),
+    [('["nowhere"]', "urdf.remove\\[0\\].*unknown link 'nowhere'"), ('["link2"]', "urdf.remove\\[0\\].*cut the arm")],
+)
+def test_a_removed_link_must_exist_and_spare_the_arm(tmp_path: Path, remove: str, message: str) -> None:
+    (tmp_path / "arm.urdf").write_text(toy_urdf())
+    plan = plan_import(tmp_path / "arm.urdf", "cut", samples=100)
+    spec_file = write_spec(plan, tmp_path / "robots")
+    spec_file.write_text(spec_file.read_text().replace('file = "arm.urdf"', f'file = "arm.urdf"\nremove = {remove}'))
+    with pytest.raises(RobotSpecError, match=message):
+        RobotModel.from_spec(load_spec(spec_file))
+
+
 def test_the_command_reports_a_bad_import_on_one_line(tmp_path: Path) -> None:
     (tmp_path / "meshes").mkdir()
     (tmp_path / "meshes" / "link1.dae").write_text("garbage")
