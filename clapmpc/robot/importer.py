@@ -171,6 +171,18 @@ def _gripper_spec(doc: UrdfDoc, joints: list[str]) -> dict[str, Any] | None:
     }
 
 
+def _gripper_at(doc: UrdfDoc, gspec: dict[str, Any] | None, values: dict[str, float], width: str) -> dict[str, float]:
+    """``values`` with the gripper's joints at its ``open_width`` or ``closed_width``."""
+    if gspec is None:
+        return values
+    drive = gspec[width] / gspec["width_per_joint"]
+    out = dict(values)
+    for j in gspec["joints"]:
+        mimic = doc.joints[j].mimic
+        out[j] = mimic[1] * drive + mimic[2] if mimic else drive
+    return out
+
+
 def plan_import(
     urdf_path: Path,
     name: str,
@@ -221,16 +233,12 @@ def plan_import(
     sampler = CollisionSampler(_bounded(work))
     adjacent = sampler.adjacent_pairs()
     home = _choose_home(work, arm, srdf_state, sampler, adjacent | {frozenset(p) for p in srdf_pairs})
-    home_values = dict(zip(arm, home, strict=True))
     gspec = _gripper_spec(work, gripper_joints)
-    if gspec is not None:  # sample self-collisions with the gripper open
-        drive = gspec["open_width"] / gspec["width_per_joint"]
-        for j in gripper_joints:
-            mimic = work.joints[j].mimic
-            home_values[j] = mimic[1] * drive + mimic[2] if mimic else drive
-    q_home = sampler.q_from(home_values)
+    home_values = _gripper_at(work, gspec, dict(zip(arm, home, strict=True)), "open_width")  # sampled open
+    swinging = gspec is not None and work.joints[gripper_joints[0]].type == "revolute"
+    tool_values = _gripper_at(work, gspec, home_values, "closed_width") if swinging else home_values  # tips meet
     propose = tcp is None and tcp_offset is None  # a named frame (the attached gripper's own TCP) is kept
-    tool = _tool_point(work, wrist, gripper_joints, tcp_frame, q_home, sampler, notes, propose)
+    tool = _tool_point(work, wrist, gripper_joints, tcp_frame, sampler.q_from(tool_values), sampler, notes, propose)
     if tcp_offset is not None:
         xyz, rpy = _offset(tcp_offset)
         tool = ("gripper" if gripper_joints else tool[0], xyz, rpy)
@@ -278,6 +286,8 @@ def _tool_point(
     jaws = [] if gripper_joints else fixed_jaw_links(doc, wrist)
     kind = "gripper" if gripper_joints else "fixed_jaw" if jaws else "flange"
     groups = finger_groups(doc, gripper_joints) if gripper_joints else [jaws]
+    if len(groups) == 1 and gripper_joints:  # one moving jaw: it closes on a fixed one
+        groups.insert(0, [link for link in fixed_jaw_links(doc, wrist) if link not in groups[0]])
     if kind == "fixed_jaw":
         tips = "; the TCP is at the jaw tips" if propose else ""
         notes.append(f"a fixed-jaw tool ({', '.join(jaws)}): no gripper{tips}")

@@ -127,6 +127,35 @@ def test_the_tcp_is_proposed_between_the_fingertips(tmp_path: Path) -> None:
     assert abs(local[:3, 1] @ [0.0, 1.0, 0.0]) == pytest.approx(1.0)  # closing: the fingers' slide axis
 
 
+def _one_jaw_urdf() -> str:
+    """The toy arm whose fingers are a fixed jaw and one jaw swinging open about x by up to 1.2 rad."""
+    from tests.robot.toy import JOINT, LINK
+
+    text = toy_urdf().split('  <link name="left_finger">')[0]
+    for name in ("stator_jaw", "mover_jaw"):
+        text += LINK.format(name=name, length=0.04, half=0.02).replace("0.04 0.04 0.04", "0.01 0.01 0.04")
+    text += '  <joint name="stator_joint" type="fixed"><parent link="link3"/><child link="stator_jaw"/>'
+    text += '<origin xyz="0 -0.01 0.1"/></joint>\n'
+    text += JOINT.format(name="jaw_joint", type="revolute", parent="link3", child="mover_jaw", xyz="0 0.01 0.1",
+                         axis="1 0 0", lower=0.0, upper=1.2, extra="")  # fmt: skip
+    return text + "</robot>\n"
+
+
+def test_a_swinging_jaw_s_tcp_is_where_it_closes_on_the_fixed_one(tmp_path: Path) -> None:
+    (tmp_path / "jaw.urdf").write_text(_one_jaw_urdf())
+    plan = plan_import(tmp_path / "jaw.urdf", "jaw", samples=100)
+    assert plan.gripper_joints == ["jaw_joint"] and plan.gripper is not None and plan.gripper["open_width"] == 1.2
+    robot = RobotModel.from_spec(load_spec(write_spec(plan, tmp_path / "robots")))
+    import pinocchio as pin
+
+    data = robot.model.createData()
+    pin.framesForwardKinematics(robot.model, data, robot.full_q(np.zeros(3), 0.0))
+    T_link3 = data.oMf[robot.model.getFrameId("link3", pin.FrameType.BODY)].homogeneous
+    local = np.linalg.inv(T_link3) @ robot.tcp_pose(np.zeros(3), 0.0)
+    assert local[:3, 3] == pytest.approx([0.0, 0.0, 0.13], abs=2e-3)  # between the closed jaws, 1 cm inside
+    assert local[:3, 2] == pytest.approx([0.0, 0.0, 1.0], abs=1e-6)
+
+
 def test_a_gripper_of_fixed_links_is_a_fixed_jaw_tool(tmp_path: Path) -> None:
     text = (
         toy_urdf().replace('type="prismatic"', 'type="fixed"').replace('\n    <mimic joint="left_finger_joint"/>', "")
