@@ -34,8 +34,8 @@ from clapmpc.robot.urdf import (
     bound_continuous_joints,
     parse_urdf,
     read_srdf,
-    remove_links,
     read_urdf,
+    remove_links,
 )
 
 GRIPPER_WORDS = ("gripper", "finger", "jaw", "claw")
@@ -202,21 +202,11 @@ def plan_import(
     arm, gripper_joints = find_arm_chain(doc)
     wrist = doc.joints[arm[-1]].child
     attach: list[dict[str, Any]] = []
-    work = doc
-    removed: list[str] = []
+    work, removed = doc, []
     if gripper not in ("auto", "none"):
-        gpath = Path(gripper).resolve()
-        part = read_urdf(gpath)
-        removed = _own_tool(doc, wrist, gripper_joints)
-        if removed:
-            notes.append(f"the arm's own jaws ({', '.join(removed)}) are removed: {gpath.name} replaces them")
-            work = _cut(doc, removed)
-        parent = propose_tcp(work, wrist)  # the flange
-        attach.append({"file": str(gpath), "parent": parent})
-        work = _merged(work, part, parent)
-        gripper_joints = [j.name for j in _subtree_joints(work, part.root_link) if j.type in ACTUATED_TYPES]
-        gripper_joints.sort(key=lambda n: work.joints[n].mimic is not None)
-        tcp = propose_tcp(work, part.root_link) if tcp is None else tcp
+        work, removed, gripper_joints, part_tcp = _with_gripper(doc, wrist, gripper_joints, Path(gripper), attach,
+                                                                notes)  # fmt: skip
+        tcp = part_tcp if tcp is None else tcp
     elif gripper == "none":
         gripper_joints = []
     tcp_frame = tcp if tcp is not None else propose_tcp(doc, wrist)
@@ -301,6 +291,27 @@ def _tool_point(
     notes.append(f"TCP proposed between the {'jaw' if kind == 'fixed_jaw' else 'finger'}tips: "
                  f"xyz {list(point.xyz)} rpy {list(point.rpy)} on {flange}")  # fmt: skip
     return kind, point.xyz, point.rpy
+
+
+def _with_gripper(
+    doc: UrdfDoc, wrist: str, own_joints: list[str], gripper: Path, attach: list[dict[str, Any]], notes: list[str]
+) -> tuple[UrdfDoc, list[str], list[str], str]:
+    """``doc`` with ``gripper`` fixed to its flange in place of the arm's own tool.
+
+    Returns (the merged URDF, the links removed, the gripper's joints, its TCP frame); appends to ``attach``.
+    """
+    gpath = gripper.resolve()
+    part = read_urdf(gpath)
+    work, removed = doc, _own_tool(doc, wrist, own_joints)
+    if removed:
+        notes.append(f"the arm's own jaws ({', '.join(removed)}) are removed: {gpath.name} replaces them")
+        work = _cut(doc, removed)
+    parent = propose_tcp(work, wrist)  # the flange
+    attach.append({"file": str(gpath), "parent": parent})
+    work = _merged(work, part, parent)
+    joints = [j.name for j in _subtree_joints(work, part.root_link) if j.type in ACTUATED_TYPES]
+    joints.sort(key=lambda n: work.joints[n].mimic is not None)
+    return work, removed, joints, propose_tcp(work, part.root_link)
 
 
 def _own_tool(doc: UrdfDoc, wrist: str, gripper_joints: list[str]) -> list[str]:
