@@ -104,7 +104,8 @@ def family_targets(family: TaskFamily, robot: RobotModel) -> list[tuple[Array, l
 def family_limit(robot: RobotModel, family: TaskFamily, reacher: Reacher) -> str | None:
     """One line naming what stops the robot doing ``family``, or None when nothing does."""
     if needs_gripper(family) and robot.spec.gripper is None:
-        return f"{family.family}: needs a gripper (its plan grasps); {robot.name} has {_tool_words(robot)}"
+        return (f"{family.family}: needs a gripper (its plan grasps); {robot.name} has {_tool_words(robot)} "
+                "(`clapmpc robot import --gripper FILE` fits one in its place)")  # fmt: skip
     if any(step.primitive == "press" for step in family.plan):
         face, base = tool_face_radius(robot), BUTTON_BASE * ButtonSpec.radius
         if face > base:
