@@ -10,12 +10,15 @@
     release                          → open → retreat against the approach
 
 For a symmetric parallel gripper the target yaw is taken modulo π, choosing the equivalent
-closest to the current wrist.
+closest to the current wrist, or the other one when only it is reached from the current
+configuration (a wrist near a joint limit turns the long way or not at all).
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -46,13 +49,17 @@ class Waypoint:
     tolerance: float = 0.002  # [m] position tolerance to count as reached (the rotation's: see FineConfig)
 
 
-def closest_symmetric(T_target: Array, R_current: Array) -> Array:
-    """Of the target and the target turned by π about its tool axis (z), the one nearer ``R_current``."""
+def closest_symmetric(T_target: Array, R_current: Array, solve: Callable[[Array], Any] | None = None) -> Array:
+    """Of the target and the target turned by π about its tool axis (z), the one nearer ``R_current``;
+    with ``solve`` (IK from the arm's configuration: a solution or None), the other one when only it is reached."""
     flipped = T_target.copy()
     flipped[:3, :3] = T_target[:3, :3] @ rz(np.pi)
     a = rotation_angle(R_current.T @ T_target[:3, :3])
     b = rotation_angle(R_current.T @ flipped[:3, :3])
-    return flipped if b < a else T_target
+    near, far = (flipped, T_target) if b < a else (T_target, flipped)
+    if solve is not None and solve(near) is None and solve(far) is not None:
+        return far
+    return near
 
 
 def _shifted(T: Array, offset: np.ndarray) -> Array:
@@ -61,11 +68,18 @@ def _shifted(T: Array, offset: np.ndarray) -> Array:
     return out
 
 
-def expand(intent: Intent, T_current: Array, open_width: float, symmetric_gripper: bool = True) -> list[Waypoint]:
-    """Waypoints that realize ``intent`` from the current TCP pose ``T_current``."""
+def expand(
+    intent: Intent,
+    T_current: Array,
+    open_width: float,
+    symmetric_gripper: bool = True,
+    solve: Callable[[Array], Any] | None = None,
+) -> list[Waypoint]:
+    """Waypoints that realize ``intent`` from the current TCP pose ``T_current`` (``solve``: see
+    :func:`closest_symmetric`)."""
     T = np.asarray(intent.T_world_tcp, dtype=float)
     if symmetric_gripper and intent.primitive is not Primitive.RELEASE:
-        T = closest_symmetric(T, T_current[:3, :3])
+        T = closest_symmetric(T, T_current[:3, :3], solve)
     approach = np.asarray(intent.approach, dtype=float)
     approach = approach / max(np.linalg.norm(approach), 1e-9)
     up = np.array([0.0, 0.0, 1.0])

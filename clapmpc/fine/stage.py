@@ -26,6 +26,7 @@ no solution: braking). An arm held back (resyncing) without measured progress st
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Sequence
 
@@ -45,7 +46,7 @@ from clapmpc.fine.steering import Steering
 from clapmpc.geometry.se3 import pose_error
 from clapmpc.intent import Intent
 from clapmpc.robot.model import RobotModel
-from clapmpc.robot.reach import reachable
+from clapmpc.robot.reach import reachable, solve_tcp
 
 __all__ = ["GRIPPER_RESOLUTION", "Command", "FineConfig", "FineStage", "RobotState", "Status"]
 
@@ -75,11 +76,8 @@ class FineStage:
         self.probe = CollisionModel(robot, obstacles, self_collision=config.ik.self_collision)
         self._probe_data = robot.model.createData()  # for the reachability asked at a stall
         tcp = robot.spec.tcp
-        self.reference = PoseReference(
-            (tcp.linear_velocity, tcp.linear_acceleration, tcp.linear_jerk),
-            (tcp.angular_velocity, tcp.angular_acceleration, tcp.angular_jerk),
-            dt,
-        )
+        linear = (tcp.linear_velocity, tcp.linear_acceleration, tcp.linear_jerk)
+        self.reference = PoseReference(linear, (tcp.angular_velocity, tcp.angular_acceleration, tcp.angular_jerk), dt)
         self._shoulder, self.reach = checks.arm_reach(robot)
         self._joint_ref = JointReference(
             robot.velocity_limits, robot.acceleration_limits, robot.jerk_limits, dt, robot.lower, robot.upper
@@ -168,7 +166,8 @@ class FineStage:
             return self.waypoints
         self.intent = intent
         T_now = self.robot.tcp_pose(self.q, self.gripper)
-        self.waypoints = expand(intent, T_now, self.open_width, self.robot.gripper is not None)
+        solve = functools.partial(solve_tcp, self.robot, self._probe_data, self.q)  # IK from here, joint limits only
+        self.waypoints = expand(intent, T_now, self.open_width, self.robot.gripper is not None, solve)
         self._steering.begin(intent, self.waypoints)
         self._start(0)
         return self.waypoints
@@ -254,9 +253,8 @@ class FineStage:
 
     def _command(self, min_distance: float, resynced: bool = False) -> Command:
         label = self.waypoints[self.index].label if self.waypoints else ""
-        return Command(
-            self.q.copy(), self.dq.copy(), self.gripper, self.status, self.index, label, min_distance, resynced
-        )
+        return Command(self.q.copy(), self.dq.copy(), self.gripper, self.status, self.index, label, min_distance,
+                       resynced)  # fmt: skip
 
     # -- resync ---------------------------------------------------------------------------
     def _resync(self, state: RobotState) -> bool:

@@ -121,6 +121,7 @@ def _spec_lines(plan: ImportPlan, folder: Path, copied: list[Path]) -> list[str]
     for att in plan.attach:
         rel = copy_urdf(Path(att["file"]).resolve(), folder, copied)
         lines += ["", "[[attach]]", f"file = {toml_value(rel)}", f"parent = {toml_value(att['parent'])}"]
+        lines += [f"{k} = {toml_value(list(att[k]))}" for k in ("xyz", "rpy") if any(att.get(k, (0.0,)))]
     lines += [
         "",
         "[arm]",

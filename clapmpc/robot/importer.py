@@ -25,6 +25,7 @@ import numpy as np
 
 from clapmpc.errors import RobotSpecError
 from clapmpc.robot.collision_sampling import DEFAULT_SAMPLES, CollisionSampler, disabled_pairs_by_sampling
+from clapmpc.robot.gripper_swap import jaw_mount, own_tool, without
 from clapmpc.robot.tool_point import ToolGeometry, finger_groups, fixed_jaw_links, propose_tool_point
 from clapmpc.robot.urdf import (
     ACTUATED_TYPES,
@@ -35,7 +36,6 @@ from clapmpc.robot.urdf import (
     parse_urdf,
     read_srdf,
     read_urdf,
-    remove_links,
 )
 
 GRIPPER_WORDS = ("gripper", "finger", "jaw", "claw")
@@ -302,34 +302,33 @@ def _with_gripper(
     """
     gpath = gripper.resolve()
     part = read_urdf(gpath)
-    work, removed = doc, _own_tool(doc, wrist, own_joints)
+    work, removed = doc, own_tool(doc, wrist, own_joints)
     if removed:
         notes.append(f"the arm's own jaws ({', '.join(removed)}) are removed: {gpath.name} replaces them")
-        work = _cut(doc, removed)
-    parent = propose_tcp(work, wrist)  # the flange
-    attach.append({"file": str(gpath), "parent": parent})
-    work = _merged(work, part, parent)
+        work = without(doc, removed)
+    parent, xyz, rpy = propose_tcp(work, wrist), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)  # the flange
+    mount = jaw_mount(doc, removed, part, propose_tcp(part, part.root_link)) if removed else None
+    if mount is not None:
+        parent, xyz, rpy = mount
+        notes.append(
+            f"{gpath.name} is mounted where the removed jaws were: xyz {list(xyz)} rpy {list(rpy)} on {parent}"
+        )
+    attach.append({"file": str(gpath), "parent": parent, "xyz": xyz, "rpy": rpy})
+    work = _merged(work, part, parent, xyz, rpy)
     joints = [j.name for j in _subtree_joints(work, part.root_link) if j.type in ACTUATED_TYPES]
     joints.sort(key=lambda n: work.joints[n].mimic is not None)
     return work, removed, joints, propose_tcp(work, part.root_link)
 
 
-def _own_tool(doc: UrdfDoc, wrist: str, gripper_joints: list[str]) -> list[str]:
-    """The topmost links of the arm's own gripper or fixed jaws (what an attached gripper replaces)."""
-    own = [doc.joints[j].child for j in gripper_joints if j in doc.joints] + fixed_jaw_links(doc, wrist)
-    inside = {link for link in own for j in doc.path_to_root(link)[1:] if j.child in own}
-    return [link for link in dict.fromkeys(own) if link not in inside]
-
-
-def _cut(doc: UrdfDoc, links: list[str]) -> UrdfDoc:
+def _merged(
+    doc: UrdfDoc,
+    part: UrdfDoc,
+    parent: str,
+    xyz: tuple[float, float, float] = (0.0, 0.0, 0.0),
+    rpy: tuple[float, float, float] = (0.0, 0.0, 0.0),
+) -> UrdfDoc:
     root = ET.fromstring(doc.to_string())
-    remove_links(root, links)
-    return parse_urdf(ET.tostring(root, encoding="unicode"), doc.source)
-
-
-def _merged(doc: UrdfDoc, part: UrdfDoc, parent: str) -> UrdfDoc:
-    root = ET.fromstring(doc.to_string())
-    attach_urdf(root, part, parent)
+    attach_urdf(root, part, parent, xyz, rpy)
     return parse_urdf(ET.tostring(root, encoding="unicode"), doc.source)
 
 

@@ -83,3 +83,19 @@ def test_place_push_release_waypoints() -> None:
     release = expand(Intent(Primitive.RELEASE, T), here, OPEN)
     np.testing.assert_allclose(release[0].T_world_tcp, here)
     np.testing.assert_allclose(release[1].T_world_tcp[:3, 3], here[:3, 3] + [0.0, 0.0, PRE_GRASP])
+
+
+def test_closest_symmetric_takes_the_far_yaw_when_only_it_is_reached() -> None:
+    T, R_now = _down(0.3), _down(0.0)[:3, :3]
+    near = closest_symmetric(T, R_now)
+    np.testing.assert_allclose(near, T)
+
+    def only_far(pose: np.ndarray) -> np.ndarray | None:  # a wrist that cannot turn to the near yaw
+        return None if np.allclose(pose, near) else np.zeros(6)
+
+    far = closest_symmetric(T, R_now, only_far)
+    assert rotation_angle(far[:3, :3].T @ T[:3, :3]) == pytest.approx(np.pi)
+    np.testing.assert_allclose(far[:3, 3], T[:3, 3])
+    assert np.allclose(closest_symmetric(T, R_now, lambda pose: None), near)  # neither reached: the nearer
+    wps = expand(Intent(Primitive.GRASP, T), _down(0.0), OPEN, solve=only_far)
+    np.testing.assert_allclose(wps[1].T_world_tcp, far)

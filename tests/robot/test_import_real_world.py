@@ -190,6 +190,17 @@ def test_an_attached_gripper_replaces_the_arms_own_jaws(tmp_path: Path) -> None:
     links = {robot.model.frames[o.parentFrame].name for o in robot.collision_model.geometryObjects}
     assert "left_finger" not in links and "gripper_left_finger" in links
     assert robot.gripper is not None
+    # mounted where the jaws were (their joints' middle on link3), the new TCP pointing along them
+    (att,) = spec.attach
+    assert att.parent == "link3" and att.xyz == pytest.approx((0.0, 0.0, 0.1))
+    import pinocchio as pin
+
+    data = robot.model.createData()
+    pin.framesForwardKinematics(robot.model, data, robot.full_q(np.zeros(3), 0.0))
+    T_link3 = data.oMf[robot.model.getFrameId("link3", pin.FrameType.BODY)].homogeneous
+    local = np.linalg.inv(T_link3) @ robot.tcp_pose(np.zeros(3), 0.0)
+    assert local[:3, 2] == pytest.approx([0.0, 0.0, 1.0], abs=1e-6) and local[2, 3] > 0.1
+    assert abs(local[:3, 1] @ [0.0, 1.0, 0.0]) == pytest.approx(1.0)  # closing across the old jaws
 
 
 @pytest.mark.parametrize(
