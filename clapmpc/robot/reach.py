@@ -223,20 +223,27 @@ def propose_base(
     """(base xyz, yaw, fraction of the area's points reached) of the best base pose behind the task area.
 
     Bases are tried on the line y = area's middle, from ``standoff`` behind the area's near
-    edge backwards, facing +x; the first one that reaches every point of :meth:`TaskArea.points`
-    wins, else the one reaching most (the nearest among equals).
+    edge backwards, facing +x. Of the run of bases that reach every point of :meth:`TaskArea.points`,
+    the middle one wins: from there the arm neither folds up for the near points nor stretches
+    for the far ones (a long arm placed as near as it can be has its elbow by a joint limit). With
+    no such base, the one reaching most wins (the nearest among equals).
     """
     y = sum(area.y) / 2
     best: tuple[float, tuple[float, float, float]] | None = None
+    full: list[tuple[float, float, float]] = []
     for back in np.arange(0.0, 0.75, 0.025):
         xyz = (round(float(area.x[0] - standoff - back), 3), round(float(y), 3), 0.0)
         reacher = Reacher(robot, make_transform(xyz, (0.0, 0.0, 0.0)), starts=6, seed=seed)
         score = float(np.mean(reacher.reached(area.points(np.asarray(xyz)))))
+        if score == 1.0:
+            full.append(xyz)
+        elif full:
+            break  # past the run of bases that reach it all
         if best is None or score > best[0] + 1e-9:
             best = (score, xyz)
-        if score == 1.0:
-            break
     assert best is not None
+    if full:
+        return full[(len(full) - 1) // 2], 0.0, 1.0
     return best[1], 0.0, best[0]
 
 
