@@ -112,12 +112,19 @@ class Obstacle:
         return f"Obstacle({self.name!r}, {self.kind}, size={self.size}, at={at})"
 
 
-def add_to_mjspec(spec: object, obstacles: list[Obstacle] | tuple[Obstacle, ...]) -> None:
-    """Add obstacles as static MuJoCo geoms named ``obstacle/<name>`` to an ``MjSpec``."""
-    world = spec.worldbody  # type: ignore[attr-defined]
+def add_to_mjspec(
+    spec: object,
+    obstacles: list[Obstacle] | tuple[Obstacle, ...],
+    body: object | None = None,
+    T_body_frame: np.ndarray | None = None,
+    prefix: str = "obstacle/",
+) -> None:
+    """Add obstacles as MuJoCo geoms named ``<prefix><name>`` to an ``MjSpec``: static ones on the world body,
+    or on ``body`` with their poses given in a frame ``T_body_frame`` of that body (a held object in the TCP's)."""
+    world = spec.worldbody if body is None else body  # type: ignore[attr-defined]
     for ob in obstacles:
-        T = ob.T_world_obstacle
-        kw: dict[str, object] = {"name": f"obstacle/{ob.name}", "pos": T[:3, 3], "quat": matrix_to_quat(T[:3, :3])}
+        T = ob.T_world_obstacle if T_body_frame is None else T_body_frame @ ob.T_world_obstacle
+        kw: dict[str, object] = {"name": f"{prefix}{ob.name}", "pos": T[:3, 3], "quat": matrix_to_quat(T[:3, :3])}
         if ob.kind == "box":
             world.add_geom(type=mujoco.mjtGeom.mjGEOM_BOX, size=[s / 2 for s in ob.size], **kw)
         elif ob.kind == "cylinder":
@@ -125,5 +132,6 @@ def add_to_mjspec(spec: object, obstacles: list[Obstacle] | tuple[Obstacle, ...]
         elif ob.kind == "sphere":
             world.add_geom(type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[ob.size[0], 0, 0], **kw)
         else:
-            mesh = spec.add_mesh(name=f"obstacle_mesh/{ob.name}", uservert=np.asarray(ob.vertices, float).ravel())  # type: ignore[attr-defined]
+            vertices = np.asarray(ob.vertices, float).ravel()
+            mesh = spec.add_mesh(name=f"mesh/{prefix}{ob.name}", uservert=vertices)  # type: ignore[attr-defined]
             world.add_geom(type=mujoco.mjtGeom.mjGEOM_MESH, meshname=mesh.name, **kw)

@@ -188,3 +188,33 @@ def test_a_robot_without_a_gripper_refuses_any_width() -> None:
 def test_a_bad_joint_point_speed_is_refused(speed: float) -> None:
     with pytest.raises(ConfigError, match=r"FineConfig\.joint_point_speed"):
         FineConfig(joint_point_speed=speed)
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_every_backend_carries_a_held_object_clear_of_a_box_below(panda: RobotModel, backend: str) -> None:
+    """A block held 2–10 cm below the TCP stops the hand 10 cm higher over a box than the fingers alone would."""
+    T = panda.tcp_pose(panda.home)
+    box = Obstacle.box("box", (0.12, 0.12, 0.04), (T[0, 3], T[1, 3], T[2, 3] - 0.30))  # its top: 0.28 m below
+    below = np.array([[x, y, z] for x in (-0.02, 0.02) for y in (-0.02, 0.02) for z in (0.02, 0.10)])  # tool z: down
+    held = Obstacle("held", "convex", (), np.eye(4), below)
+    checker = CollisionModel(panda, [box], self_collision=False)
+    checker.attach(held)
+    k = checker.pair_names.index(("held", "obstacle/box"))
+    stops = {}
+    for carried in (False, True):
+        stage = FineStage(panda, [box], FineConfig(backend=backend))
+        assert stage.attach(held if carried else None)
+        goal = T.copy()
+        goal[2, 3] -= 0.27  # the TCP 1 cm above the box: the fingers alone nearly reach it
+        stage.set_intent(Intent(Primitive.REACH, goal, timeout=6.0))
+        worst = np.inf
+        for _tick in range(3000):
+            cmd = stage.step()
+            if carried:
+                worst = min(worst, float(checker.distances(panda.full_q(cmd.q, cmd.gripper_width))[k]))
+            if cmd.status not in RUNNING:
+                break
+        stops[carried] = panda.tcp_pose(stage.q)[2, 3]
+        if carried:
+            assert worst >= -1e-3, f"{backend}: the held block went {-worst * 1000:.1f} mm into the box"
+    assert stops[True] - stops[False] > 0.06, stops

@@ -119,12 +119,12 @@ class BackendBase(ABC):
         """Carry ``held`` (pose relative to the TCP) in the collision model as part of the hand, or nothing.
 
         Raises:
-            ConfigError: this backend cannot carry objects (only ``pinocchio`` can today).
+            ConfigError: this backend cannot carry objects (every built-in backend can).
         """
         if held is not None:
             raise ConfigError(
                 f"the {self.name} IK backend cannot carry a held object in its collision model; "
-                "use the pinocchio backend with a perceived world"
+                "use one of the built-in backends (pinocchio, mink, placo)"
             )
 
 

@@ -16,6 +16,7 @@ The model, the joint limits and the geom pairs are built by module functions
 from __future__ import annotations
 
 from collections.abc import Iterable, Sequence
+from dataclasses import replace
 
 import mink
 import mujoco
@@ -29,6 +30,7 @@ from clapmpc.robot.model import RobotModel
 from clapmpc.robot.mujoco_model import TCP_SITE
 from clapmpc.robot.pinocchio_model import link_of
 
+HELD_GEOM = "held"  # the geom of a held object, on the body carrying the TCP
 GeomPairs = list[tuple[list[int | str], list[int | str]]]  # mink's CollisionAvoidanceLimit ``geom_pairs``
 
 
@@ -52,8 +54,11 @@ class AccelerationLimit(mink.Limit):
         return mink.Constraint(G=self._G, h=h)
 
 
-def compile_scene(robot: RobotModel, obstacles: Sequence[Obstacle], base_as_mocap: bool = False) -> mujoco.MjModel:
-    """The robot's MuJoCo model with ``obstacles`` as world geoms named ``obstacle/<name>``.
+def compile_scene(
+    robot: RobotModel, obstacles: Sequence[Obstacle], base_as_mocap: bool = False, held: Obstacle | None = None
+) -> mujoco.MjModel:
+    """The robot's MuJoCo model with ``obstacles`` as world geoms named ``obstacle/<name>``, and a ``held``
+    object (its pose relative to the TCP) as a geom named :data:`HELD_GEOM` on the body carrying the TCP.
 
     Args:
         base_as_mocap: make the robot's root body a mocap body (it stays where the spec puts
@@ -66,6 +71,14 @@ def compile_scene(robot: RobotModel, obstacles: Sequence[Obstacle], base_as_moca
         for body in spec.worldbody.bodies:
             body.mocap = True
     add_to_mjspec(spec, list(obstacles))
+    if held is not None:
+        mj = robot.mjmodel
+        site = mj.site(TCP_SITE)
+        T_body_tcp, R = np.eye(4), np.zeros(9)
+        mujoco.mju_quat2Mat(R, site.quat)
+        T_body_tcp[:3, :3], T_body_tcp[:3, 3] = R.reshape(3, 3), site.pos
+        body = spec.body(mj.body(int(site.bodyid[0])).name)
+        add_to_mjspec(spec, [replace(held, name=HELD_GEOM)], body, T_body_tcp, prefix="")
     return spec.compile()
 
 
@@ -143,6 +156,9 @@ def collision_geom_pairs(
         for j in robot.gripper.names:
             fingers.add(robot.urdf.joints[j].child)
     finger_geoms = set(robot_geoms(model, fingers))
+    held = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, HELD_GEOM)
+    if held >= 0:  # a held object may touch what the fingers may
+        finger_geoms.add(held)
     pairs: GeomPairs = []
     for obstacle in obstacle_names:
         geoms = robot_geoms(model)
@@ -163,13 +179,20 @@ class MinkBackend(WrappedSolverBackend):
     name = "mink"
 
     def _build(self, obstacles: Sequence[Obstacle]) -> None:
+        self._held: Obstacle | None = None
         self.set_obstacles(obstacles)
+
+    def attach(self, held: Obstacle | None) -> None:
+        """Carry ``held`` as a geom of the hand (rebuilds the model), or nothing."""
+        self._held = held
+        self.set_obstacles(self._obstacles)
 
     def __repr__(self) -> str:
         return f"MinkBackend(robot={self.robot.name!r}, solver={self.solver_name!r}, obstacles={self._obstacle_names})"
 
     def set_obstacles(self, obstacles: Sequence[Obstacle]) -> None:
-        self.model = compile_scene(self.robot, obstacles)
+        self._obstacles = list(obstacles)
+        self.model = compile_scene(self.robot, obstacles, held=self._held)
         self._obstacle_names = [f"obstacle/{o.name}" for o in obstacles]
         q0 = start_qpos(self.robot, self.model, self.robot.home, self._width)
         self._q = q0

@@ -51,16 +51,23 @@ class PlacoIK:
     v_offsets: np.ndarray  # arm joints in Δq
     gripper_offsets: np.ndarray | None
     state_q: np.ndarray  # State.q to load before each tick: arm joints set per tick, gripper at its width
+    held_id: int | None = None  # a held object's geometry index in wrapper.collision_model
 
 
 def build_placo_ik(
-    robot: RobotModel, obstacles: Sequence[Obstacle], config: IKConfig, width: float, allowed: Iterable[str] = ()
+    robot: RobotModel,
+    obstacles: Sequence[Obstacle],
+    config: IKConfig,
+    width: float,
+    allowed: Iterable[str] = (),
+    held: Obstacle | None = None,
 ) -> PlacoIK:
     """placo set up for ``robot`` among ``obstacles`` with ``config``'s weights and distances.
 
     Args:
         width: the gripper width [m] placo's state holds the fingers at.
         allowed: obstacles the fingers may touch (their finger pairs are not loaded).
+        held: an object carried with the hand (its pose relative to the TCP), watched against the obstacles.
     """
     with tempfile.TemporaryDirectory() as tmp:
         path = os.path.join(tmp, "robot.urdf")
@@ -71,7 +78,8 @@ def build_placo_ik(
     for obj in rw.collision_model.geometryObjects:  # convex hulls, as the default backend
         obj.geometry = ours[obj.name].geometry
     obstacle_ids = {ob.name: rw.collision_model.addGeometryObject(ob.geometry_object()) for ob in obstacles}
-    load_pairs(rw, collision_pairs(robot, rw, obstacle_ids, allowed, config.self_collision))
+    held_id = None if held is None else _add_held(robot, rw, held)
+    load_pairs(rw, collision_pairs(robot, rw, obstacle_ids, allowed, config.self_collision, held_id))
     offsets = np.array([rw.get_joint_offset(j) for j in robot.spec.arm.joints])
     v_offsets = np.array([rw.get_joint_v_offset(j) for j in robot.spec.arm.joints])
     gripper_offsets = (
@@ -105,8 +113,19 @@ def build_placo_ik(
     collisions.self_collisions_trigger = config.influence_distance
     return PlacoIK(
         rw, s, frame_task, posture_task, acceleration, collisions, obstacle_ids, offsets, v_offsets, gripper_offsets,
-        state_q,
+        state_q, held_id,
     )  # fmt: skip
+
+
+def _add_held(robot: RobotModel, rw: placo.RobotWrapper, held: Obstacle) -> int:
+    """``held`` as a geometry of the link carrying the TCP, in ``rw``'s collision model; its index."""
+    model = rw.model
+    fid = model.getFrameId(robot.spec.tcp.frame)
+    frame = model.frames[fid]
+    T_frame_held = make_transform(robot.spec.tcp.xyz, robot.spec.tcp.rpy) @ held.T_world_obstacle
+    placement = frame.placement * pin.SE3(T_frame_held[:3, :3].copy(), T_frame_held[:3, 3].copy())
+    obj = pin.GeometryObject("held", frame.parentJoint, fid, placement, held.coal_geometry())
+    return int(rw.collision_model.addGeometryObject(obj))
 
 
 def collision_pairs(
@@ -115,10 +134,11 @@ def collision_pairs(
     obstacle_ids: dict[str, int],
     allowed: Iterable[str] = (),
     self_collision: bool = True,
+    held_id: int | None = None,
 ) -> list[list[int]]:
     """Geometry index pairs in ``rw``'s collision model: the spec's self pairs, then every moving geometry × obstacle.
 
-    ``allowed``: obstacles the fingers may touch; their finger pairs are left out.
+    ``allowed``: obstacles the fingers (and a held object, ``held_id``) may touch; their pairs are left out.
     """
     geom = rw.collision_model
     pairs = []
@@ -139,6 +159,8 @@ def collision_pairs(
             if name in allowed and link_of(robot.model, by_name[obj.name]) in fingers:
                 continue
             pairs.append([i, oid])
+        if held_id is not None and name not in allowed:
+            pairs.append([held_id, oid])
     return pairs
 
 
@@ -167,13 +189,19 @@ class PlacoBackend(WrappedSolverBackend):
         self._lb, self._ub = np.empty(n), np.empty(n)
         self._b = np.empty(2 * n)
         self._joint_mode = False
+        self._held: Obstacle | None = None
+        self._build_solver()
+
+    def attach(self, held: Obstacle | None) -> None:
+        """Carry ``held`` as a geometry of the hand (rebuilds placo's solver), or nothing."""
+        self._held = held
         self._build_solver()
 
     def __repr__(self) -> str:
         return f"PlacoBackend(robot={self.robot.name!r}, obstacles={[o.name for o in self._obstacles]})"
 
     def _build_solver(self) -> None:
-        self.ik = ik = build_placo_ik(self.robot, self._obstacles, self.config, self._width, self._allowed)
+        self.ik = ik = build_placo_ik(self.robot, self._obstacles, self.config, self._width, self._allowed, self._held)
         self._joint_mode = False
         v = ik.v_offsets  # a slice where the arm's Δq is contiguous (it is on every robot so far)
         contiguous = np.array_equal(v, np.arange(v[0], v[0] + len(v)))
@@ -205,9 +233,10 @@ class PlacoBackend(WrappedSolverBackend):
             return
         self._allowed = allowed
         ik = self.ik  # only the pair list changes: no new robot or solver
-        load_pairs(
-            ik.wrapper, collision_pairs(self.robot, ik.wrapper, ik.obstacle_ids, allowed, self.config.self_collision)
+        pairs = collision_pairs(
+            self.robot, ik.wrapper, ik.obstacle_ids, allowed, self.config.self_collision, ik.held_id
         )
+        load_pairs(ik.wrapper, pairs)
 
     def set_gripper(self, width: float) -> None:
         self._width = width
