@@ -39,6 +39,9 @@ RefinerOption = Annotated[
 RefinerCheckpointOption = Annotated[
     str, typer.Option("--refiner-checkpoint", help="learned refiner folder (clapmpc train refiner)")
 ]
+IkOption = Annotated[
+    str, typer.Option("--ik", help="the fine stage's IK backend: pinocchio (QP on coal), mink or placo")
+]
 WorldOption = Annotated[
     str | None,
     typer.Option(

@@ -11,6 +11,7 @@ from clapmpc.cli.app import (
     AddressOption,
     BackendOption,
     CheckpointOption,
+    IkOption,
     PlannerOption,
     RefinerCheckpointOption,
     RefinerOption,
@@ -34,6 +35,7 @@ def eval_cmd(
     refiner: RefinerOption = "qp",
     refiner_checkpoint: RefinerCheckpointOption = "",
     world: WorldOption = None,
+    ik: IkOption = "pinocchio",
     phrasing: Annotated[
         str, typer.Option("--phrasing", help="the instructions: train (the task files') or held_out (evaluation only)")
     ] = "train",
@@ -66,6 +68,7 @@ def eval_cmd(
         workers=workers,
         videos=videos,
         backend=parallel_backend(backend, address),
+        ik=ik,
     )
     with Progress(console=console) as bar:
         job = bar.add_task(f"evaluating {planner}", total=None)
@@ -73,7 +76,7 @@ def eval_cmd(
     console.print(success_table_markdown(summary))
     lat = summary["latency"]
     console.print(
-        f"coarse {lat['coarse_ms_per_call']:.2f} ms per call, fine {lat['fine_us_per_tick']:.1f} µs per tick, "
+        f"coarse {lat['coarse_ms_per_call']:.2f} ms per call, fine ({ik}) {lat['fine_us_per_tick']:.1f} µs per tick, "
         f"refiner {lat['refiner']} {lat['refiner_ms_per_call']:.2f} ms per call ({lat['refiner_calls']} calls), "
         f"world {summary['world']} ({lat['world_ms_per_update']:.1f} ms per refresh), "
         f"real-time factor {summary['realtime_factor']:.2f}; {out / 'summary.json'}"

@@ -15,6 +15,7 @@ from rich.table import Table
 
 from clapmpc.cli.app import (
     CheckpointOption,
+    IkOption,
     PlannerOption,
     RefinerCheckpointOption,
     RefinerOption,
@@ -81,6 +82,7 @@ def run(
     refiner: RefinerOption = "qp",
     refiner_checkpoint: RefinerCheckpointOption = "",
     world: WorldOption = None,
+    ik: IkOption = "pinocchio",
     episodes: Annotated[int, typer.Option("--episodes", min=1, max=100_000)] = 1,
     level: Annotated[str, typer.Option("--level", help="L1, L2, L3 or L4")] = "L1",
     seed: SeedOption = 0,
@@ -95,12 +97,13 @@ def run(
 ) -> None:
     """Run episodes of a task with a planner and the fine stage; print success and timings."""
     from clapmpc.eval.episode import run_episode
-    from clapmpc.eval.planners import check_world, planner_factory, world_for
+    from clapmpc.eval.planners import check_world, ik_config, planner_factory, world_for
     from clapmpc.policy.refiners import load_refiner
     from clapmpc.robot.model import RobotModel
     from clapmpc.sim.task_spec import find_family
 
     check_world(world)
+    config = ik_config(ik)
     told = check_instruction(instruction, planner)
     if text_encoder is not None:
         _check_encoder(checkpoint, text_encoder)
@@ -116,7 +119,7 @@ def run(
     for k in range(episodes):
         var, s = variations[k % len(variations)], seed + k
         res = run_episode(family, model, var, s, factory, video=video if k == 0 else None, refiner=fine_refiner,
-                          world=world)  # fmt: skip
+                          world=world, config=config)  # fmt: skip
         records.append(res.to_json())
         table.add_row(
             str(k),

@@ -15,7 +15,7 @@ import json
 import os
 from collections import defaultdict
 from collections.abc import Callable
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 from typing import Any
 
@@ -23,7 +23,7 @@ import numpy as np
 
 from clapmpc.errors import ClapmpcError, UnknownNameError
 from clapmpc.eval.parallel import check_backend, run_jobs
-from clapmpc.eval.planners import check_planner, check_world, init_worker, worker, world_for
+from clapmpc.eval.planners import check_planner, check_world, ik_config, init_worker, worker, world_for
 from clapmpc.policy.refiners import check_refiner
 
 EPISODES_FILE = "episodes.jsonl"
@@ -52,12 +52,14 @@ class EvalConfig:
     workers: int = 2
     videos: int = 1  # episodes filmed per level (the first of seed 0)
     backend: str = "process"  # the parallel seam's backend (see clapmpc.eval.parallel)
+    ik: str = "pinocchio"  # the fine stage's IK backend (clapmpc.fine.backends.BACKENDS)
 
     def __post_init__(self) -> None:
         check_planner(self.planner, self.checkpoint)
         check_backend(self.backend)
         check_refiner(self.refiner, self.refiner_checkpoint)
         check_world(self.world)
+        ik_config(self.ik)
         from clapmpc.sim.phrasing import check_phrasing
 
         check_phrasing(self.phrasing)
@@ -115,7 +117,7 @@ _config: list[EvalConfig] = []  # this worker's evaluation settings
 
 def _init_worker(config: EvalConfig) -> None:
     init_worker(config.robot, config.planner, config.checkpoint, config.refiner, config.refiner_checkpoint,
-                config.world)  # fmt: skip
+                config.world, config.ik)  # fmt: skip
     _config[:] = [config]
 
 
@@ -128,7 +130,7 @@ def _run_job(job: Job) -> dict[str, Any]:
     family = find_family(job.task)
     phrasing = _config[0].phrasing if _config else "train"
     out = worker().episode(family, job.variation, seed, video=job.video, phrasing=phrasing).to_json()
-    out.update(level=job.level, eval_seed=job.seed, index=job.index)
+    out.update(level=job.level, eval_seed=job.seed, index=job.index, ik=_config[0].ik if _config else "pinocchio")
     return out
 
 
@@ -281,6 +283,8 @@ def _check_same_config(config: EvalConfig, out: Path) -> None:
     if theirs is None:
         return
     compared = {k: v for k, v in asdict(config).items() if k not in UNCOMPARED}
+    defaults = {f.name: f.default for f in fields(EvalConfig) if f.name not in theirs}  # a field added since
+    theirs = {**defaults, **theirs}
     theirs = {k: list(v) if isinstance(v, list | tuple) else v for k, v in theirs.items() if k not in UNCOMPARED}
     ours = {k: list(v) if isinstance(v, list | tuple) else v for k, v in compared.items()}
     if theirs != ours:

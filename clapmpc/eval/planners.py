@@ -19,6 +19,7 @@ from clapmpc.robot.model import RobotModel
 
 if TYPE_CHECKING:
     from clapmpc.eval.episode import EpisodeRecord
+    from clapmpc.policy.runtime import PolicyConfig
     from clapmpc.sim.task_spec import TaskFamily
 
 PLANNERS = Registry(
@@ -94,6 +95,7 @@ class Worker:
     planner: PlannerFactory
     refiner: Refiner | None = None
     world: str | None = None  # None: the planner's default (see world_for)
+    ik: str = "pinocchio"  # the fine stage's IK backend (clapmpc.fine.backends.BACKENDS)
 
     def episode(self, family: TaskFamily, variation: int, seed: int, **kw: Any) -> EpisodeRecord:
         """One guarded episode (an error inside it is a failed record) with this worker's setup."""
@@ -101,10 +103,26 @@ class Worker:
 
         kw.setdefault("refiner", self.refiner)
         kw.setdefault("world", self.world)
+        kw.setdefault("config", ik_config(self.ik))
         return run_guarded(family, self.robot, variation, seed, self.planner, self.planner_name, **kw)
 
 
 _worker: Worker | None = None
+
+
+def ik_config(ik: str) -> PolicyConfig:
+    """The policy's settings with the fine stage on IK backend ``ik`` (its rate left to the planner).
+
+    Raises:
+        UnknownNameError: ``ik`` is not a registered IK backend.
+    """
+    from clapmpc.fine.backends import BACKENDS
+    from clapmpc.fine.stage import FineConfig
+    from clapmpc.policy.runtime import PolicyConfig
+
+    if ik not in BACKENDS:
+        raise UnknownNameError("IK backend", ik, list(BACKENDS))
+    return PolicyConfig(fine=FineConfig(backend=ik))
 
 
 def init_worker(
@@ -114,6 +132,7 @@ def init_worker(
     refiner: str = "qp",
     refiner_checkpoint: str = "",
     world: str | None = None,
+    ik: str = "pinocchio",
 ) -> None:
     """Load the robot, the planner and the refiner once per worker (the parallel seam's ``init``).
 
@@ -128,7 +147,8 @@ def init_worker(
     model = RobotModel.from_name(robot)
     learned = load_refiner(refiner, refiner_checkpoint, model)
     check_world(world)
-    _worker = Worker(model, planner, planner_factory(planner, checkpoint, model), learned, world)
+    ik_config(ik)  # an unknown backend fails here, not in every episode
+    _worker = Worker(model, planner, planner_factory(planner, checkpoint, model), learned, world, ik)
 
 
 def worker() -> Worker:

@@ -56,7 +56,8 @@ class PolicyConfig:
         fine: the fine stage's settings.
         plan_every: in token mode, re-plan every this many control ticks even while intents
             remain buffered (Libra-VLA's asynchronous planner runs once per K·H steps); 0 plans
-            only when the buffer runs empty (key-frame mode).
+            only when the buffer runs empty (key-frame mode); None (the default) takes the
+            planner's own rate (its ``replan_seconds``; 0 for a planner without one).
         min_confidence: re-plan when a buffered intent's confidence is below this; 0 disables.
         max_replans: consecutive failed attempts at one step before the policy gives up.
         buffer_capacity: intents the FIFO holds.
@@ -71,7 +72,7 @@ class PolicyConfig:
     """
 
     fine: FineConfig = field(default_factory=FineConfig)
-    plan_every: int = 0
+    plan_every: int | None = None
     auto_contacts: bool = True
     held_radius: float = 0.06
     min_confidence: float = 0.0
@@ -80,7 +81,7 @@ class PolicyConfig:
 
     def __post_init__(self) -> None:
         for name in ("plan_every", "max_replans"):
-            if getattr(self, name) < 0:
+            if (getattr(self, name) or 0) < 0:
                 raise ConfigError(f"PolicyConfig.{name} must be ≥ 0, got {getattr(self, name)}")
         if self.buffer_capacity < 1:
             raise ConfigError(f"PolicyConfig.buffer_capacity must be ≥ 1, got {self.buffer_capacity}")
@@ -117,9 +118,10 @@ class CoarseToFinePolicy(RuntimeSetup):
         self.robot = robot
         self.world = world
         self.planner = planner
-        if config is None:
+        config = config or PolicyConfig()
+        if config.plan_every is None:
             period = float(getattr(planner, "replan_seconds", 0.0))
-            config = PolicyConfig(plan_every=max(1, round(period / dt))) if period else PolicyConfig()
+            config = replace(config, plan_every=max(1, round(period / dt)) if period else 0)
         self.config = config
         self.dt = dt
         self.fine = FineStage(robot, obstacles, config.fine, dt=dt, refiner=refiner)

@@ -70,6 +70,32 @@ def test_bad_configuration() -> None:
         EvalConfig(planner="learned")
     with pytest.raises(ClapmpcError, match="--refiner-checkpoint"):
         EvalConfig(refiner="residual")
+    with pytest.raises(UnknownNameError, match="IK backend 'magic'.*mink"):
+        EvalConfig(ik="magic")
+
+
+def test_the_ik_backend_reaches_every_episode(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """``--ik`` runs the fine stage on that backend in the workers, and the records say which."""
+    from clapmpc.fine.stage import FineStage
+
+    built: list[str] = []
+    original = FineStage.__init__
+
+    def spy(self: FineStage, *args: object, **kw: object) -> None:
+        original(self, *args, **kw)  # type: ignore[arg-type]
+        built.append(self.config.backend)
+
+    monkeypatch.setattr(FineStage, "__init__", spy)
+    config = EvalConfig(tasks=("press_button",), levels=("L1",), episodes=1, workers=1, videos=0, ik="placo")
+    run_eval(config, tmp_path)  # one worker: in this process
+    (record,) = read_records(tmp_path)
+    assert record["ik"] == "placo" and record["success"] and set(built) == {"placo"}
+    assert json.loads((tmp_path / "config.json").read_text())["ik"] == "placo"
+    old = json.loads((tmp_path / "config.json").read_text())
+    del old["ik"]  # a folder written before the option: read as the default backend
+    (tmp_path / "config.json").write_text(json.dumps(old))
+    with pytest.raises(ClapmpcError, match=r"other settings \(ik\)"):
+        run_eval(config, tmp_path)
 
 
 def _record(index: int, level: str, **kw: object) -> dict[str, object]:
