@@ -70,7 +70,7 @@ def test_bad_configuration() -> None:
         EvalConfig(planner="learned")
     with pytest.raises(ClapmpcError, match="--refiner-checkpoint"):
         EvalConfig(refiner="residual")
-    with pytest.raises(UnknownNameError, match="IK backend 'magic'.*mink"):
+    with pytest.raises(UnknownNameError, match=r"IK backend 'magic'.*mink"):
         EvalConfig(ik="magic")
 
 
