@@ -13,10 +13,12 @@ against placo alone, builds its solver with it too.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
+import sys
 import tempfile
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -73,7 +75,8 @@ def build_placo_ik(
         path = os.path.join(tmp, "robot.urdf")
         with open(path, "w") as fh:
             fh.write(robot.urdf.to_string())
-        rw = placo.RobotWrapper(path)
+        with _quiet_stderr():
+            rw = placo.RobotWrapper(path)
     ours = {o.name: o for o in robot.collision_model.geometryObjects}
     for obj in rw.collision_model.geometryObjects:  # convex hulls, as the default backend
         obj.geometry = ours[obj.name].geometry
@@ -115,6 +118,21 @@ def build_placo_ik(
         rw, s, frame_task, posture_task, acceleration, collisions, obstacle_ids, offsets, v_offsets, gripper_offsets,
         state_q, held_id,
     )  # fmt: skip
+
+
+@contextlib.contextmanager
+def _quiet_stderr() -> Iterator[None]:
+    """Silence the C++ side's stderr: placo warns of every self collision at its neutral pose on every
+    build, pairs the spec disables (the warning carries no error; an error is still raised)."""
+    sys.stderr.flush()
+    saved = os.dup(2)
+    try:
+        with open(os.devnull, "w") as null:
+            os.dup2(null.fileno(), 2)
+            yield
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
 
 
 def _add_held(robot: RobotModel, rw: placo.RobotWrapper, held: Obstacle) -> int:
