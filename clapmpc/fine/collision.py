@@ -54,6 +54,17 @@ _ZERO3 = np.zeros(3)
 HELD = "held"  # the label of a held object's pairs
 
 
+def gripper_links(robot: RobotModel) -> list[str]:
+    """The links an allowed contact lets touch: those the gripper joints move, and the hand that carries them."""
+    if robot.gripper is None:
+        return []
+    out = set()
+    for name in robot.gripper.names:
+        joint = robot.urdf.joints[name]
+        out.update({joint.child, joint.parent})
+    return sorted(out)
+
+
 class CollisionModel:
     """The robot's collision geometry plus environment obstacles, and the pairs to watch.
 
@@ -214,14 +225,8 @@ class CollisionModel:
         self._refresh_pending = True
 
     def gripper_links(self) -> list[str]:
-        """Links moved by the gripper joints, and the link that carries them."""
-        if self.robot.gripper is None:
-            return []
-        out = set()
-        for name in self.robot.gripper.names:
-            joint = self.robot.urdf.joints[name]
-            out.update({joint.child, joint.parent})
-        return sorted(out)
+        """Links moved by the gripper joints, and the link that carries them (:func:`gripper_links`)."""
+        return gripper_links(self.robot)
 
     # -- per tick -------------------------------------------------------------------------
     def rows(self, data: pin.Data, dt: float) -> CollisionRows:

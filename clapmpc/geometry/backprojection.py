@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from typing import Any
 
+import numpy as np
 import torch
 from torch import Tensor
 
@@ -123,3 +124,57 @@ def depth_edges(depth: Tensor, threshold: float = 0.03, far: float = FAR_CLIP) -
         edge.narrow(dim, 0, n - 1).logical_or_(jump)
         edge.narrow(dim, 1, n - 1).logical_or_(jump)
     return edge & ok
+
+
+_RAYS: dict[tuple[tuple[int, int], bytes, bytes], tuple[np.ndarray, np.ndarray]] = {}
+_RAYS_KEPT = 16  # cameras whose rays are kept (fixed cameras repeat their K and pose every call)
+
+
+def camera_points(
+    depth: np.ndarray,
+    K: np.ndarray,
+    T_world_cam: np.ndarray,
+    far: float = FAR_CLIP,
+    box: tuple[np.ndarray, np.ndarray] | None = None,
+) -> np.ndarray:
+    """World points [m] (N×3 float64) of one camera's pixels with a return, as :func:`backproject` gives them
+    (only those inside ``box``, (lo, hi), if given).
+
+    The NumPy path for a cloud that needs neither colours nor batches (the perceived world's): the
+    rays of a camera are computed once per intrinsics and pose, and only pixels with a return are
+    scaled.
+
+    Raises:
+        PerceptionError: NaN or negative depth, or a K that is not invertible.
+    """
+    d = np.asarray(depth, dtype=np.float32)
+    if d.ndim != 2:
+        raise PerceptionError(f"depth: expected shape (H, W), got {d.shape}")
+    if np.isnan(d).any():
+        raise PerceptionError("depth: contains NaN (expected 0 or ≥ far for pixels without a return)")
+    if (d < 0).any():
+        raise PerceptionError(f"depth: contains negative values (min {float(d.min()):.4g} m)")
+    K = np.asarray(K, dtype=np.float64)
+    T = np.asarray(T_world_cam, dtype=np.float64)
+    key = (d.shape, K.tobytes(), T.tobytes())
+    if key not in _RAYS:
+        try:
+            M = T[:3, :3] @ np.linalg.inv(K)
+        except np.linalg.LinAlgError:
+            raise PerceptionError("K: not invertible") from None
+        v, u = np.mgrid[0 : d.shape[0], 0 : d.shape[1]]
+        pix = np.stack([u.ravel(), v.ravel(), np.ones(u.size)], axis=1)
+        if len(_RAYS) >= _RAYS_KEPT:
+            _RAYS.clear()
+        _RAYS[key] = (np.ascontiguousarray((pix @ M.T).T, dtype=np.float32), T[:3, 3].astype(np.float32))
+    rays, t = _RAYS[key]  # (3, H·W) ray per pixel, the camera's position
+    flat = d.ravel()
+    hit = np.flatnonzero((flat > 0) & (flat < far))
+    z = flat[hit]
+    xyz = [rays[k, hit] * z + t[k] for k in range(3)]
+    if box is not None:
+        keep = np.ones(len(hit), dtype=bool)
+        for k in range(3):
+            keep &= (xyz[k] >= box[0][k]) & (xyz[k] <= box[1][k])
+        xyz = [c[keep] for c in xyz]
+    return np.stack(xyz, axis=1).astype(np.float64)

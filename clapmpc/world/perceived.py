@@ -134,6 +134,16 @@ def fused_cloud(
     return xyz[finite], rgb[finite]
 
 
+def world_points(obs: Observation, lo: tuple[float, ...], hi: tuple[float, ...]) -> np.ndarray:
+    """The fixed cameras' points [m] inside the box ``lo``–``hi``: :func:`fused_cloud` without colours."""
+    from clapmpc.geometry.backprojection import camera_points
+
+    if not obs.cameras:
+        return np.zeros((0, 3))
+    box = (np.asarray(lo, dtype=np.float32), np.asarray(hi, dtype=np.float32))
+    return np.concatenate([camera_points(c.depth, c.K, c.T_world_cam, box=box) for _, c in sorted(obs.cameras.items())])
+
+
 class PerceivedWorld:
     """See the module docstring.
 
@@ -157,7 +167,7 @@ class PerceivedWorld:
         """Forget the cloud and any held object."""
         self.points = np.zeros((0, 3))  # the occupied voxels' centres [m]
         self._space: FreeSpace | None = None
-        self._memo: dict[bytes, list[np.ndarray]] = {}  # a component's parts, for this cloud
+        self._memo: dict[bytes, list[np.ndarray]] = {}  # a component's parts (their hull vertices), for this cloud
         self._voxels = np.zeros((0, 3), dtype=np.int64)
         self._occupied = np.zeros(self.grid.shape, dtype=bool)
         self.held: Obstacle | None = None  # vertices in the TCP frame (T_world_obstacle: identity)
@@ -175,7 +185,7 @@ class PerceivedWorld:
         """
         t0 = time.perf_counter()
         cfg = self.config
-        xyz, _ = fused_cloud(obs, cfg.lo, cfg.hi)
+        xyz = world_points(obs, cfg.lo, cfg.hi)
         voxels = self.grid.voxels(xyz[xyz[:, 2] > self.cell.table_top + cfg.table_clearance])
         centers = self.grid.centers(voxels)
         if len(voxels):  # the robot's own voxels go (the margin covers a voxel's half diagonal)
@@ -209,8 +219,8 @@ class PerceivedWorld:
             inside = region.contains(self.grid.centers(idx))
         out, allowed = list(self.fixtures), []
         for prefix, mask in ((TARGET_PREFIX, inside), (SCENE_PREFIX, ~inside)):
-            for k, part in enumerate(self._parts(idx[mask])):
-                out.append(Obstacle.from_points(f"{prefix}{k}", hull_vertices(part, self.grid, self.config.inflation)))
+            for k, vertices in enumerate(self._parts(idx[mask])):
+                out.append(Obstacle.from_points(f"{prefix}{k}", vertices))
                 if prefix == TARGET_PREFIX:
                     allowed.append(out[-1].name)
         self._pieces = (out, tuple(allowed))
@@ -219,14 +229,17 @@ class PerceivedWorld:
         return self._pieces
 
     def _parts(self, voxels: np.ndarray) -> list[np.ndarray]:
-        """The convex parts of the voxels' components (a component seen before with this cloud is not redone)."""
+        """The hull vertices (grown by ``inflation``) of the convex parts of the voxels' components (a component
+        seen before with this cloud is not redone)."""
         cfg = self.config.pieces
         out: list[np.ndarray] = []
         for comp in components(voxels, cfg.min_voxels):
             key = np.ascontiguousarray(comp[np.lexsort(comp.T[::-1])]).tobytes()
             if key not in self._memo:
                 assert self._space is not None
-                self._memo[key] = decompose(comp, self._space, cfg)
+                grow = self.config.inflation
+                parts = decompose(comp, self._space, cfg)
+                self._memo[key] = [hull_vertices(p.voxels, self.grid, grow, p.hull_centers) for p in parts]
             out += self._memo[key]
         return out
 

@@ -142,49 +142,58 @@ class FreeSpace:
         return state == 1
 
 
-def decompose(voxels: np.ndarray, space: FreeSpace, config: PieceConfig) -> list[np.ndarray]:
+@dataclass(frozen=True)
+class Part:
+    """A convex part: its voxels (M×3 indices) and, when the convexity test computed it, the centres of
+    the voxels at its hull's vertices (what :func:`hull_vertices` starts from)."""
+
+    voxels: np.ndarray
+    hull_centers: np.ndarray | None = None
+
+
+def decompose(voxels: np.ndarray, space: FreeSpace, config: PieceConfig) -> list[Part]:
     """Split a component (voxel indices M×3) into parts whose hulls cover no seen-free space."""
-    out: list[np.ndarray] = []
+    out: list[Part] = []
     todo = [(voxels, 0)]
     while todo:
         part, depth = todo.pop()
-        full = len(out) + len(todo) + 1 >= config.max_pieces
-        if depth >= config.max_depth or full or _convex_enough(part, space, config.free_voxels):
-            out.append(part)
+        if depth >= config.max_depth or len(out) + len(todo) + 1 >= config.max_pieces:
+            out.append(Part(part))
+            continue
+        convex, hull = _convex_enough(part, space, config.free_voxels)
+        if convex:
+            out.append(Part(part, hull))
             continue
         a, b = _split(part)
         todo += [(a, depth + 1), (b, depth + 1)]
     return out
 
 
-def _convex_enough(part: np.ndarray, space: FreeSpace, allowed: int) -> bool:
+def _convex_enough(part: np.ndarray, space: FreeSpace, allowed: int) -> tuple[bool, np.ndarray | None]:
+    """Does the part's hull cover at most ``allowed`` seen-free voxels? And its hull's vertex centres, if computed."""
     lo, hi = part.min(0), part.max(0)
     if np.any(hi - lo < 1) or len(part) < 4:  # one voxel thick along an axis: a slab is convex
-        return True
+        return True, None
     # a large box is probed at every other voxel: a hull over real free space still covers many probes
     step = 2 if int(np.prod(hi - lo + 1)) > SPARSE_PROBE else 1
     window = ~space.occupied[lo[0] : hi[0] + 1 : step, lo[1] : hi[1] + 1 : step, lo[2] : hi[2] + 1 : step]
     empty = np.argwhere(window) * step + lo
     if len(empty) <= allowed:
-        return True
+        return True, None
     grid = space.grid
-    planes = _planes(grid.centers(extremes(part)))
-    if planes is None:  # flat: nothing inside it
-        return True
+    centers = grid.centers(extremes(part))
+    try:
+        hull = ConvexHull(centers)
+    except QhullError:  # flat: nothing inside it
+        return True, None
+    # a voxel hull's faces come split into coplanar triangles: planes repeat, harmless for this test
+    planes = hull.equations
     c = grid.centers(empty)
     inside = np.all(c @ planes[:, :3].T + planes[:, 3] <= -0.25 * grid.resolution, axis=1)
+    vertices = centers[hull.vertices]
     if np.count_nonzero(inside) <= allowed:
-        return True
-    return int(np.count_nonzero(space.free(empty[inside]))) <= allowed
-
-
-def _planes(points: np.ndarray) -> np.ndarray | None:
-    """The distinct face planes (F×4: unit normal, offset) of the points' convex hull; None if flat."""
-    try:
-        eq = ConvexHull(points).equations
-    except QhullError:
-        return None
-    return np.unique(np.round(eq, 6), axis=0)  # a voxel hull's faces are split into many coplanar triangles
+        return True, vertices
+    return int(np.count_nonzero(space.free(empty[inside]))) <= allowed, vertices
 
 
 def _split(part: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -225,20 +234,26 @@ def extremes(voxels: np.ndarray) -> np.ndarray:
         line = v[:, [a, b]]
         new = np.ones(len(v), dtype=bool)
         new[1:] = np.any(line[1:] != line[:-1], axis=1)
-        last = np.roll(new, -1)
+        last = np.ones(len(v), dtype=bool)  # the last voxel of its line: the next one starts a new line
+        last[:-1] = new[1:]
         v = v[new | last]
     return v
 
 
-def hull_vertices(voxels: np.ndarray, grid: VoxelGrid, grow: float) -> np.ndarray:
+def hull_vertices(
+    voxels: np.ndarray, grid: VoxelGrid, grow: float, hull_centers: np.ndarray | None = None
+) -> np.ndarray:
     """The vertices of the convex hull of the voxels' cubes, each grown by ``grow`` [m] (world frame).
 
     The hull of the cubes is the hull of the centres plus one cube (a Minkowski sum), so only the
-    voxels at the centres' hull vertices contribute corners.
+    voxels at the centres' hull vertices contribute corners (``hull_centers``, when already known).
     """
-    centers = grid.centers(extremes(voxels))
-    with contextlib.suppress(QhullError, ValueError):  # fewer than 4 voxels, or all on a line: every one counts
-        centers = centers[ConvexHull(centers, qhull_options="QJ").vertices]
+    if hull_centers is not None:
+        centers = hull_centers
+    else:
+        centers = grid.centers(extremes(voxels))
+        with contextlib.suppress(QhullError, ValueError):  # fewer than 4 voxels, or all on a line: every one counts
+            centers = centers[ConvexHull(centers, qhull_options="QJ").vertices]
     half = 0.5 * grid.resolution + grow
     corners = (centers[:, None, :] + half * UNIT_CUBE[None]).reshape(-1, 3)
     try:

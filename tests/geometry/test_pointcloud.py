@@ -182,3 +182,29 @@ def test_depth_edges_drop_silhouettes_not_planes(scene_cameras: dict[str, Any]) 
     clean = fuse_cameras(scene_cameras, edge_threshold=0.03)
     assert 0.9 * raw.counts().item() < clean.counts().item() < raw.counts().item()
     assert bool((clean.valid <= raw.valid).all())
+
+
+def test_camera_points_are_the_valid_backprojected_points(scene_cameras: dict[str, Any]) -> None:
+    """The NumPy path of the perceived world: the same points as :func:`backproject`, cropped to a box."""
+    from clapmpc.geometry.backprojection import camera_points
+
+    for cam in scene_cameras.values():
+        depth = np.asarray(cam.depth, dtype=np.float32).copy()
+        depth[:3] = 0.0  # no return
+        depth[-3:] = FAR_CLIP + 1.0
+        xyz, valid = backproject(torch.from_numpy(depth), torch.from_numpy(cam.K), torch.from_numpy(cam.T_world_cam))
+        expected = xyz.numpy()[valid.numpy()].astype(float)
+        got = camera_points(depth, cam.K, cam.T_world_cam)
+        assert got.shape == expected.shape
+        np.testing.assert_allclose(got, expected, atol=1e-5)  # same pixel order
+        box = (np.array([0.3, -0.2, -0.01], dtype=np.float32), np.array([0.7, 0.2, 0.3], dtype=np.float32))
+        inside = camera_points(depth, cam.K, cam.T_world_cam, box=box)
+        keep = np.all((expected >= box[0]) & (expected <= box[1]), axis=1)
+        assert abs(len(inside) - int(keep.sum())) <= 2 and np.all((inside >= box[0] - 1e-6) & (inside <= box[1] + 1e-6))
+    bad = depth.copy()
+    bad[5, 5] = np.nan
+    with pytest.raises(PerceptionError, match="NaN"):
+        camera_points(bad, cam.K, cam.T_world_cam)
+    bad[5, 5] = -1.0
+    with pytest.raises(PerceptionError, match="negative"):
+        camera_points(bad, cam.K, cam.T_world_cam)

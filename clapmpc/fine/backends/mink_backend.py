@@ -24,6 +24,7 @@ import numpy as np
 
 from clapmpc.errors import ClapmpcError
 from clapmpc.fine.backends.base import IKResult, IKTarget, WrappedSolverBackend, lead_pose
+from clapmpc.fine.collision import gripper_links
 from clapmpc.fine.obstacles import Obstacle, add_to_mjspec
 from clapmpc.geometry.se3 import matrix_to_quat
 from clapmpc.robot.model import RobotModel
@@ -147,15 +148,11 @@ def collision_geom_pairs(
 
     Args:
         obstacle_names: the obstacles' MuJoCo geom names (``obstacle/<name>``).
-        allowed: obstacles (without the prefix) the fingers may touch: their finger pairs are left out.
+        allowed: obstacles (without the prefix) the fingers and the hand may touch: their pairs are left out.
         self_collision: also the spec's self-collision link pairs.
     """
     allowed = set(allowed)
-    fingers = set()
-    if robot.gripper is not None:
-        for j in robot.gripper.names:
-            fingers.add(robot.urdf.joints[j].child)
-    finger_geoms = set(robot_geoms(model, fingers))
+    finger_geoms = set(robot_geoms(model, gripper_links(robot)))  # the default backend's, fingers and hand
     held = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, HELD_GEOM)
     if held >= 0:  # a held object may touch what the fingers may
         finger_geoms.add(held)

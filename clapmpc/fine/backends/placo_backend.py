@@ -28,6 +28,7 @@ import placo
 
 from clapmpc.errors import ClapmpcError
 from clapmpc.fine.backends.base import IKConfig, IKResult, IKTarget, WrappedSolverBackend, lead_pose
+from clapmpc.fine.collision import gripper_links
 from clapmpc.fine.obstacles import Obstacle
 from clapmpc.geometry.se3 import make_transform
 from clapmpc.robot.model import RobotModel
@@ -156,7 +157,7 @@ def collision_pairs(
 ) -> list[list[int]]:
     """Geometry index pairs in ``rw``'s collision model: the spec's self pairs, then every moving geometry × obstacle.
 
-    ``allowed``: obstacles the fingers (and a held object, ``held_id``) may touch; their pairs are left out.
+    ``allowed``: obstacles the fingers, the hand and a held object (``held_id``) may touch; their pairs are left out.
     """
     geom = rw.collision_model
     pairs = []
@@ -164,9 +165,7 @@ def collision_pairs(
     ours = robot.collision_model.geometryObjects
     if self_collision:
         pairs += [[index[ours[p.first].name], index[ours[p.second].name]] for p in robot.collision_model.collisionPairs]
-    fingers = set()
-    if robot.gripper is not None:
-        fingers = {robot.urdf.joints[j].child for j in robot.gripper.names}
+    fingers = set(gripper_links(robot))  # what the default backend lets touch an allowed obstacle
     allowed = set(allowed)
     by_name = {o.name: o for o in ours}
     moving = {o.name for o in ours if o.parentJoint != 0}  # placo's model has a floating base
