@@ -17,7 +17,7 @@ import xml.etree.ElementTree as ET
 import numpy as np
 
 from clapmpc.geometry.se3 import Array, matrix_to_rpy
-from clapmpc.robot.tool_point import _snap, _unit, fixed_jaw_links
+from clapmpc.robot.tool_point import fixed_jaw_links, snap_to_axis, unit_or_none
 from clapmpc.robot.urdf import UrdfDoc, parse_urdf, remove_links
 
 Mount = tuple[str, tuple[float, float, float], tuple[float, float, float]]  # parent link, xyz, rpy
@@ -58,14 +58,18 @@ def jaw_mount(doc: UrdfDoc, removed: list[str], part: UrdfDoc, part_tcp: str) ->
     origins = np.array([j.origin[:3, 3] for j in joints if j is not None])
     parent = joints[0].parent  # type: ignore[union-attr]
     centre = origins.mean(axis=0)
-    z = _unit(centre)
+    z = unit_or_none(centre)
     T_root_tcp = fixed_pose(part, part.root_link, part_tcp)
     if z is None or T_root_tcp is None:
         return None
-    z = _snap(z)
+    z = snap_to_axis(z)
     across = origins[-1] - origins[0] if len(origins) >= 2 else np.cross(z, [1.0, 0.0, 0.0])
-    y = _unit(across - (across @ z) * z)
-    y = _snap(y, exclude=z) if y is not None else _unit(np.cross(z, [0.0, 1.0, 0.0]) + np.cross(z, [1.0, 0.0, 0.0]))
+    y = unit_or_none(across - (across @ z) * z)
+    y = (
+        snap_to_axis(y, exclude=z)
+        if y is not None
+        else unit_or_none(np.cross(z, [0.0, 1.0, 0.0]) + np.cross(z, [1.0, 0.0, 0.0]))
+    )
     assert y is not None
     R_tcp = np.column_stack([np.cross(y, z), y, z])  # the new TCP's axes in the parent frame
     R_mount = R_tcp @ T_root_tcp[:3, :3].T

@@ -296,7 +296,8 @@ def _tool_point(
 def _with_gripper(
     doc: UrdfDoc, wrist: str, own_joints: list[str], gripper: Path, attach: list[dict[str, Any]], notes: list[str]
 ) -> tuple[UrdfDoc, list[str], list[str], str]:
-    """``doc`` with ``gripper`` fixed to its flange in place of the arm's own tool.
+    """``doc`` with ``gripper`` fitted: on the flange, or where the arm's own jaws were, which are cut
+    (:mod:`clapmpc.robot.gripper_swap`).
 
     Returns (the merged URDF, the links removed, the gripper's joints, its TCP frame); appends to ``attach``.
     """

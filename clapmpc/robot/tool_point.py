@@ -66,7 +66,7 @@ def finger_groups(doc: UrdfDoc, gripper_joints: list[str]) -> list[list[str]]:
     return groups
 
 
-def _snap(v: Array, exclude: Array | None = None) -> Array:
+def snap_to_axis(v: Array, exclude: Array | None = None) -> Array:
     """``v`` (unit) replaced by the nearest ±axis when within ~20° of it."""
     axes = np.vstack([np.eye(3), -np.eye(3)])
     if exclude is not None:
@@ -75,7 +75,7 @@ def _snap(v: Array, exclude: Array | None = None) -> Array:
     return best if best @ v >= SNAP_COS else v
 
 
-def _unit(v: np.ndarray) -> Array | None:
+def unit_or_none(v: np.ndarray) -> Array | None:
     n = float(np.linalg.norm(v))
     return v / n if n > 1e-6 else None
 
@@ -126,8 +126,8 @@ def propose_tool_point(
     pts = tool.of([link for g in groups for link in g])
     if len(pts) < 4:
         return None
-    approach = _unit(pts.mean(axis=0) - tool.frame_pose(wrist)[:3, 3])
-    approach = _snap(approach) if approach is not None else np.array([0.0, 0.0, 1.0])
+    approach = unit_or_none(pts.mean(axis=0) - tool.frame_pose(wrist)[:3, 3])
+    approach = snap_to_axis(approach) if approach is not None else np.array([0.0, 0.0, 1.0])
     depth = pts @ approach
     tip = float(depth.max())
     near = pts[depth >= tip - NEAR_TIP]
@@ -144,11 +144,11 @@ def propose_tool_point(
         lateral = near - np.outer(near @ approach, approach)
         closing = np.linalg.svd(lateral - lateral.mean(axis=0), full_matrices=False)[2][0]
     closing = closing - (closing @ approach) * approach
-    y = _unit(np.asarray(closing, dtype=float))
+    y = unit_or_none(np.asarray(closing, dtype=float))
     for other in ([1.0, 0.0, 0.0], [0.0, 1.0, 0.0]):  # no closing direction: any axis across the approach
-        y = y if y is not None else _unit(np.cross(approach, other))
+        y = y if y is not None else unit_or_none(np.cross(approach, other))
     assert y is not None
-    y = _snap(y, exclude=approach)
+    y = snap_to_axis(y, exclude=approach)
     inset = 0.0 if fixed else min(PAD_INSET, 0.3 * (tip - float(depth.min())))
     xyz = centre + (tip - inset) * approach
     R = np.column_stack([np.cross(y, approach), y, approach])
