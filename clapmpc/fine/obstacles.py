@@ -7,7 +7,7 @@ along x, y, z; a cylinder's axis is its local z.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Any, Literal
 
 import coal
 import mujoco
@@ -121,7 +121,7 @@ def add_to_mjspec(
 ) -> None:
     """Add obstacles as MuJoCo geoms named ``<prefix><name>`` to an ``MjSpec``: static ones on the world body,
     or on ``body`` with their poses given in a frame ``T_body_frame`` of that body (a held object in the TCP's)."""
-    world = spec.worldbody if body is None else body  # type: ignore[attr-defined]
+    world: Any = spec.worldbody if body is None else body  # type: ignore[attr-defined]
     for ob in obstacles:
         T = ob.T_world_obstacle if T_body_frame is None else T_body_frame @ ob.T_world_obstacle
         kw: dict[str, object] = {"name": f"{prefix}{ob.name}", "pos": T[:3, 3], "quat": matrix_to_quat(T[:3, :3])}

@@ -202,7 +202,7 @@ def plan_import(
     arm, gripper_joints = find_arm_chain(doc)
     wrist = doc.joints[arm[-1]].child
     attach: list[dict[str, Any]] = []
-    work, removed = doc, []
+    work, removed = doc, list[str]()  # the arm's own jaws, when a fitted gripper replaces them
     if gripper not in ("auto", "none"):
         work, removed, gripper_joints, part_tcp = _with_gripper(doc, wrist, gripper_joints, Path(gripper), attach,
                                                                 notes)  # fmt: skip
