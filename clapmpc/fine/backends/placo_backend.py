@@ -69,7 +69,7 @@ def build_placo_ik(
 
     Args:
         width: the gripper width [m] placo's state holds the fingers at.
-        allowed: obstacles the fingers may touch (their finger pairs are not loaded).
+        allowed: obstacles the fingers and the hand may touch (those pairs are not loaded).
         held: an object carried with the hand (its pose relative to the TCP), watched against the obstacles.
     """
     with tempfile.TemporaryDirectory() as tmp:
