@@ -82,10 +82,10 @@ def _remove(spec: RobotSpec, doc: UrdfDoc, root: ET.Element) -> None:
         if name not in doc.links:
             raise RobotSpecError(f"unknown link {name!r}; available: {', '.join(doc.links)}", file=spec.source,
                                  field=field)  # fmt: skip
-        cut = remove_links(copy.deepcopy(root), [name])
-        if arm_links & set(cut):
-            raise RobotSpecError(f"removing {name!r} would cut the arm (link {sorted(arm_links & set(cut))[0]!r})",
-                                 file=spec.source, field=field)  # fmt: skip
+        cut = arm_links & set(doc.subtree(name))
+        if cut:
+            raise RobotSpecError(f"removing {name!r} would cut the arm (link {sorted(cut)[0]!r})", file=spec.source,
+                                 field=field)  # fmt: skip
     remove_links(root, spec.urdf.remove)
 
 

@@ -55,15 +55,7 @@ def fixed_jaw_links(doc: UrdfDoc, wrist: str) -> list[str]:
 
 def finger_groups(doc: UrdfDoc, gripper_joints: list[str]) -> list[list[str]]:
     """The links that move with each gripper joint (one group per joint, its whole subtree)."""
-    groups = []
-    for name in gripper_joints:
-        links, stack = [], [doc.joints[name].child]
-        while stack:
-            link = stack.pop()
-            links.append(link)
-            stack += [j.child for j in doc.child_joints(link)]
-        groups.append(links)
-    return groups
+    return [doc.subtree(doc.joints[name].child) for name in gripper_joints]
 
 
 def snap_to_axis(v: Array, exclude: Array | None = None) -> Array:

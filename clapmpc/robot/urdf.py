@@ -73,6 +73,14 @@ class UrdfDoc:
     def child_joints(self, link: str) -> list[UrdfJoint]:
         return [j for j in self.joints.values() if j.parent == link]
 
+    def subtree(self, link: str) -> list[str]:
+        """``link`` and every link below it."""
+        out, stack = [], [link]
+        while stack:
+            out.append(stack.pop())
+            stack += [j.child for j in self.child_joints(out[-1])]
+        return out
+
     def path_to_root(self, link: str) -> list[UrdfJoint]:
         """Joints from ``link`` up to the root, nearest first."""
         out = []
