@@ -122,8 +122,10 @@ class CollisionModel:
         self.geom.removeAllCollisionPairs()
         pairs = [(r, o) for o in self._obstacle_geom.values() for r in self._robot_geoms]
         pairs += self._self_pairs
+        labels = [self._label(i) for i in range(self.geom.ngeoms)]  # each object's once: pybind reads are slow
+        joints = np.array([o.parentJoint for o in self.geom.geometryObjects], dtype=int)
         # one group per (link, link-or-obstacle); groups contiguous, so a group's near pairs are too
-        keys = [(self._label(a), self._label(b)) for a, b in pairs]
+        keys = [(labels[a], labels[b]) for a, b in pairs]
         order = sorted(range(len(pairs)), key=lambda i: keys[i])
         pairs = [pairs[i] for i in order]
         group_of = {key: g for g, key in enumerate(sorted(set(keys)))}
@@ -131,16 +133,13 @@ class CollisionModel:
         for a, b in pairs:
             self.geom.addCollisionPair(pin.CollisionPair(a, b))
         self.gdata = pin.GeometryData(self.geom)
-        objs = self.geom.geometryObjects
-        self.pair_names = tuple((self._label(a), self._label(b)) for a, b in pairs)
-        self._is_self = np.array([objs[b].parentJoint != 0 for _, b in pairs], dtype=bool)
+        self.pair_names = tuple(keys[i] for i in order)
+        ab = np.array(pairs, dtype=int).reshape(-1, 2)
+        self._j1, self._j2 = joints[ab[:, 0]], joints[ab[:, 1]]
+        self._is_self = self._j2 != 0
         n = len(pairs)
         self._results = [self.gdata.distanceResults[k] for k in range(n)]  # live views, updated in place
-        self._j1 = np.array([objs[a].parentJoint for a, _ in pairs], dtype=int)
-        self._j2 = np.array([objs[b].parentJoint for _, b in pairs], dtype=int)
-        self._involves = {
-            gid: np.array([gid in (a, b) for a, b in pairs], dtype=bool) for gid in self._obstacle_geom.values()
-        }
+        self._involves = {gid: (ab[:, 0] == gid) | (ab[:, 1] == gid) for gid in self._obstacle_geom.values()}
         support = np.zeros((self.model.njoints, self.model.nv), dtype=bool)
         for j in range(1, self.model.njoints):
             for s in self.model.supports[j]:
@@ -239,13 +238,11 @@ class CollisionModel:
         pin.updateGeometryPlacements(self.model, data, self.geom, gd)
         if self._refresh_pending:
             self._refresh(dt)
-            checked = None
+            pin.computeDistances(self.geom, gd)
         else:
-            checked = self._slice_in()
+            pin.computeDistances(self.geom, gd)
+            self._check_slice(self._slices[self._ticks % self.refresh_every], dt)
         self._ticks += 1
-        pin.computeDistances(self.geom, gd)
-        if checked is not None and len(checked):
-            self._slice_out(checked, dt)
         n_active = len(self._active_results)
         if n_active == 0:
             return self._empty
@@ -273,26 +270,24 @@ class CollisionModel:
         """How far a pair may be and still come within the influence distance before its next check [m]."""
         return self.influence_distance + self.max_point_speed * self.refresh_every * dt
 
-    def _slice_in(self) -> np.ndarray:
-        """This tick's slice of the rolling broad phase, activated so its distances are computed."""
-        checked = self._slices[self._ticks % self.refresh_every]
-        off = checked[~self._active[checked]]
-        if len(off):
-            for k in off.tolist():
-                self.gdata.activateCollisionPair(k)
-            self._active[off] = True
-            self._lists()
-        return checked
-
-    def _slice_out(self, checked: np.ndarray, dt: float) -> None:
-        """Deactivate the pairs of the slice that cannot come within reach before their next check."""
+    def _check_slice(self, checked: np.ndarray, dt: float) -> None:
+        """This tick's slice of the rolling broad phase: the distances of its inactive pairs are computed
+        alone, then the pairs that can come within reach before their next check are active, the others not."""
+        if not len(checked):
+            return
+        active = self._active[checked]
+        for k in checked[~active].tolist():
+            pin.computeDistance(self.geom, self.gdata, k)
         results = self._results
         d = np.fromiter([results[k].min_distance for k in checked.tolist()], np.float64, len(checked))
-        far = checked[d >= self._margin(dt)]
-        if len(far):
-            for k in far.tolist():
+        near = d < self._margin(dt)
+        on, off = checked[near & ~active], checked[~near & active]
+        if len(on) or len(off):
+            for k in on.tolist():
+                self.gdata.activateCollisionPair(k)
+            for k in off.tolist():
                 self.gdata.deactivateCollisionPair(k)
-            self._active[far] = False
+            self._active[on], self._active[off] = True, False
             self._lists()
 
     def _lists(self) -> None:
