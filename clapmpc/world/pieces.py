@@ -11,7 +11,6 @@ each part is tried again. Space no camera saw (behind objects) does not split a 
 
 from __future__ import annotations
 
-import contextlib
 from collections.abc import Mapping
 from dataclasses import dataclass
 
@@ -62,19 +61,28 @@ class VoxelGrid:
         return grid
 
 
+Pixels = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]  # (rows in front, pixel columns, pixel rows, depths)
+
+
+def pixels_of(points: np.ndarray, camera: Camera, min_z: float) -> Pixels:
+    """Where world points fall in ``camera``: (the rows of those more than ``min_z`` in front of it, their
+    pixel columns and rows (not bounded by the image), and every point's depth along the optical axis)."""
+    T = np.asarray(camera.T_world_cam, dtype=float)
+    p = (np.asarray(points, dtype=float) - T[:3, 3]) @ T[:3, :3]  # camera frame (OpenCV: z forward)
+    z = p[:, 2]
+    front = z > min_z
+    uv = (p[front] @ np.asarray(camera.K, dtype=float).T)[:, :2] / z[front, None]
+    return np.flatnonzero(front), np.floor(uv[:, 0]).astype(int), np.floor(uv[:, 1]).astype(int), z
+
+
 def seen_free(centers: np.ndarray, cameras: Mapping[str, Camera], beyond: float) -> np.ndarray:
     """Which points some camera saw through: its depth at their pixel lies more than ``beyond`` past them."""
     free = np.zeros(len(centers), dtype=bool)
     for cam in cameras.values():
-        T = np.asarray(cam.T_world_cam, dtype=float)
-        p = (centers - T[:3, 3]) @ T[:3, :3]  # camera frame (OpenCV: z forward)
-        z = p[:, 2]
-        front = z > 1e-3
-        uv = (p[front] @ np.asarray(cam.K, dtype=float).T)[:, :2] / z[front, None]
-        u, v = np.floor(uv[:, 0]).astype(int), np.floor(uv[:, 1]).astype(int)
+        front, u, v, z = pixels_of(centers, cam, 1e-3)
         h, w = cam.depth.shape
         ok = (u >= 0) & (u < w) & (v >= 0) & (v < h)
-        rows = np.flatnonzero(front)[ok]
+        rows = front[ok]
         depth = np.asarray(cam.depth)[v[ok], u[ok]]
         free[rows] |= (depth > 0) & (depth > z[rows] + beyond)
     return free
@@ -170,7 +178,11 @@ def decompose(voxels: np.ndarray, space: FreeSpace, config: PieceConfig) -> list
 
 
 def _convex_enough(part: np.ndarray, space: FreeSpace, allowed: int) -> tuple[bool, np.ndarray | None]:
-    """Does the part's hull cover at most ``allowed`` seen-free voxels? And its hull's vertex centres, if computed."""
+    """Does the part's hull cover at most ``allowed`` seen-free voxels? And its hull's vertex centres, if computed.
+
+    Only the seen-free voxels of the part's box are tested against its hull (each voxel's free
+    state is worked out once per cloud, and a box with few of them needs no hull at all).
+    """
     lo, hi = part.min(0), part.max(0)
     if np.any(hi - lo < 1) or len(part) < 4:  # one voxel thick along an axis: a slab is convex
         return True, None
@@ -180,6 +192,9 @@ def _convex_enough(part: np.ndarray, space: FreeSpace, allowed: int) -> tuple[bo
     empty = np.argwhere(window) * step + lo
     if len(empty) <= allowed:
         return True, None
+    free = empty[space.free(empty)]
+    if len(free) <= allowed:  # the hull lies in the box
+        return True, None
     grid = space.grid
     centers = grid.centers(extremes(part))
     try:
@@ -188,12 +203,8 @@ def _convex_enough(part: np.ndarray, space: FreeSpace, allowed: int) -> tuple[bo
         return True, None
     # a voxel hull's faces come split into coplanar triangles: planes repeat, harmless for this test
     planes = hull.equations
-    c = grid.centers(empty)
-    inside = np.all(c @ planes[:, :3].T + planes[:, 3] <= -0.25 * grid.resolution, axis=1)
-    vertices = centers[hull.vertices]
-    if np.count_nonzero(inside) <= allowed:
-        return True, vertices
-    return int(np.count_nonzero(space.free(empty[inside]))) <= allowed, vertices
+    inside = np.all(grid.centers(free) @ planes[:, :3].T + planes[:, 3] <= -0.25 * grid.resolution, axis=1)
+    return int(np.count_nonzero(inside)) <= allowed, centers[hull.vertices]
 
 
 def _split(part: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -246,14 +257,11 @@ def hull_vertices(
     """The vertices of the convex hull of the voxels' cubes, each grown by ``grow`` [m] (world frame).
 
     The hull of the cubes is the hull of the centres plus one cube (a Minkowski sum), so only the
-    voxels at the centres' hull vertices contribute corners (``hull_centers``, when already known).
+    cubes of the voxels at the centres' hull vertices contribute corners: those of ``hull_centers``
+    when already known, else of the voxels' :func:`extremes` (a superset; one hull of their corners
+    sorts them out, and a cube's corners are never flat).
     """
-    if hull_centers is not None:
-        centers = hull_centers
-    else:
-        centers = grid.centers(extremes(voxels))
-        with contextlib.suppress(QhullError, ValueError):  # fewer than 4 voxels, or all on a line: every one counts
-            centers = centers[ConvexHull(centers, qhull_options="QJ").vertices]
+    centers = grid.centers(extremes(voxels)) if hull_centers is None else hull_centers
     half = 0.5 * grid.resolution + grow
     corners = (centers[:, None, :] + half * UNIT_CUBE[None]).reshape(-1, 3)
     try:

@@ -82,11 +82,15 @@ class SelfFilter:
         pin.forwardKinematics(model, data, self.robot.full_q(np.asarray(q_arm, dtype=float), gripper))
         frames = [(data.oMi[j] * placement).homogeneous for j, placement, _ in self._links]
         bodies = [(T, poly) for T, (_, _, poly) in zip(frames, self._links, strict=True)] + list(attached)
-        for T, poly in bodies:
+        spheres = np.array([np.r_[T[:3, :3] @ poly.center + T[:3, 3], poly.radius] for T, poly in bodies])
+        lo, hi = (spheres[:, :3] - spheres[:, 3:]).min(0), (spheres[:, :3] + spheres[:, 3:]).max(0)
+        close = np.flatnonzero(np.all((pts >= lo) & (pts <= hi), axis=1))  # inside the robot's bounding box
+        pts = pts[close]
+        for (T, poly), (*c, r) in zip(bodies, spheres, strict=True):
             R, t = T[:3, :3], T[:3, 3]
-            c = R @ poly.center + t
-            near = np.flatnonzero(np.einsum("ij,ij->i", pts - c, pts - c) <= poly.radius**2)
+            d = pts - c
+            near = np.flatnonzero(np.einsum("ij,ij->i", d, d) <= r**2)
             if len(near):
                 local = (pts[near] - t) @ R
-                keep[near[poly.inside(local)]] = False
+                keep[close[near[poly.inside(local)]]] = False
         return keep
