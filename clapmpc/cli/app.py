@@ -42,6 +42,15 @@ RefinerCheckpointOption = Annotated[
 IkOption = Annotated[
     str, typer.Option("--ik", help="the fine stage's IK backend: pinocchio (QP on coal), mink or placo")
 ]
+WristEveryOption = Annotated[
+    float,
+    typer.Option(
+        "--wrist-every",
+        min=0.0,
+        help="with a perceived world, refresh it from the wrist camera every this many seconds between "
+        "planning ticks (0: never)",
+    ),
+]
 WorldOption = Annotated[
     str | None,
     typer.Option(

@@ -18,6 +18,7 @@ from clapmpc.cli.app import (
     RobotOption,
     WorkersOption,
     WorldOption,
+    WristEveryOption,
     app,
     console,
     parallel_backend,
@@ -36,6 +37,7 @@ def eval_cmd(
     refiner_checkpoint: RefinerCheckpointOption = "",
     world: WorldOption = None,
     ik: IkOption = "pinocchio",
+    wrist_every: WristEveryOption = 0.0,
     phrasing: Annotated[
         str, typer.Option("--phrasing", help="the instructions: train (the task files') or held_out (evaluation only)")
     ] = "train",
@@ -69,6 +71,7 @@ def eval_cmd(
         videos=videos,
         backend=parallel_backend(backend, address),
         ik=ik,
+        wrist_every=wrist_every,
     )
     with Progress(console=console) as bar:
         job = bar.add_task(f"evaluating {planner}", total=None)
@@ -78,7 +81,8 @@ def eval_cmd(
     console.print(
         f"coarse {lat['coarse_ms_per_call']:.2f} ms per call, fine ({ik}) {lat['fine_us_per_tick']:.1f} µs per tick, "
         f"refiner {lat['refiner']} {lat['refiner_ms_per_call']:.2f} ms per call ({lat['refiner_calls']} calls), "
-        f"world {summary['world']} ({lat['world_ms_per_update']:.1f} ms per refresh), "
+        f"world {summary['world']} ({lat['world_ms_per_update']:.1f} ms per refresh; "
+        f"{lat.get('wrist_refreshes', 0)} wrist refreshes, {lat.get('wrist_ms_per_refresh', 0.0):.1f} ms each), "
         f"real-time factor {summary['realtime_factor']:.2f}; {out / 'summary.json'}"
     )
 

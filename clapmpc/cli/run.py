@@ -22,6 +22,7 @@ from clapmpc.cli.app import (
     RobotOption,
     SeedOption,
     WorldOption,
+    WristEveryOption,
     app,
     console,
     write_json,
@@ -83,6 +84,7 @@ def run(
     refiner_checkpoint: RefinerCheckpointOption = "",
     world: WorldOption = None,
     ik: IkOption = "pinocchio",
+    wrist_every: WristEveryOption = 0.0,
     episodes: Annotated[int, typer.Option("--episodes", min=1, max=100_000)] = 1,
     level: Annotated[str, typer.Option("--level", help="L1, L2, L3 or L4")] = "L1",
     seed: SeedOption = 0,
@@ -97,13 +99,13 @@ def run(
 ) -> None:
     """Run episodes of a task with a planner and the fine stage; print success and timings."""
     from clapmpc.eval.episode import run_episode
-    from clapmpc.eval.planners import check_world, ik_config, planner_factory, world_for
+    from clapmpc.eval.planners import check_world, planner_factory, policy_config, world_for
     from clapmpc.policy.refiners import load_refiner
     from clapmpc.robot.model import RobotModel
     from clapmpc.sim.task_spec import find_family
 
     check_world(world)
-    config = ik_config(ik)
+    config = policy_config(ik, wrist_every)
     told = check_instruction(instruction, planner)
     if text_encoder is not None:
         _check_encoder(checkpoint, text_encoder)

@@ -82,6 +82,8 @@ class EpisodeRecord:
     phrasing: str = "train"  # the instruction's phrasing (see clapmpc.sim.phrasing.PHRASINGS)
     world_ms_per_update: float = 0.0  # the perceived world's refresh per planning tick and intent [ms]
     world_updates: int = 0
+    wrist_ms_per_refresh: float = 0.0  # the perceived world's refresh from the wrist camera, in between [ms]
+    wrist_refreshes: int = 0
     resyncs: int = 0  # times the fine stage re-synchronized its command from the measured joints
     success: bool = False
     failure: str | None = None
@@ -289,6 +291,8 @@ def _fill_timings(rec: EpisodeRecord, policy: Policy, sim_seconds: float, ticks:
     rec.refiner_ms_per_call = round(float(np.mean(lat.refiner_ms)), 3) if lat.refiner_ms else 0.0
     rec.world_updates = len(lat.world_ms)
     rec.world_ms_per_update = round(float(np.mean(lat.world_ms)), 3) if lat.world_ms else 0.0
+    rec.wrist_refreshes = len(lat.wrist_ms)
+    rec.wrist_ms_per_refresh = round(float(np.mean(lat.wrist_ms)), 3) if lat.wrist_ms else 0.0
     rec.resyncs = int(getattr(getattr(policy, "fine", None), "resyncs", 0))
     rec.loop_us_per_tick = {k: round(1e6 * s / max(ticks, 1), 2) for k, s in zip(LOOP_PARTS, spent, strict=True)}
 

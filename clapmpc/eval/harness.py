@@ -23,7 +23,7 @@ import numpy as np
 
 from clapmpc.errors import ClapmpcError, UnknownNameError
 from clapmpc.eval.parallel import check_backend, run_jobs
-from clapmpc.eval.planners import check_planner, check_world, ik_config, init_worker, worker, world_for
+from clapmpc.eval.planners import check_planner, check_world, init_worker, policy_config, worker, world_for
 from clapmpc.policy.refiners import check_refiner
 
 EPISODES_FILE = "episodes.jsonl"
@@ -53,13 +53,14 @@ class EvalConfig:
     videos: int = 1  # episodes filmed per level (the first of seed 0)
     backend: str = "process"  # the parallel seam's backend (see clapmpc.eval.parallel)
     ik: str = "pinocchio"  # the fine stage's IK backend (clapmpc.fine.backends.BACKENDS)
+    wrist_every: float = 0.0  # [s] a perceived world's refresh from the wrist camera between planning ticks (0: never)
 
     def __post_init__(self) -> None:
         check_planner(self.planner, self.checkpoint)
         check_backend(self.backend)
         check_refiner(self.refiner, self.refiner_checkpoint)
         check_world(self.world)
-        ik_config(self.ik)
+        policy_config(self.ik, self.wrist_every)
         from clapmpc.sim.phrasing import check_phrasing
 
         check_phrasing(self.phrasing)
@@ -117,7 +118,7 @@ _config: list[EvalConfig] = []  # this worker's evaluation settings
 
 def _init_worker(config: EvalConfig) -> None:
     init_worker(config.robot, config.planner, config.checkpoint, config.refiner, config.refiner_checkpoint,
-                config.world, config.ik)  # fmt: skip
+                config.world, config.ik, config.wrist_every)  # fmt: skip
     _config[:] = [config]
 
 
@@ -141,8 +142,9 @@ RECORD_FIELDS: dict[str, type | tuple[type, ...]] = {  # what every record holds
     "coarse_ms_per_call": (int, float), "fine_us_per_tick": (int, float), "ticks": int,
     "wall_seconds": (int, float), "sim_seconds": (int, float),
 }  # fmt: skip
-OPTIONAL_NUMBERS = ("refiner_calls", "refiner_ms_per_call", "world_updates", "world_ms_per_update", "resyncs",
-                    "unintended_contacts", "deepest_penetration_mm", "largest_contact_force_n")  # fmt: skip
+OPTIONAL_NUMBERS = ("refiner_calls", "refiner_ms_per_call", "world_updates", "world_ms_per_update", "wrist_refreshes",
+                    "wrist_ms_per_refresh", "resyncs", "unintended_contacts", "deepest_penetration_mm",
+                    "largest_contact_force_n")  # fmt: skip
 
 
 def record_problem(record: Any) -> str | None:
@@ -343,6 +345,8 @@ def summarize(records: list[dict[str, Any]], config: EvalConfig) -> dict[str, An
     wall = sum(float(r["wall_seconds"]) for r in records)
     updates = sum(int(r.get("world_updates", 0)) for r in records)
     world_ms = sum(float(r.get("world_ms_per_update", 0.0)) * int(r.get("world_updates", 0)) for r in records)
+    wrist = sum(int(r.get("wrist_refreshes", 0)) for r in records)
+    wrist_ms = sum(float(r.get("wrist_ms_per_refresh", 0.0)) * int(r.get("wrist_refreshes", 0)) for r in records)
     worlds = sorted({str(r.get("world", "privileged")) for r in records})
     return {
         "config": asdict(config),
@@ -358,6 +362,8 @@ def summarize(records: list[dict[str, Any]], config: EvalConfig) -> dict[str, An
             "refiner_calls": refiner_calls,
             "world_ms_per_update": round(world_ms / max(updates, 1), 3),
             "world_updates": updates,
+            "wrist_ms_per_refresh": round(wrist_ms / max(wrist, 1), 3),
+            "wrist_refreshes": wrist,
             "resyncs": sum(int(r.get("resyncs", 0)) for r in records),
         },
         "realtime_factor": round(sum(float(r["sim_seconds"]) for r in records) / wall, 3) if wall else 0.0,

@@ -96,6 +96,7 @@ class Worker:
     refiner: Refiner | None = None
     world: str | None = None  # None: the planner's default (see world_for)
     ik: str = "pinocchio"  # the fine stage's IK backend (clapmpc.fine.backends.BACKENDS)
+    wrist_every: float = 0.0  # [s] a perceived world's refresh from the wrist camera (0: never)
 
     def episode(self, family: TaskFamily, variation: int, seed: int, **kw: Any) -> EpisodeRecord:
         """One guarded episode (an error inside it is a failed record) with this worker's setup."""
@@ -103,15 +104,16 @@ class Worker:
 
         kw.setdefault("refiner", self.refiner)
         kw.setdefault("world", self.world)
-        kw.setdefault("config", ik_config(self.ik))
+        kw.setdefault("config", policy_config(self.ik, self.wrist_every))
         return run_guarded(family, self.robot, variation, seed, self.planner, self.planner_name, **kw)
 
 
 _worker: Worker | None = None
 
 
-def ik_config(ik: str) -> PolicyConfig:
-    """The policy's settings with the fine stage on IK backend ``ik`` (its rate left to the planner).
+def policy_config(ik: str, wrist_every: float = 0.0) -> PolicyConfig:
+    """The policy's settings with the fine stage on IK backend ``ik`` (its rate left to the planner), and a
+    perceived world refreshed from the wrist camera every ``wrist_every`` seconds (0: never).
 
     Raises:
         UnknownNameError: ``ik`` is not a registered IK backend.
@@ -122,7 +124,7 @@ def ik_config(ik: str) -> PolicyConfig:
 
     if ik not in BACKENDS:
         raise UnknownNameError("IK backend", ik, list(BACKENDS))
-    return PolicyConfig(fine=FineConfig(backend=ik))
+    return PolicyConfig(fine=FineConfig(backend=ik), wrist_every=wrist_every)
 
 
 def init_worker(
@@ -133,6 +135,7 @@ def init_worker(
     refiner_checkpoint: str = "",
     world: str | None = None,
     ik: str = "pinocchio",
+    wrist_every: float = 0.0,
 ) -> None:
     """Load the robot, the planner and the refiner once per worker (the parallel seam's ``init``).
 
@@ -147,8 +150,8 @@ def init_worker(
     model = RobotModel.from_name(robot)
     learned = load_refiner(refiner, refiner_checkpoint, model)
     check_world(world)
-    ik_config(ik)  # an unknown backend fails here, not in every episode
-    _worker = Worker(model, planner, planner_factory(planner, checkpoint, model), learned, world, ik)
+    policy_config(ik, wrist_every)  # an unknown backend fails here, not in every episode
+    _worker = Worker(model, planner, planner_factory(planner, checkpoint, model), learned, world, ik, wrist_every)
 
 
 def worker() -> Worker:

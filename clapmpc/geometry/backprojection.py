@@ -136,13 +136,14 @@ def camera_points(
     T_world_cam: np.ndarray,
     far: float = FAR_CLIP,
     box: tuple[np.ndarray, np.ndarray] | None = None,
+    cache: bool = True,
 ) -> np.ndarray:
     """World points [m] (N×3 float64) of one camera's pixels with a return, as :func:`backproject` gives them
     (only those inside ``box``, (lo, hi), if given).
 
     The NumPy path for a cloud that needs neither colours nor batches (the perceived world's): the
-    rays of a camera are computed once per intrinsics and pose, and only pixels with a return are
-    scaled.
+    rays of a camera are computed once per intrinsics and pose (kept unless ``cache`` is false: a
+    camera that moves, the wrist's), and only pixels with a return are scaled.
 
     Raises:
         PerceptionError: NaN or negative depth, or a K that is not invertible.
@@ -156,18 +157,15 @@ def camera_points(
         raise PerceptionError(f"depth: contains negative values (min {float(d.min()):.4g} m)")
     K = np.asarray(K, dtype=np.float64)
     T = np.asarray(T_world_cam, dtype=np.float64)
-    key = (d.shape, K.tobytes(), T.tobytes())
-    if key not in _RAYS:
-        try:
-            M = T[:3, :3] @ np.linalg.inv(K)
-        except np.linalg.LinAlgError:
-            raise PerceptionError("K: not invertible") from None
-        v, u = np.mgrid[0 : d.shape[0], 0 : d.shape[1]]
-        pix = np.stack([u.ravel(), v.ravel(), np.ones(u.size)], axis=1)
-        if len(_RAYS) >= _RAYS_KEPT:
-            _RAYS.clear()
-        _RAYS[key] = (np.ascontiguousarray((pix @ M.T).T, dtype=np.float32), T[:3, 3].astype(np.float32))
-    rays, t = _RAYS[key]  # (3, H·W) ray per pixel, the camera's position
+    if not cache:
+        rays, t = _rays(d.shape, K, T)
+    else:
+        key = (d.shape, K.tobytes(), T.tobytes())
+        if key not in _RAYS:
+            if len(_RAYS) >= _RAYS_KEPT:
+                _RAYS.clear()
+            _RAYS[key] = _rays(d.shape, K, T)
+        rays, t = _RAYS[key]
     flat = d.ravel()
     hit = np.flatnonzero((flat > 0) & (flat < far))
     z = flat[hit]
@@ -178,3 +176,14 @@ def camera_points(
             keep &= (xyz[k] >= box[0][k]) & (xyz[k] <= box[1][k])
         xyz = [c[keep] for c in xyz]
     return np.stack(xyz, axis=1).astype(np.float64)
+
+
+def _rays(shape: tuple[int, ...], K: np.ndarray, T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(3, H·W) world direction per pixel, scaled to unit depth, and the camera's position (float32)."""
+    try:
+        M = T[:3, :3] @ np.linalg.inv(K)
+    except np.linalg.LinAlgError:
+        raise PerceptionError("K: not invertible") from None
+    v, u = np.mgrid[0 : shape[0], 0 : shape[1]]
+    pix = np.stack([u.ravel(), v.ravel(), np.ones(u.size)], axis=1)
+    return np.ascontiguousarray((pix @ M.T).T, dtype=np.float32), T[:3, 3].astype(np.float32)

@@ -72,12 +72,14 @@ class StepRecord:
 
 @dataclass
 class Latency:
-    """Per-stage timings: coarse [ms per call], fine [µs per tick], refiner [ms per call], world [ms per refresh]."""
+    """Per-stage timings: coarse [ms per call], fine [µs per tick], refiner [ms per call], world [ms per refresh
+    at planning ticks] and wrist [ms per refresh of the world from the wrist camera, between them]."""
 
     coarse_ms: list[float] = field(default_factory=list)
     fine_us: list[float] = field(default_factory=list)
     refiner_ms: list[float] = field(default_factory=list)
     world_ms: list[float] = field(default_factory=list)
+    wrist_ms: list[float] = field(default_factory=list)
 
 
 @runtime_checkable

@@ -69,6 +69,9 @@ class PolicyConfig:
             side over 0.4 m) are never allowed. Geometry decides, never names. With a perceived
             world, the world's own target pieces are the allowed ones (see
             :class:`~clapmpc.world.perceived.PerceivedWorld`).
+        wrist_every: with a perceived world, refresh it from the wrist camera every this many
+            seconds of control time between planning ticks (:meth:`PerceivedWorld.update_wrist`);
+            0 (the default) never.
     """
 
     fine: FineConfig = field(default_factory=FineConfig)
@@ -78,9 +81,10 @@ class PolicyConfig:
     min_confidence: float = 0.0
     max_replans: int = 2
     buffer_capacity: int = 16
+    wrist_every: float = 0.0
 
     def __post_init__(self) -> None:
-        for name in ("plan_every", "max_replans"):
+        for name in ("plan_every", "max_replans", "wrist_every"):
             if (getattr(self, name) or 0) < 0:
                 raise ConfigError(f"PolicyConfig.{name} must be ≥ 0, got {getattr(self, name)}")
         if self.buffer_capacity < 1:
@@ -98,9 +102,10 @@ class CoarseToFinePolicy(RuntimeSetup):
     gets the planning ticks' fused cloud around the target and the wrist camera when it is due.
 
     With a ``world`` (a :class:`~clapmpc.world.perceived.PerceivedWorld`), the fine stage avoids
-    what the cameras saw: the world is rebuilt from the cameras at every planning tick, the
-    ``obstacles`` given here are only the calibrated fixtures, and whatever a grasp closes on is
-    carried as part of the hand until it is placed.
+    what the cameras saw: the world is rebuilt from the cameras at every planning tick and, in
+    between, refreshed from the wrist camera when its schedule says (the fine stage then tracks the
+    same intent in the new world), the ``obstacles`` given here are only the calibrated fixtures,
+    and whatever a grasp closes on is carried as part of the hand until it is placed.
     """
 
     name = "coarse_to_fine"
@@ -149,7 +154,8 @@ class CoarseToFinePolicy(RuntimeSetup):
         if self.world is not None:
             self.world.reset()
             self.world.update_ms.clear()
-            self.latency.world_ms = self.world.update_ms
+            self.world.wrist_ms.clear()
+            self.latency.world_ms, self.latency.wrist_ms = self.world.update_ms, self.world.wrist_ms
             self.fine.attach(None)
         self._gripper_seen = self.fine.gripper
         self._q_seen = self.fine.q.copy()
@@ -158,6 +164,7 @@ class CoarseToFinePolicy(RuntimeSetup):
         self._ticks = 0
         self._since_plan = 0
         self._intent_time = 0.0
+        self._wrist_next = 0.0  # [s] of control time: the next wrist refresh of the world
         self._need_plan = True
         self._retry = False
         self._planner_done = False
@@ -183,6 +190,8 @@ class CoarseToFinePolicy(RuntimeSetup):
                     )
                 self.world.update(obs)
             self._run_planner(obs)
+        elif obs.wrist is not None and self._wrist_world_due():
+            self._refresh_from_wrist(obs)
         state: RobotState | None = RobotState(obs.q, obs.dq, obs.gripper)
         for _ in range(self._ticks_due(obs.time)):  # the measured state on the first, the command's own after
             local = self._local(obs) if self.refiner.needs_local and self.fine.refiner_due else None
@@ -221,8 +230,9 @@ class CoarseToFinePolicy(RuntimeSetup):
 
     @property
     def needs_wrist(self) -> bool:
-        """Will the next :meth:`act` call a refiner that reads the wrist camera (``Observation.wrist``)?"""
-        return self.refiner.needs_local and self.fine.refiner_due
+        """Will the next :meth:`act` read the wrist camera (``Observation.wrist``): a refiner that reads
+        it, or the perceived world's refresh between planning ticks?"""
+        return (self.refiner.needs_local and self.fine.refiner_due) or self._wrist_world_due()
 
     @property
     def done(self) -> bool:

@@ -1,5 +1,6 @@
 """What :class:`~clapmpc.policy.runtime.CoarseToFinePolicy` lets a user set at runtime: where the
-robot stands, where its tool point is, what it avoids, and the clock the observations keep."""
+robot stands, where its tool point is, what it avoids, and the clock the observations keep; and
+the refresh of a perceived world from the wrist camera between planning ticks."""
 
 from __future__ import annotations
 
@@ -13,6 +14,8 @@ import numpy as np
 from clapmpc.errors import ConfigError, ObservationError
 from clapmpc.fine.obstacles import Obstacle
 from clapmpc.fine.stage import FineStage
+from clapmpc.intent import Intent
+from clapmpc.observation import Observation
 from clapmpc.world.perceived import PerceivedWorld
 
 MAX_TICKS = 500  # [ticks] the most one act() advances the fine stage (1 s at 2 ms): a longer pause is not replayed
@@ -31,8 +34,15 @@ class RuntimeSetup:
     instruction: str
     _obstacles: dict[str, Obstacle]
     _clock: float | None
+    current: Intent | None
+    _ticks: int
+    _wrist_next: float
 
     def reset(self, instruction: str, q: np.ndarray | None = None, gripper: float | None = None) -> None: ...
+
+    @property
+    def plans_next(self) -> bool:
+        raise NotImplementedError  # CoarseToFinePolicy's
 
     def remount(self, T_world_base: np.ndarray | None = None, T_flange_tcp: np.ndarray | None = None) -> None:
         """The robot stands at ``T_world_base`` and/or its TCP is at ``T_flange_tcp`` in the spec's TCP frame
@@ -78,3 +88,26 @@ class RuntimeSetup:
         ticks = int(np.clip(round((now - self._clock) / self.dt), 1, MAX_TICKS))
         self._clock += ticks * self.dt if ticks < MAX_TICKS else now - self._clock
         return ticks
+
+    # -- the wrist camera between planning ticks ----------------------------------------------
+    def _wrist_world_due(self) -> bool:
+        every = float(self.config.wrist_every)
+        return bool(
+            every > 0
+            and self.world is not None
+            and self.current is not None
+            and not self.plans_next
+            and self._ticks * self.dt >= self._wrist_next
+        )
+
+    def _refresh_from_wrist(self, obs: Observation) -> None:
+        """Refresh the world from the wrist camera; the fine stage goes on with the current intent in the new one."""
+        assert self.world is not None and self.current is not None and obs.wrist is not None
+        self._wrist_next = self._ticks * self.dt + float(self.config.wrist_every)
+        world = self.world.update_wrist(obs.wrist, obs.q, obs.gripper, self.current)
+        if world is None or self.fine.intent is None:
+            return
+        obstacles, allowed = world
+        self.current = replace(self.current, allowed_contacts=allowed)
+        self.fine.intent = replace(self.fine.intent, allowed_contacts=allowed)  # the target's pieces, renamed
+        self.fine.set_obstacles(obstacles)

@@ -6,7 +6,8 @@
 
 Only the table top and the robot's mount are given (calibrated); blocks, bins, buttons, cabinets,
 drawers and doors come from the cloud. The world is rebuilt from the cameras at every planning
-tick (:meth:`PerceivedWorld.update`).
+tick (:meth:`PerceivedWorld.update`), and refreshed in between where the wrist camera looks, within
+the policy's rate (:meth:`PerceivedWorld.update_wrist`, :mod:`clapmpc.world.wrist`).
 
 Contacts are allowed by geometry, not by names: the voxels inside the intent's *target region*
 (a box around its target, sized by the primitive; :func:`target_region`) become their own pieces,
@@ -25,12 +26,14 @@ import numpy as np
 
 from clapmpc.errors import PerceptionError
 from clapmpc.fine.obstacles import Obstacle
+from clapmpc.geometry.backprojection import camera_points
 from clapmpc.intent import Intent, Primitive
-from clapmpc.observation import Observation
+from clapmpc.observation import Camera, Observation
 from clapmpc.robot.model import RobotModel
 from clapmpc.world.calibration import CellSpec, load_cell
 from clapmpc.world.pieces import FreeSpace, PieceConfig, VoxelGrid, components, decompose, hull_vertices
 from clapmpc.world.self_filter import Polytope, SelfFilter
+from clapmpc.world.wrist import WristConfig, seen_through
 
 TARGET_PREFIX = "perceived/target"
 SCENE_PREFIX = "perceived/scene"
@@ -92,6 +95,7 @@ class WorldConfig:
         lo, hi: the workspace the cloud is cropped to (world frame) [m]; the coarse stage's
             (:data:`clapmpc.geometry.workspace.DEFAULT_WORKSPACE`) by default.
         pieces: how far the convex decomposition goes.
+        wrist: how the wrist camera refreshes the world between planning ticks.
     """
 
     resolution: float = 0.01
@@ -103,6 +107,7 @@ class WorldConfig:
     lo: tuple[float, float, float] = (0.12, -0.48, -0.02)
     hi: tuple[float, float, float] = (1.08, 0.48, 0.54)
     pieces: PieceConfig = field(default_factory=PieceConfig)
+    wrist: WristConfig = field(default_factory=WristConfig)
 
     def __post_init__(self) -> None:
         for name in ("resolution", "held_reach"):
@@ -136,8 +141,6 @@ def fused_cloud(
 
 def world_points(obs: Observation, lo: tuple[float, ...], hi: tuple[float, ...]) -> np.ndarray:
     """The fixed cameras' points [m] inside the box ``lo``–``hi``: :func:`fused_cloud` without colours."""
-    from clapmpc.geometry.backprojection import camera_points
-
     if not obs.cameras:
         return np.zeros((0, 3))
     box = (np.asarray(lo, dtype=np.float32), np.asarray(hi, dtype=np.float32))
@@ -161,13 +164,15 @@ class PerceivedWorld:
         self.fixtures = self.cell.fixtures()
         self._filter = SelfFilter(robot, config.self_margin)
         self.update_ms: list[float] = []  # wall time of every update + build [ms]
+        self.wrist_ms: list[float] = []  # wall time of every wrist refresh (its build included) [ms]
         self.reset()
 
     def reset(self) -> None:
         """Forget the cloud and any held object."""
         self.points = np.zeros((0, 3))  # the occupied voxels' centres [m]
         self._space: FreeSpace | None = None
-        self._memo: dict[bytes, list[np.ndarray]] = {}  # a component's parts (their hull vertices), for this cloud
+        self._cameras: dict[str, Camera] = {}  # the views the free space comes from
+        self._memo: dict[bytes, list[np.ndarray]] = {}  # a component's parts (hull vertices), since the last update
         self._voxels = np.zeros((0, 3), dtype=np.int64)
         self._occupied = np.zeros(self.grid.shape, dtype=bool)
         self.held: Obstacle | None = None  # vertices in the TCP frame (T_world_obstacle: identity)
@@ -186,33 +191,80 @@ class PerceivedWorld:
         t0 = time.perf_counter()
         cfg = self.config
         xyz = world_points(obs, cfg.lo, cfg.hi)
-        voxels = self.grid.voxels(xyz[xyz[:, 2] > self.cell.table_top + cfg.table_clearance])
-        centers = self.grid.centers(voxels)
-        if len(voxels):  # the robot's own voxels go (the margin covers a voxel's half diagonal)
-            q = np.asarray(obs.q, dtype=float)
-            if not np.all(np.isfinite(q)):
-                raise PerceptionError(f"the cloud's joint positions are not finite: {q.tolist()}")
-            attached = []
-            if self._held_poly is not None:
-                attached.append((self.robot.tcp_pose(q, obs.gripper), self._held_poly))
-            keep = self._filter.keep(centers, q, obs.gripper, attached)
-            voxels, centers = voxels[keep], centers[keep]
-        self.points = centers
-        self._voxels = voxels
-        self._occupied = self.grid.occupancy(self._voxels)
-        self._space = FreeSpace(self.grid, self._occupied, obs.cameras)
+        voxels = self._own_voxels_gone(self._scene_voxels(xyz), obs.q, obs.gripper)
+        self._cameras = dict(obs.cameras)
+        self._set_voxels(voxels)
         self._memo = {}
+        self.update_ms.append((time.perf_counter() - t0) * 1e3)
+
+    def update_wrist(
+        self, camera: Camera, q: np.ndarray, gripper: float, intent: Intent | None
+    ) -> tuple[list[Obstacle], tuple[str, ...]] | None:
+        """Refresh the world where the wrist camera (captured at ``q``, ``gripper``) looks.
+
+        Adds the voxels it sees (within ``wrist.see_range``, and farther than ``wrist.near`` from the
+        TCP; the robot and what it holds left out) and clears those it sees through
+        (:func:`~clapmpc.world.wrist.seen_through`). Components it changed no voxel of keep their
+        pieces. Returns the world for ``intent`` as :meth:`obstacles` does when it changed, else
+        None. Its time (the build included) is kept in :attr:`wrist_ms`.
+        """
+        t0 = time.perf_counter()
+        cfg = self.config
+        box = (np.asarray(cfg.lo, dtype=np.float32), np.asarray(cfg.hi, dtype=np.float32))
+        xyz = camera_points(camera.depth, camera.K, camera.T_world_cam, far=cfg.wrist.see_range, box=box, cache=False)
+        seen = self._own_voxels_gone(self._scene_voxels(xyz), q, gripper)
+        tcp = self.robot.tcp_pose(np.asarray(q, dtype=float), gripper)[:3, 3]
+        seen = seen[np.linalg.norm(self.grid.centers(seen) - tcp, axis=1) > cfg.wrist.near]
+        old = self._voxels
+        through = seen_through(self.grid.centers(old), camera, cfg.resolution, cfg.wrist.clear_range)
+        world = None
+        if bool(through.any()) or not bool(self._occupied[tuple(seen.T)].all()):
+            occupied = self._occupied.copy()
+            occupied[tuple(old[through].T)] = False
+            occupied[tuple(seen.T)] = True
+            self._cameras["wrist"] = camera
+            self._set_voxels(np.argwhere(occupied))
+            world = self._build(intent)
+        self.wrist_ms.append((time.perf_counter() - t0) * 1e3)
+        return world
+
+    def _scene_voxels(self, xyz: np.ndarray) -> np.ndarray:
+        """The voxels of cropped world points above the calibrated table top."""
+        return self.grid.voxels(xyz[xyz[:, 2] > self.cell.table_top + self.config.table_clearance])
+
+    def _own_voxels_gone(self, voxels: np.ndarray, q_arm: np.ndarray, gripper: float) -> np.ndarray:
+        """``voxels`` without the robot's own at ``q_arm`` (the margin covers a voxel's half diagonal) and
+        what it holds."""
+        if not len(voxels):
+            return voxels
+        q = np.asarray(q_arm, dtype=float)
+        if not np.all(np.isfinite(q)):
+            raise PerceptionError(f"the cloud's joint positions are not finite: {q.tolist()}")
+        attached = []
+        if self._held_poly is not None:
+            attached.append((self.robot.tcp_pose(q, gripper), self._held_poly))
+        return voxels[self._filter.keep(self.grid.centers(voxels), q, gripper, attached)]
+
+    def _set_voxels(self, voxels: np.ndarray) -> None:
+        self._voxels = voxels
+        self.points = self.grid.centers(voxels)
+        self._occupied = self.grid.occupancy(voxels)
+        self._space = FreeSpace(self.grid, self._occupied, self._cameras)
         self._version += 1
         self._built = None
-        self.update_ms.append((time.perf_counter() - t0) * 1e3)
 
     def obstacles(self, intent: Intent | None) -> tuple[list[Obstacle], tuple[str, ...]]:
         """The world for ``intent``: fixtures + pieces, and the names of the pieces it may touch."""
         region = None if intent is None else target_region(intent)
-        key = (self._version, region)
-        if self._built is not None and self._built[0] == key[0] and _same(self._built[1], region):
+        if self._built is not None and self._built[0] == self._version and _same(self._built[1], region):
             return self._pieces
         t0 = time.perf_counter()
+        world = self._build(intent)
+        self.update_ms.append((time.perf_counter() - t0) * 1e3)
+        return world
+
+    def _build(self, intent: Intent | None) -> tuple[list[Obstacle], tuple[str, ...]]:
+        region = None if intent is None else target_region(intent)
         idx = self._voxels
         inside = np.zeros(len(idx), dtype=bool)
         if region is not None and len(idx):
@@ -224,13 +276,12 @@ class PerceivedWorld:
                 if prefix == TARGET_PREFIX:
                     allowed.append(out[-1].name)
         self._pieces = (out, tuple(allowed))
-        self._built = key
-        self.update_ms.append((time.perf_counter() - t0) * 1e3)
+        self._built = (self._version, region)
         return self._pieces
 
     def _parts(self, voxels: np.ndarray) -> list[np.ndarray]:
         """The hull vertices (grown by ``inflation``) of the convex parts of the voxels' components (a component
-        seen before with this cloud is not redone)."""
+        seen before since the last update is not redone)."""
         cfg = self.config.pieces
         out: list[np.ndarray] = []
         for comp in components(voxels, cfg.min_voxels):

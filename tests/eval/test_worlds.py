@@ -90,3 +90,17 @@ def test_each_planner_has_its_default_world() -> None:
     assert world_for(PLANNERS.load("oracle"), "table") == "table"
     with pytest.raises(UnknownNameError, match="perceived, privileged, table"):
         world_for(PLANNERS.load("oracle"), "magic")
+
+
+def test_a_perceived_world_is_refreshed_from_the_wrist_between_planning_ticks(
+    panda: RobotModel, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from clapmpc.eval.planners import policy_config
+
+    _forbid(monkeypatch)
+    off = run_episode(find_family("put_on"), panda, 0, 3, lambda env: _Reach(), world="perceived")
+    on = run_episode(find_family("put_on"), panda, 0, 3, lambda env: _Reach(), world="perceived",
+                     config=policy_config("pinocchio", wrist_every=0.1))  # fmt: skip
+    assert off.wrist_refreshes == 0 and on.error is None and on.success == off.success
+    assert on.wrist_refreshes >= 0.5 * on.sim_seconds / 0.1 and on.wrist_ms_per_refresh > 0
+    assert on.world_updates == off.world_updates  # the planning ticks' refreshes are the same
