@@ -20,6 +20,7 @@ from scipy.spatial import ConvexHull, QhullError
 
 from clapmpc.geometry.se3 import UNIT_CUBE
 from clapmpc.observation import Camera
+from clapmpc.world.kernels import count_inside, line_ends
 
 _NEIGHBOURS = np.ones((3, 3, 3), dtype=bool)
 SPARSE_PROBE = 4096  # voxels in a piece's box above which its free space is probed at every other voxel
@@ -202,9 +203,8 @@ def _convex_enough(part: np.ndarray, space: FreeSpace, allowed: int) -> tuple[bo
     except QhullError:  # flat: nothing inside it
         return True, None
     # a voxel hull's faces come split into coplanar triangles: planes repeat, harmless for this test
-    planes = hull.equations
-    inside = np.all(grid.centers(free) @ planes[:, :3].T + planes[:, 3] <= -0.25 * grid.resolution, axis=1)
-    return int(np.count_nonzero(inside)) <= allowed, centers[hull.vertices]
+    inside = count_inside(grid.centers(free), np.ascontiguousarray(hull.equations), 0.25 * grid.resolution, allowed)
+    return inside <= allowed, centers[hull.vertices]
 
 
 def _split(part: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -230,24 +230,22 @@ def _split(part: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def extremes(voxels: np.ndarray) -> np.ndarray:
-    """The voxels that are first or last along every axis-parallel line through them.
+    """The voxels (indices M×3, distinct) that are first or last along every axis-parallel line through them.
 
     Every vertex of the voxels' convex hull is one (a voxel between two others on a line is not
-    a vertex), so the hull of these is the hull of all, from far fewer points.
+    a vertex), so the hull of these is the hull of all, from far fewer points. One pass per axis
+    (z, x, y, while 8 or more are left); the result is sorted by the last pass's line, then along it.
     """
-    v = np.asarray(voxels)
+    v = np.ascontiguousarray(voxels, dtype=np.int64)
+    key: tuple[int, int, int] | None = None
     for axis in (2, 0, 1):
         if len(v) < 8:
             break
+        v = v[line_ends(v, axis)]
         a, b = [k for k in range(3) if k != axis]
-        order = np.lexsort((v[:, axis], v[:, b], v[:, a]))
-        v = v[order]
-        line = v[:, [a, b]]
-        new = np.ones(len(v), dtype=bool)
-        new[1:] = np.any(line[1:] != line[:-1], axis=1)
-        last = np.ones(len(v), dtype=bool)  # the last voxel of its line: the next one starts a new line
-        last[:-1] = new[1:]
-        v = v[new | last]
+        key = (a, b, axis)
+    if key is not None:
+        v = v[np.lexsort((v[:, key[2]], v[:, key[1]], v[:, key[0]]))]
     return v
 
 

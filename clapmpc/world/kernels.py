@@ -1,0 +1,52 @@
+"""Compiled (numba) kernels of the perceived world's decomposition.
+
+A bin or a cabinet is split into a dozen parts at every refresh, and each part's convexity test
+and hull ask the same two questions of a few hundred voxels: which voxels end their axis-parallel
+lines, and how many seen-free voxels lie inside a hull. NumPy answers both with sorts and full
+matrix products; these loops answer them in one pass (the second stops as soon as the answer is
+known). Compiled once and cached on disk (``cache=True``), as the fine stage's kernels are.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+
+@njit(cache=True)
+def line_ends(voxels: np.ndarray, axis: int) -> np.ndarray:
+    """Which voxels (indices M×3, distinct) are the first or the last of their line along ``axis``."""
+    a, b = (1, 2) if axis == 0 else ((0, 2) if axis == 1 else (0, 1))
+    n = voxels.shape[0]
+    lo_a, lo_b = voxels[:, a].min(), voxels[:, b].min()
+    na, nb = voxels[:, a].max() - lo_a + 1, voxels[:, b].max() - lo_b + 1
+    first = np.full((na, nb), np.iinfo(np.int64).max, dtype=np.int64)
+    last = np.full((na, nb), np.iinfo(np.int64).min, dtype=np.int64)
+    for i in range(n):
+        la, lb, c = voxels[i, a] - lo_a, voxels[i, b] - lo_b, voxels[i, axis]
+        first[la, lb] = min(first[la, lb], c)
+        last[la, lb] = max(last[la, lb], c)
+    keep = np.empty(n, dtype=np.bool_)
+    for i in range(n):
+        la, lb, c = voxels[i, a] - lo_a, voxels[i, b] - lo_b, voxels[i, axis]
+        keep[i] = c == first[la, lb] or c == last[la, lb]
+    return keep
+
+
+@njit(cache=True)
+def count_inside(points: np.ndarray, planes: np.ndarray, depth: float, limit: int) -> int:
+    """How many points (N×3) lie at least ``depth`` inside every plane (rows [n, d]: n·p + d ≤ −depth), counted
+    up to ``limit`` + 1 (more are not looked for)."""
+    count = 0
+    for i in range(points.shape[0]):
+        x, y, z = points[i, 0], points[i, 1], points[i, 2]
+        inside = True
+        for k in range(planes.shape[0]):
+            if planes[k, 0] * x + planes[k, 1] * y + planes[k, 2] * z + planes[k, 3] > -depth:
+                inside = False
+                break
+        if inside:
+            count += 1
+            if count > limit:
+                break
+    return count
