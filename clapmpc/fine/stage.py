@@ -43,7 +43,7 @@ from clapmpc.fine.reference import JointReference, PoseReference, path_speed_sca
 from clapmpc.fine.refiner import LocalObservation, QPRefiner, Refiner
 from clapmpc.fine.resync import ArmSync
 from clapmpc.fine.steering import Steering
-from clapmpc.geometry.se3 import pose_error
+from clapmpc.geometry.se3 import position_error, rotation_angle
 from clapmpc.intent import Intent
 from clapmpc.robot.model import RobotModel
 from clapmpc.robot.reach import reachable, solve_tcp
@@ -228,7 +228,7 @@ class FineStage:
                 f"at q = {self.q.tolist()}; expected finite values [rad/s]"
             )
         self.dq = dq
-        self.q = np.clip(self.q + dq * dt, self.robot.lower, self.robot.upper)
+        self.q = np.minimum(np.maximum(self.q + dq * dt, self.robot.lower), self.robot.upper)  # np.clip, faster
         self.elapsed += dt
 
     def _joint_step(self, dt: float, resynced: bool) -> Command:
@@ -348,9 +348,11 @@ class FineStage:
                 else:
                     self._start(self.index + 1)
             return
-        dp, dr = pose_error(self.robot.tcp_pose(self.q, self.gripper), wp.T_world_tcp)
+        T = self.robot.tcp_pose(self.q, self.gripper)
+        dp = position_error(T, wp.T_world_tcp)
         rot_tol = self.config.rotation_tolerance if last else self.config.via_rotation_tolerance
-        if self.reference.finished and dp <= wp.tolerance and dr <= rot_tol:
+        there = self.reference.finished and dp <= wp.tolerance  # the rotation's error only then: most ticks are not
+        if there and rotation_angle(T[:3, :3].T @ wp.T_world_tcp[:3, :3]) <= rot_tol:
             if wp.gripper_width is not None and wp.gripper_width != self.gripper:
                 self.gripper = wp.gripper_width
                 self._set_backend_gripper(self.gripper)  # its collision model moves the fingers too

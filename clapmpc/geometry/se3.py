@@ -87,8 +87,14 @@ def rotation_angle(R: Array) -> float:
 
 def pose_error(T_a: Array, T_b: Array) -> tuple[float, float]:
     """Position [m] and rotation [rad] distance between two poses."""
+    return position_error(T_a, T_b), rotation_angle(T_a[:3, :3].T @ T_b[:3, :3])
+
+
+def position_error(T_a: Array, T_b: Array) -> float:
+    """Position distance [m] between two poses (:func:`pose_error`'s first half, for a caller that may not
+    need the rotation's)."""
     x, y, z = (T_a[:3, 3] - T_b[:3, 3]).tolist()
-    return math.sqrt(x * x + y * y + z * z), rotation_angle(T_a[:3, :3].T @ T_b[:3, :3])
+    return math.sqrt(x * x + y * y + z * z)
 
 
 TOOL_ALONG_Z = 0.7  # |R[2, 2]| below this: the tool does not point along z, and a yaw means nothing
