@@ -50,3 +50,32 @@ def count_inside(points: np.ndarray, planes: np.ndarray, depth: float, limit: in
             if count > limit:
                 break
     return count
+
+
+@njit(cache=True)
+def seen_through_pixels(
+    centers: np.ndarray,
+    R: np.ndarray,
+    t: np.ndarray,
+    K: np.ndarray,
+    depth: np.ndarray,
+    min_z: float,
+    beyond: float,
+    free: np.ndarray,
+) -> None:
+    """Mark in ``free`` the points (N×3, world) whose pixel in a camera (pose ``R``, ``t``; intrinsics ``K``)
+    has a return more than ``beyond`` past them; points less than ``min_z`` in front of it are skipped."""
+    h, w = depth.shape
+    for i in range(centers.shape[0]):
+        dx, dy, dz = centers[i, 0] - t[0], centers[i, 1] - t[1], centers[i, 2] - t[2]
+        x = dx * R[0, 0] + dy * R[1, 0] + dz * R[2, 0]  # camera frame: (c − t) R
+        y = dx * R[0, 1] + dy * R[1, 1] + dz * R[2, 1]
+        z = dx * R[0, 2] + dy * R[1, 2] + dz * R[2, 2]
+        if not z > min_z:
+            continue
+        u = np.floor((x * K[0, 0] + y * K[0, 1] + z * K[0, 2]) / z)
+        v = np.floor((x * K[1, 0] + y * K[1, 1] + z * K[1, 2]) / z)
+        if 0 <= u < w and 0 <= v < h:
+            d = depth[int(v), int(u)]
+            if d > 0 and d > z + beyond:
+                free[i] = True

@@ -20,7 +20,7 @@ from scipy.spatial import ConvexHull, QhullError
 
 from clapmpc.geometry.se3 import UNIT_CUBE
 from clapmpc.observation import Camera
-from clapmpc.world.kernels import count_inside, line_ends
+from clapmpc.world.kernels import count_inside, line_ends, seen_through_pixels
 
 _NEIGHBOURS = np.ones((3, 3, 3), dtype=bool)
 SPARSE_PROBE = 4096  # voxels in a piece's box above which its free space is probed at every other voxel
@@ -79,13 +79,12 @@ def pixels_of(points: np.ndarray, camera: Camera, min_z: float) -> Pixels:
 def seen_free(centers: np.ndarray, cameras: Mapping[str, Camera], beyond: float) -> np.ndarray:
     """Which points some camera saw through: its depth at their pixel lies more than ``beyond`` past them."""
     free = np.zeros(len(centers), dtype=bool)
+    points = np.ascontiguousarray(centers, dtype=np.float64)
     for cam in cameras.values():
-        front, u, v, z = pixels_of(centers, cam, 1e-3)
-        h, w = cam.depth.shape
-        ok = (u >= 0) & (u < w) & (v >= 0) & (v < h)
-        rows = front[ok]
-        depth = np.asarray(cam.depth)[v[ok], u[ok]]
-        free[rows] |= (depth > 0) & (depth > z[rows] + beyond)
+        T = np.asarray(cam.T_world_cam, dtype=np.float64)
+        K = np.ascontiguousarray(cam.K, dtype=np.float64)
+        depth = np.ascontiguousarray(cam.depth)
+        seen_through_pixels(points, np.ascontiguousarray(T[:3, :3]), T[:3, 3].copy(), K, depth, 1e-3, beyond, free)
     return free
 
 

@@ -54,3 +54,24 @@ def test_count_inside_counts_points_deep_inside_every_plane_up_to_its_limit(limi
     exact = int(np.count_nonzero(np.all(points @ planes[:, :3].T + planes[:, 3] <= -depth, axis=1)))
     assert exact > 3
     assert count_inside(points, np.ascontiguousarray(planes), depth, limit) == min(exact, limit + 1)
+
+
+def test_seen_free_marks_the_points_a_camera_sees_past() -> None:
+    from clapmpc.observation import Camera
+    from clapmpc.world.pieces import pixels_of, seen_free
+
+    rng = np.random.default_rng(11)
+    K = np.array([[60.0, 0.0, 32.0], [0.0, 60.0, 24.0], [0.0, 0.0, 1.0]])
+    T = np.eye(4)
+    T[:3, 3] = (0.0, 0.0, -1.0)  # looking along +z from 1 m below the points
+    depth = rng.uniform(0.5, 1.5, size=(48, 64)).astype(np.float32)
+    depth[:, :8] = 0.0  # no return there: never seen through
+    camera = Camera(np.zeros((48, 64, 3), np.uint8), depth, np.full((48, 64), -1, np.int32), K, T)
+    points = rng.uniform((-0.6, -0.5, -1.2), (0.6, 0.5, 0.4), size=(2000, 3))  # some behind it, some outside the image
+    front, u, v, z = pixels_of(points, camera, 1e-3)
+    ok = (u >= 0) & (u < 64) & (v >= 0) & (v < 48)
+    expected = np.zeros(len(points), dtype=bool)
+    d = depth[v[ok], u[ok]]
+    expected[front[ok]] = (d > 0) & (d > z[front[ok]] + 0.01)
+    assert 100 < expected.sum() < len(points) - 100
+    assert np.array_equal(seen_free(points, {"c": camera}, 0.01), expected)
