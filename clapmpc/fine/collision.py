@@ -21,7 +21,7 @@ Jacobians are built for all near pairs at once from the world-frame joint Jacobi
 from __future__ import annotations
 
 from collections.abc import Iterable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from operator import attrgetter, methodcaller
 from typing import Any
 
@@ -206,6 +206,7 @@ class CollisionModel:
         T = np.asarray(T_world_obstacle, dtype=float)
         gid = self._obstacle_geom[name]
         self.geom.geometryObjects[gid].placement = pin.SE3(T[:3, :3].copy(), T[:3, 3].copy())
+        self.obstacles[name] = replace(self.obstacles[name], T_world_obstacle=T.copy())  # where a rebuild puts it
         # its pairs may have come closer: keep them all active until the next broad phase
         mask = self._active | (self._enabled & self._involves[gid])
         if (mask != self._active).any():

@@ -36,9 +36,9 @@ from clapmpc.errors import ConfigError, SolverError
 from clapmpc.fine import interface as checks
 from clapmpc.fine.alignment import Waypoint, expand
 from clapmpc.fine.backends import IKResult, IKTarget, make_backend
-from clapmpc.fine.collision import CollisionModel
 from clapmpc.fine.interface import Command, FineConfig, RobotState, Status
 from clapmpc.fine.obstacles import Obstacle
+from clapmpc.fine.probe import Probe
 from clapmpc.fine.reference import JointReference, PoseReference, path_speed_scale
 from clapmpc.fine.refiner import LocalObservation, QPRefiner, Refiner
 from clapmpc.fine.resync import ArmSync
@@ -73,7 +73,7 @@ class FineStage:
         self._sync = ArmSync(robot, config)
         self._obstacle_names = tuple(o.name for o in obstacles)
         self.backend = make_backend(config.backend, robot, obstacles, config.ik, config.solver)
-        self.probe = CollisionModel(robot, obstacles, self_collision=config.ik.self_collision)
+        self.probe = Probe(robot, obstacles, self_collision=config.ik.self_collision)  # built when first asked
         self._probe_data = robot.model.createData()  # for the reachability asked at a stall
         tcp = robot.spec.tcp
         linear = (tcp.linear_velocity, tcp.linear_acceleration, tcp.linear_jerk)

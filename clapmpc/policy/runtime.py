@@ -359,7 +359,7 @@ class CoarseToFinePolicy(RuntimeSetup):
         """After a blocked grasp or place: start the same intent with the hand turned, if a turn is left."""
         assert self.current is not None
         if self._yaws is None:
-            self._yaws = other_yaws(self.current, self.robot, self.fine.probe, self.fine.q, self.fine.gripper)
+            self._yaws = other_yaws(self.current, self.robot, self.fine.probe.model, self.fine.q, self.fine.gripper)
         while self._yaws:
             intent = self._with_contacts(self._yaws.pop(0))
             try:
