@@ -16,7 +16,7 @@ from typing import Any
 from rich.table import Table
 
 from clapmpc.errors import ClapmpcError
-from clapmpc.eval.bench_refiners import OVERLAY_FILE, REFINERS_FILE
+from clapmpc.eval.bench_refiners import OVERLAY_FILE, REFINERS_FILE, WORLD_TEXT
 from clapmpc.eval.report import _html_table, _md_table, _save, _success_axis
 
 COLOURS = {"qp": "#4c72b0", "residual": "#55a868", "diffusion": "#c44e52", "diffusion_unfiltered": "#dd8452"}
@@ -153,10 +153,11 @@ def _overlay(out: Path) -> dict[str, Any] | None:
 
 def _setup(bench: dict[str, Any]) -> str:
     per_level = ", ".join(f"{lv} {n}" for lv, n in bench.get("episodes_per_level", {}).items())
+    world = bench.get("world", "?")
     return (
-        f"planner {bench.get('planner', '?')}, robot {bench.get('robot', '?')}, world {bench.get('world', '?')} "
-        f"(the fine stage's collision rows from the simulator's obstacles); episodes per level and refiner: "
-        f"{per_level or '?'}; every refiner on the same episodes"
+        f"planner {bench.get('planner', '?')}, robot {bench.get('robot', '?')}, world {world} "
+        f"(the fine stage's collision rows from {WORLD_TEXT.get(world, 'an unknown source')}); episodes per level "
+        f"and refiner: {per_level or '?'}; every refiner on the same episodes"
     )
 
 

@@ -87,6 +87,9 @@ def test_the_world_reaches_every_episode(tmp_path: Path) -> None:
     assert [r["world"] for r in read_records(tmp_path / "qp")] == ["table"]
     assert json.loads((tmp_path / "qp" / "config.json").read_text())["world"] == "table"
     assert json.loads((tmp_path / "overlay.json").read_text())["world"] == "table"
+    report = (tmp_path / "refiners.md").read_text()  # the report says what the fine stage avoided
+    assert "world table (the fine stage's collision rows from the calibrated fixtures only)" in report
+    assert "simulator" not in report
 
 
 def test_an_unknown_world_fails_before_running(tmp_path: Path) -> None:
