@@ -60,6 +60,16 @@ class Region:
     def contains(self, points: np.ndarray) -> np.ndarray:
         return np.all((points >= self.lo) & (points <= self.hi), axis=1)
 
+    def meets(self, points: np.ndarray, margin: float) -> bool:
+        """Does the box of ``points``, grown by ``margin``, overlap this one?"""
+        return bool(np.all(points.min(0) - margin <= self.hi) and np.all(points.max(0) + margin >= self.lo))
+
+
+def sides_of(points: np.ndarray, region: Region) -> np.ndarray:
+    """For points outside ``region``, the side of it each lies farthest beyond (0–2: below lo along x, y, z;
+    3–5: above hi): the points of one side lie in its open half-space, and so does their hull."""
+    return np.argmax(np.concatenate((region.lo - points, points - region.hi), axis=1), axis=1)
+
 
 def target_region(intent: Intent) -> Region | None:
     """The box the fingers may touch things in, for ``intent`` (None: a move that touches nothing).
@@ -270,8 +280,8 @@ class PerceivedWorld:
         if region is not None and len(idx):
             inside = region.contains(self.grid.centers(idx))
         out, allowed = list(self.fixtures), []
-        for prefix, mask in ((TARGET_PREFIX, inside), (SCENE_PREFIX, ~inside)):
-            for k, vertices in enumerate(self._parts(idx[mask])):
+        for prefix, mask, around in ((TARGET_PREFIX, inside, None), (SCENE_PREFIX, ~inside, region)):
+            for k, vertices in enumerate(self._parts(idx[mask], around)):
                 out.append(Obstacle.from_points(f"{prefix}{k}", vertices))
                 if prefix == TARGET_PREFIX:
                     allowed.append(out[-1].name)
@@ -279,17 +289,27 @@ class PerceivedWorld:
         self._built = (self._version, region)
         return self._pieces
 
-    def _parts(self, voxels: np.ndarray) -> list[np.ndarray]:
-        """The hull vertices (grown by ``inflation``) of the convex parts of the voxels' components (a component
-        seen before since the last update is not redone)."""
+    def _parts(self, voxels: np.ndarray, around: Region | None = None) -> list[np.ndarray]:
+        """The hull vertices (grown by ``inflation``) of the convex parts of the voxels' components, none of whose
+        hulls reaches across the box ``around`` (a component seen before since the last update is not redone).
+
+        The voxels lie outside ``around``; a component whose box meets it (a cabinet front with a
+        handle's target region cut out of it) is first cut into the sides of the box it lies on
+        (:func:`sides_of`), so that no hull of it spans the region where the fingers may touch.
+        """
         cfg = self.config.pieces
         out: list[np.ndarray] = []
         for comp in components(voxels, cfg.min_voxels):
             key = np.ascontiguousarray(comp[np.lexsort(comp.T[::-1])]).tobytes()
+            groups = [comp]
+            if around is not None and around.meets(self.grid.centers(comp), self.grid.resolution):
+                side = sides_of(self.grid.centers(comp), around)
+                groups = [c for k in np.unique(side) for c in components(comp[side == k], cfg.min_voxels)]
+                key += np.concatenate((around.lo, around.hi)).tobytes()
             if key not in self._memo:
                 assert self._space is not None
                 grow = self.config.inflation
-                parts = decompose(comp, self._space, cfg)
+                parts = [p for g in groups for p in decompose(g, self._space, cfg)]
                 self._memo[key] = [hull_vertices(p.voxels, self.grid, grow, p.hull_centers) for p in parts]
             out += self._memo[key]
         return out

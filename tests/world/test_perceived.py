@@ -8,6 +8,7 @@ import coal
 import numpy as np
 import pinocchio as pin
 import pytest
+from scipy.spatial import ConvexHull
 
 from clapmpc.errors import PerceptionError
 from clapmpc.fine.collision import CollisionModel
@@ -95,6 +96,30 @@ def test_contacts_are_allowed_inside_the_target_region_only(panda: RobotModel) -
     others = [o for o in obstacles if o.name.startswith(SCENE_PREFIX)]
     assert others  # the other block stays an obstacle
     assert world.obstacles(None)[1] == ()  # a reach touches nothing
+
+
+def test_no_scene_piece_spans_a_pull_s_region(panda: RobotModel) -> None:
+    """A drawer front with the handle's region cut out of it is the parts around the region: none reaches across it
+    (a one-voxel slab over the cut-out stopped the fingers short of the handle)."""
+    env = TaskEnv(find_family("open_drawer"), panda, 3, 1000)  # the bottom drawer
+    world = PerceivedWorld(panda)
+    world.update(env.observe(cameras=True))
+    T = np.eye(4)
+    T[:3, 3] = (0.768, 0.043, 0.201)  # near the handle, as a learned keypoint put it
+    pull = Intent(Primitive.PULL, T, approach=(1.0, 0.0, 0.0), direction=(-1.0, 0.0, 0.0), distance=0.15)
+    region = target_region(pull)
+    assert region is not None
+    obstacles, allowed = world.obstacles(pull)
+    reach = world.config.resolution / 2 + world.config.inflation + 1e-3  # a piece's cubes reach this far past it
+    axes = [np.linspace(a + reach, b - reach, 9) for a, b in zip(region.lo, region.hi, strict=True)]
+    core = np.stack(np.meshgrid(*axes), -1).reshape(-1, 3)
+    scene = [o for o in obstacles if o.name.startswith(SCENE_PREFIX)]
+    assert scene and allowed
+    for o in scene:
+        v = np.asarray(o.vertices) @ o.T_world_obstacle[:3, :3].T + o.T_world_obstacle[:3, 3]
+        planes = ConvexHull(v).equations
+        inside = np.all(core @ planes[:, :3].T + planes[:, 3] < 0.0, axis=1)
+        assert not inside.any(), f"{o.name} covers {int(inside.sum())} points of the region's core"
 
 
 def test_a_held_object_moves_with_the_hand_and_leaves_the_scene(panda: RobotModel) -> None:
