@@ -324,10 +324,12 @@ def bench_tick(
     table.add_row("[bold]the loop[/bold]", f"{report.tick_us:.1f}")
     console.print(table)
     bench = ", ".join(
-        f"{k} {v:.1f} µs (× {report.fine_ratio_to_bench[k]:.2f})" for k, v in report.bench_fine_us.items()
+        f"{k} {v:.1f} µs at {report.bench_pairs[k]} pairs (× {report.fine_ratio_to_bench[k]:.2f})"
+        for k, v in report.bench_fine_us.items()
     )
     console.print(
-        f"fine stage in episodes: median {report.fine_us_median:.1f} µs; bench fine, same backend, same run: {bench}\n"
+        f"fine stage in episodes: median {report.fine_us_median:.1f} µs at {report.episode_pairs:.0f} pairs (median); "
+        f"bench fine, same backend, same run: {bench}\n"
         f"real-time factor {report.realtime_factor:.2f} over {report.ticks} ticks; "
         f"{report.successes}/{report.episodes} episodes succeeded"
     )

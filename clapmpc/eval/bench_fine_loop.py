@@ -62,6 +62,12 @@ def obstacles(scenario: str) -> list[Obstacle]:
     ]
 
 
+def far_obstacles(count: int) -> list[Obstacle]:
+    """``count`` boxes out of the arm's reach (3 m behind it): pairs that the broad phase checks in turn and
+    drops, as it does most of an episode's, to bring a scenario's pair count up to an episode's."""
+    return [Obstacle.box(f"far_{k}", (0.1, 0.1, 0.1), (-3.0, 0.3 * k, 0.5)) for k in range(count)]
+
+
 def target(scenario: str, t: float) -> tuple[np.ndarray, np.ndarray]:
     """Target pose and twist [v; ω] at time ``t``."""
     T = np.eye(4)
@@ -237,13 +243,18 @@ def watched_pairs(backend: IKBackend) -> int | None:
     return n if isinstance(n, int) else None
 
 
-def _backend_row(robot: RobotModel, name: str, solver: str, scenario: str, q0: np.ndarray, ticks: int) -> BenchRow:
-    """One of our backends alone (``bench tick`` compares its own ticks with this row)."""
-    return _backend_loop(robot, name, solver, scenario, q0, ticks).run()
+def _backend_row(
+    robot: RobotModel, name: str, solver: str, scenario: str, q0: np.ndarray, ticks: int, far: int = 0
+) -> BenchRow:
+    """One of our backends alone, with ``far`` boxes out of reach added (``bench tick`` compares its own
+    ticks with this row)."""
+    return _backend_loop(robot, name, solver, scenario, q0, ticks, far).run()
 
 
-def _backend_loop(robot: RobotModel, name: str, solver: str, scenario: str, q0: np.ndarray, ticks: int) -> Loop:
-    backend = make_backend(name, robot, obstacles(scenario), CONFIG, solver)
+def _backend_loop(
+    robot: RobotModel, name: str, solver: str, scenario: str, q0: np.ndarray, ticks: int, far: int = 0
+) -> Loop:
+    backend = make_backend(name, robot, obstacles(scenario) + far_obstacles(far), CONFIG, solver)
     refs = goals(scenario, ticks)
 
     def step(k: int, q: np.ndarray, dq: np.ndarray) -> tuple[np.ndarray, bool]:

@@ -4,7 +4,10 @@ Runs a fixed list of oracle episodes (no video) in this process and reports, per
 each part of the episode loop (:data:`~clapmpc.eval.episode.LOOP_PARTS`), the fine stage's median
 tick as the policy measures it, and the real-time factor; then the default backend's ``bench
 fine`` rows (free space and contact) on the same machine, so the in-episode tick is stated as a
-ratio to them.
+ratio to them. A third row, ``contact_matched``, is the contact scenario with as many collision
+pairs as the episodes' median: boxes out of reach are added (their pairs are checked in turn by the
+broad phase and dropped, as most of an episode's are), so the ratio to it compares the same
+backend at the same pair count.
 """
 
 from __future__ import annotations
@@ -35,13 +38,15 @@ class TickReport:
     realtime_factor: float  # simulated / wall seconds, the loop alone
     bench_fine_us: dict[str, float]  # the default backend's bench fine median per scenario [µs]
     fine_ratio_to_bench: dict[str, float]  # fine_us_median / bench_fine_us per scenario
+    episode_pairs: float  # the episodes' collision pairs at their start (median)
+    bench_pairs: dict[str, int]  # the collision pairs of each bench fine row
 
 
 def run_tick_bench(
     seeds: int = 2, robot: str = "panda", bench_ticks: int = 2000, progress: Callable[[str], None] | None = None
 ) -> TickReport:
     """Measure the fixed episodes (every task of :data:`TICK_TASKS`, its first level's first variation, seeds 0…)."""
-    from clapmpc.eval.bench_fine_loop import _backend_row, start_configuration
+    from clapmpc.eval.bench_fine_loop import _backend_row, far_obstacles, obstacles, start_configuration
     from clapmpc.sim.task_spec import find_family
 
     model = RobotModel.from_name(robot)
@@ -59,12 +64,17 @@ def run_tick_bench(
     parts = {k: sum(r.loop_us_per_tick[k] * r.ticks for r in records) / ticks for k in LOOP_PARTS}
     loop_s = sum(parts.values()) * ticks / 1e6
     fine = float(np.median([r.fine_us_per_tick for r in records]))
+    pairs = float(np.median([_episode_pairs(model, find_family(t), s) for t in TICK_TASKS for s in range(seeds)]))
+    per_obstacle = _pairs(model, far_obstacles(1)) - _pairs(model, [])
+    far = max(0, round((pairs - _pairs(model, obstacles("contact"))) / per_obstacle))  # boxes to match them
     bench: dict[str, float] = {}
-    for scenario in ("free", "contact"):
+    counts: dict[str, int] = {}
+    for name, scenario, extra in (("free", "free", 0), ("contact", "contact", 0), ("contact_matched", "contact", far)):
         if progress:
-            progress(f"bench fine: {scenario}")
-        row = _backend_row(model, "pinocchio", "daqp", scenario, start_configuration(model, scenario), bench_ticks)
-        bench[scenario] = round(row.median_us, 2)
+            progress(f"bench fine: {name}")
+        q0 = start_configuration(model, scenario)
+        row = _backend_row(model, "pinocchio", "daqp", scenario, q0, bench_ticks, extra)
+        bench[name], counts[name] = round(row.median_us, 2), int(row.watched_pairs or 0)
     return TickReport(
         episodes=len(records),
         successes=sum(r.success for r in records),
@@ -75,7 +85,25 @@ def run_tick_bench(
         realtime_factor=round(sum(r.sim_seconds for r in records) / loop_s, 3),
         bench_fine_us=bench,
         fine_ratio_to_bench={k: round(fine / v, 3) for k, v in bench.items()},
+        episode_pairs=pairs,
+        bench_pairs=counts,
     )
+
+
+def _episode_pairs(model: RobotModel, family: Any, seed: int) -> int:
+    """The collision pairs the fine stage watches at the start of a bench episode (the scene's obstacles)."""
+    from clapmpc.sim.env import TaskEnv
+
+    env = TaskEnv(family, model, family.variations_of(family.levels()[0])[0], seed)
+    return _pairs(model, env.obstacles())
+
+
+def _pairs(model: RobotModel, scene: list[Any]) -> int:
+    """The collision pairs the fine stage watches among the obstacles of ``scene`` (every link against each,
+    and the self pairs)."""
+    from clapmpc.fine.collision import CollisionModel
+
+    return CollisionModel(model, scene).n_pairs
 
 
 def report_json(report: TickReport) -> dict[str, Any]:

@@ -15,6 +15,10 @@ def test_the_loop_parts_add_up_and_ratios_are_stated(monkeypatch: pytest.MonkeyP
     assert set(report.loop_us_per_tick) == set(LOOP_PARTS)
     assert abs(sum(report.loop_us_per_tick.values()) - report.tick_us) < 0.1
     assert report.fine_us_median < report.loop_us_per_tick["act"] * 2
-    assert set(report.bench_fine_us) == {"free", "contact"} and report.realtime_factor > 0
+    assert set(report.bench_fine_us) == {"free", "contact", "contact_matched"} and report.realtime_factor > 0
+    # the matched row has the episodes' pair count, to within half an obstacle's pairs (when they have more)
+    per_obstacle = (report.bench_pairs["contact"] - report.bench_pairs["free"]) / 2  # two blocks more than free space
+    matched = max(report.episode_pairs, report.bench_pairs["contact"])
+    assert abs(report.bench_pairs["contact_matched"] - matched) <= per_obstacle / 2
     for k, v in report.bench_fine_us.items():
         assert abs(report.fine_ratio_to_bench[k] - report.fine_us_median / v) < 1e-2
