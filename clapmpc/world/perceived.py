@@ -301,13 +301,15 @@ class PerceivedWorld:
         out: list[np.ndarray] = []
         for comp in components(voxels, cfg.min_voxels):
             key = np.ascontiguousarray(comp[np.lexsort(comp.T[::-1])]).tobytes()
-            groups = [comp]
-            if around is not None and around.meets(self.grid.centers(comp), self.grid.resolution):
-                side = sides_of(self.grid.centers(comp), around)
-                groups = [c for k in np.unique(side) for c in components(comp[side == k], cfg.min_voxels)]
-                key += np.concatenate((around.lo, around.hi)).tobytes()
+            cut = around if around is not None and around.meets(self.grid.centers(comp), self.grid.resolution) else None
+            if cut is not None:
+                key += np.concatenate((cut.lo, cut.hi)).tobytes()
             if key not in self._memo:
                 assert self._space is not None
+                groups = [comp]
+                if cut is not None:  # every voxel of the component stays, in the side it lies on
+                    side = sides_of(self.grid.centers(comp), cut)
+                    groups = [c for k in np.unique(side) for c in components(comp[side == k], 1)]
                 grow = self.config.inflation
                 parts = [p for g in groups for p in decompose(g, self._space, cfg)]
                 self._memo[key] = [hull_vertices(p.voxels, self.grid, grow, p.hull_centers) for p in parts]
