@@ -64,10 +64,9 @@ class Probe:
     def model(self) -> CollisionModel:
         """The collision model of what the probe was told (built now if it changed since)."""
         if self._model is None:
-            model = CollisionModel(self.robot, (), self_collision=self.self_collision)
+            model = CollisionModel(self.robot, list(self.obstacles.values()), self_collision=self.self_collision)
             if self._held is not None:
-                model.attach(self._held)
-            model.set_obstacles(list(self.obstacles.values()))
+                model.attach(self._held)  # rebuilds the pairs with it: rare (asked while holding)
             model.allow_contacts(self._allowed)
             self._model = model
         return self._model

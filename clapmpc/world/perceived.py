@@ -233,7 +233,7 @@ class PerceivedWorld:
             occupied[tuple(old[through].T)] = False
             occupied[tuple(seen.T)] = True
             self._cameras["wrist"] = camera
-            self._set_voxels(np.argwhere(occupied))
+            self._set_voxels(np.argwhere(occupied), occupied)
             world = self._build(intent)
         self.wrist_ms.append((time.perf_counter() - t0) * 1e3)
         return world
@@ -255,10 +255,11 @@ class PerceivedWorld:
             attached.append((self.robot.tcp_pose(q, gripper), self._held_poly))
         return voxels[self._filter.keep(self.grid.centers(voxels), q, gripper, attached)]
 
-    def _set_voxels(self, voxels: np.ndarray) -> None:
+    def _set_voxels(self, voxels: np.ndarray, occupied: np.ndarray | None = None) -> None:
+        """The world's voxels from now on (``occupied``: their occupancy grid, when the caller has it)."""
         self._voxels = voxels
         self.points = self.grid.centers(voxels)
-        self._occupied = self.grid.occupancy(voxels)
+        self._occupied = self.grid.occupancy(voxels) if occupied is None else occupied
         self._space = FreeSpace(self.grid, self._occupied, self._cameras)
         self._version += 1
         self._built = None
@@ -301,14 +302,15 @@ class PerceivedWorld:
         out: list[np.ndarray] = []
         for comp in components(voxels, cfg.min_voxels):
             key = np.ascontiguousarray(comp[np.lexsort(comp.T[::-1])]).tobytes()
-            cut = around if around is not None and around.meets(self.grid.centers(comp), self.grid.resolution) else None
+            centers = self.grid.centers(comp)
+            cut = around if around is not None and around.meets(centers, self.grid.resolution) else None
             if cut is not None:
                 key += np.concatenate((cut.lo, cut.hi)).tobytes()
             if key not in self._memo:
                 assert self._space is not None
                 groups = [comp]
                 if cut is not None:  # every voxel of the component stays, in the side it lies on
-                    side = sides_of(self.grid.centers(comp), cut)
+                    side = sides_of(centers, cut)
                     groups = [c for k in np.unique(side) for c in components(comp[side == k], 1)]
                 grow = self.config.inflation
                 parts = [p for g in groups for p in decompose(g, self._space, cfg)]
