@@ -6,7 +6,10 @@ A connected component of occupied voxels is one piece if the convex hull of its 
 no voxel that a camera saw through (its depth there lies beyond the voxel): a block's hull is
 itself, while a bin's hull would fill its inside, where the cameras see the floor. Such a piece
 is split where its occupancy changes most along an axis (a wall ends, the floor begins), and
-each part is tried again. Space no camera saw (behind objects) does not split a piece.
+each part is tried again. Space no camera saw (behind objects) does not split a piece. Across
+an axis along which a part is one or two voxels thin, its hull is taken over its cubes, not its
+centres, whose hull has the free voxels of its layers on its faces, not inside (a bin's rim cut
+from its walls is a ring, not a lid).
 """
 
 from __future__ import annotations
@@ -23,6 +26,10 @@ from clapmpc.observation import Camera
 from clapmpc.world.kernels import count_inside, line_ends, seen_through_pixels
 
 _NEIGHBOURS = np.ones((3, 3, 3), dtype=bool)
+# a part one or two voxels thin covers too much seen-free space when more than THIN_FREE such voxels lie THIN_DEPTH
+# voxels deep inside its outline: a hole it surrounds (a bin's opening inside its rim), not a panel's ragged edge
+# or a few pixels seen between its voxels
+THIN_DEPTH, THIN_FREE = 0.75, 10
 SPARSE_PROBE = 4096  # voxels in a piece's box above which its free space is probed at every other voxel
 
 
@@ -180,12 +187,16 @@ def decompose(voxels: np.ndarray, space: FreeSpace, config: PieceConfig) -> list
 def _convex_enough(part: np.ndarray, space: FreeSpace, allowed: int) -> tuple[bool, np.ndarray | None]:
     """Does the part's hull cover at most ``allowed`` seen-free voxels? And its hull's vertex centres, if computed.
 
-    Only the seen-free voxels of the part's box are tested against its hull (each voxel's free
+    A part one or two voxels thin along an axis is held to :data:`THIN_FREE` and :data:`THIN_DEPTH`
+    instead. Only the seen-free voxels of the part's box are tested against its hull (each voxel's free
     state is worked out once per cloud, and a box with few of them needs no hull at all).
     """
     lo, hi = part.min(0), part.max(0)
-    if np.any(hi - lo < 1) or len(part) < 4:  # one voxel thick along an axis: a slab is convex
+    if np.count_nonzero(hi - lo < 1) > 1 or len(part) < 4:  # a row of voxels (a component's are connected) is convex
         return True, None
+    thin = np.flatnonzero(hi - lo < 2)
+    if len(thin):
+        allowed = max(allowed, THIN_FREE)
     # a large box is probed at every other voxel: a hull over real free space still covers many probes
     step = 2 if int(np.prod(hi - lo + 1)) > SPARSE_PROBE else 1
     window = ~space.occupied[lo[0] : hi[0] + 1 : step, lo[1] : hi[1] + 1 : step, lo[2] : hi[2] + 1 : step]
@@ -196,14 +207,22 @@ def _convex_enough(part: np.ndarray, space: FreeSpace, allowed: int) -> tuple[bo
     if len(free) <= allowed:  # the hull lies in the box
         return True, None
     grid = space.grid
-    centers = grid.centers(extremes(part))
+    centers = points = grid.centers(extremes(part))
+    depth = 0.25 * grid.resolution
+    for axis in thin:  # a layer's free voxels lie on its centres' hull, not inside: widen it across the layer
+        shift = np.zeros(3)
+        shift[axis] = grid.resolution
+        points = np.concatenate((points - shift, points + shift))
+        depth = THIN_DEPTH * grid.resolution  # and count only what lies that far inside its outline
     try:
-        hull = ConvexHull(centers)
+        hull = ConvexHull(points)
     except QhullError:  # flat: nothing inside it
         return True, None
     # a voxel hull's faces come split into coplanar triangles: planes repeat, harmless for this test
-    inside = count_inside(grid.centers(free), np.ascontiguousarray(hull.equations), 0.25 * grid.resolution, allowed)
-    return inside <= allowed, centers[hull.vertices]
+    inside = count_inside(grid.centers(free), np.ascontiguousarray(hull.equations), depth, allowed)
+    # a widened hull's vertices are its centres' hull's, shifted (a Minkowski sum's vertices are sums of vertices)
+    vertices = np.unique(hull.vertices % len(centers)) if len(thin) else hull.vertices
+    return inside <= allowed, centers[vertices]
 
 
 def _split(part: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -6,8 +6,9 @@ import numpy as np
 import pytest
 from scipy.spatial import ConvexHull
 
+from clapmpc.observation import Camera
 from clapmpc.world.kernels import count_inside, line_ends
-from clapmpc.world.pieces import VoxelGrid, extremes, hull_vertices
+from clapmpc.world.pieces import FreeSpace, PieceConfig, VoxelGrid, decompose, extremes, hull_vertices
 
 
 def _random_voxels(rng: np.random.Generator, n: int, size: int) -> np.ndarray:
@@ -57,7 +58,6 @@ def test_count_inside_counts_points_deep_inside_every_plane_up_to_its_limit(limi
 
 
 def test_seen_free_marks_the_points_a_camera_sees_past() -> None:
-    from clapmpc.observation import Camera
     from clapmpc.world.pieces import pixels_of, seen_free
 
     rng = np.random.default_rng(11)
@@ -75,3 +75,32 @@ def test_seen_free_marks_the_points_a_camera_sees_past() -> None:
     expected[front[ok]] = (d > 0) & (d > z[front[ok]] + 0.01)
     assert 100 < expected.sum() < len(points) - 100
     assert np.array_equal(seen_free(points, {"c": camera}, 0.01), expected)
+
+
+def _looking_down(centre: np.ndarray) -> dict[str, Camera]:
+    """A camera 1 m above ``centre`` that sees through everything below it (every return 2 m away)."""
+    K = np.array([[60.0, 0.0, 32.0], [0.0, 60.0, 32.0], [0.0, 0.0, 1.0]])
+    T = np.eye(4)
+    T[:3, :3] = np.diag([1.0, -1.0, -1.0])  # optical axis down
+    T[:3, 3] = centre + np.array([0.0, 0.0, 1.0])
+    depth = np.full((64, 64), 2.0, np.float32)
+    return {"top": Camera(np.zeros((64, 64, 3), np.uint8), depth, np.full((64, 64), -1, np.int32), K, T)}
+
+
+@pytest.mark.parametrize("thickness", [1, 2, 3])
+def test_a_thin_ring_is_split_around_the_free_space_it_encloses(thickness: int) -> None:
+    """A bin's rim one or two voxels thick is a ring, not a lid: no part's hull covers the hollow it surrounds."""
+    grid = VoxelGrid(np.zeros(3), np.full(3, 0.3), 0.01)
+    ring = np.zeros(grid.shape, dtype=bool)
+    ring[10:20, 10:20, 5 : 5 + thickness] = True
+    ring[12:18, 12:18, 5 : 5 + thickness] = False  # the hollow, seen through from above
+    space = FreeSpace(grid, ring, _looking_down(grid.centers(np.array([15, 15, 5]))))
+    parts = decompose(np.argwhere(ring), space, PieceConfig())
+    hollow = grid.centers(np.argwhere(np.ones((4, 4, thickness), dtype=bool)) + np.array([13, 13, 5]))
+    assert len(parts) > 1
+    for part in parts:
+        planes = ConvexHull(hull_vertices(part.voxels, grid, grow=0.0)).equations
+        assert count_inside(hollow, np.ascontiguousarray(planes), 1e-4, 0) == 0
+    solid = np.zeros(grid.shape, dtype=bool)
+    solid[10:20, 10:20, 5 : 5 + thickness] = True
+    assert len(decompose(np.argwhere(solid), FreeSpace(grid, solid, space.cameras), PieceConfig())) == 1
