@@ -46,6 +46,9 @@ REGION_HALF: dict[Primitive, tuple[float, float, float]] = {
     Primitive.RELEASE: (0.06, 0.06, 0.08),
     Primitive.PRESS: (0.04, 0.04, 0.05),
 }
+# a place touches the support under what the hand holds: its box stops this far below the TCP [m], so a wall that
+# rises beside the hand (a bin's, a drawer's) stays an obstacle to the fingers and to what they hold
+PLACE_TOP = 0.01
 # a push or a pull works on a front (a drawer's, a door's): the hand spans it across the approach
 FRONT_ALONG, FRONT_ACROSS = 0.07, 0.15  # [m] half extents along the approach and across it
 
@@ -74,9 +77,10 @@ def sides_of(points: np.ndarray, region: Region) -> np.ndarray:
 def target_region(intent: Intent) -> Region | None:
     """The box the fingers may touch things in, for ``intent`` (None: a move that touches nothing).
 
-    Centred on the target, sized by the primitive (:data:`REGION_HALF`); a push's or a pull's box
-    is shallow along its approach and wide across it (the hand spans the front it works on:
-    :data:`FRONT_ALONG`, :data:`FRONT_ACROSS`), and covers its whole travel.
+    Centred on the target, sized by the primitive (:data:`REGION_HALF`); a place's box
+    stops :data:`PLACE_TOP` below the target, where the support under what it holds lies; a
+    push's or a pull's box is shallow along its approach and wide across it (the hand spans the
+    front it works on: :data:`FRONT_ALONG`, :data:`FRONT_ACROSS`), and covers its whole travel.
     """
     if intent.primitive in (Primitive.PUSH, Primitive.PULL):
         approach = np.abs(np.asarray(intent.approach, dtype=float))
@@ -87,7 +91,10 @@ def target_region(intent: Intent) -> Region | None:
         return None
     start = np.asarray(intent.T_world_tcp, dtype=float)[:3, 3]
     end = start + np.asarray(intent.direction, dtype=float) * float(intent.distance)
-    return Region(np.minimum(start, end) - h, np.maximum(start, end) + h)
+    lo, hi = np.minimum(start, end) - h, np.maximum(start, end) + h
+    if intent.primitive is Primitive.PLACE:  # (a release opens the fingers around what they hold: all of it)
+        hi[2] = start[2] - PLACE_TOP
+    return Region(lo, hi)
 
 
 @dataclass(frozen=True)

@@ -122,6 +122,27 @@ def test_no_scene_piece_spans_a_pull_s_region(panda: RobotModel) -> None:
         assert not inside.any(), f"{o.name} covers {int(inside.sum())} points of the region's core"
 
 
+def test_a_place_by_a_wall_may_touch_the_floor_under_the_hand_not_the_wall_beside_it(
+    bin_scene: tuple[TaskEnv, PerceivedWorld],
+) -> None:
+    """A place aimed near a bin's wall, at the rim's height: the fingers touched the rim when the region let them."""
+    env, world = bin_scene
+    floor = next(o for o in env.obstacles() if o.name.endswith("bin/floor"))
+    wall = next(o for o in env.obstacles() if "bin/wall" in o.name)
+    centre, at = floor.T_world_obstacle[:3, 3], wall.T_world_obstacle[:3, 3]
+    rim = at + np.array([0.0, 0.0, wall.size[2] / 2 - 0.001])  # the wall's top face
+    target = centre + 0.4 * (at - centre)  # 3.6 cm from the centre towards the wall
+    target[2] = rim[2] + 0.005  # the TCP 4 mm over the rim, as a learned place put it
+    place = Intent(Primitive.PLACE, _pose(target), gripper_width=0.08)
+    obstacles, allowed = world.obstacles(place)
+    touchable = [o for o in obstacles if o.name in allowed]
+    scene = [o for o in obstacles if o.name.startswith(SCENE_PREFIX)]
+    near = centre + 0.4 * (at - centre) * np.array([1.0, 1.0, 0.0]) + [0.0, 0.0, 0.005]  # the floor under it
+    assert min(_distance(o, near) for o in touchable) <= world.config.resolution
+    assert min(_distance(o, rim) for o in scene) <= 0.0  # the rim beside the hand is an obstacle
+    assert min(_distance(o, rim) for o in touchable) > 0.0
+
+
 def test_a_held_object_moves_with_the_hand_and_leaves_the_scene(panda: RobotModel) -> None:
     world, block, grasp = _grasp_scene(panda)
     before = len(world.obstacles(grasp)[1])
