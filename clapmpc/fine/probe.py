@@ -1,6 +1,7 @@
 """The fine stage's collision model for the questions it asks now and then, built when first asked.
 
-Is anything watched near the arm (at a stall)? Which other grasp yaws are free (at a retry)? The
+Is anything watched near the arm (at a stall)? Which other grasp yaws are free (at a retry)? How
+far may the fingers open (at a place's release, beside a wall)? The
 answers need the robot's and the world's geometry as the fine stage sees it, but a perceived
 world changes at every planning tick and wrist refresh, and each rebuild of the pairs costs
 milliseconds: the probe keeps what it was told (obstacles and their moves, the held object, the
@@ -19,6 +20,8 @@ from clapmpc.errors import ClapmpcError
 from clapmpc.fine.collision import CollisionModel
 from clapmpc.fine.obstacles import Obstacle
 from clapmpc.robot.model import RobotModel
+
+OPEN_STEPS = 5  # halvings of the opening searched for the room the fingers have: 8 cm / 32 = 2.5 mm
 
 
 class Probe:
@@ -74,3 +77,31 @@ class Probe:
     def distances(self, q: np.ndarray) -> np.ndarray:
         """Distances of every enabled pair at full configuration ``q`` [m] (:meth:`CollisionModel.distances`)."""
         return self.model.distances(q)
+
+    def room_to_open(self, q_arm: np.ndarray, width: float, wanted: float, allowed: Iterable[str] = ()) -> float:
+        """How wide the fingers at arm joints ``q_arm``, ``width`` apart now, may open towards ``wanted`` [m].
+
+        The widest width up to ``wanted`` at which no watched pair of the gripper's links (``allowed``
+        contacts aside) comes closer than 0 or than it is now: opened at once beside a wall, a finger
+        would swing into it. Closing, or opening where there is room, gives ``wanted``; found to
+        ``OPEN_STEPS`` halvings.
+        """
+        if not wanted > width:
+            return wanted
+        self.allow_contacts(allowed)
+        links = set(self.model.gripper_links())
+        fingers = np.array([a in links for a, _ in self.model.pair_names], dtype=bool)
+        if not fingers.any():
+            return wanted
+
+        def nearest(w: float) -> float:
+            return float(self.distances(self.robot.full_q(q_arm, w))[fingers].min())
+
+        floor = min(0.0, nearest(width))
+        if nearest(wanted) >= floor:
+            return wanted
+        lo, hi = width, wanted
+        for _ in range(OPEN_STEPS):
+            mid = 0.5 * (lo + hi)
+            lo, hi = (mid, hi) if nearest(mid) >= floor else (lo, mid)
+        return lo

@@ -354,7 +354,7 @@ class FineStage:
         there = self.reference.finished and dp <= wp.tolerance  # the rotation's error only then: most ticks are not
         if there and rotation_angle(T[:3, :3].T @ wp.T_world_tcp[:3, :3]) <= rot_tol:
             if wp.gripper_width is not None and wp.gripper_width != self.gripper:
-                self.gripper = wp.gripper_width
+                self.gripper = self.probe.room_to_open(self.q, self.gripper, wp.gripper_width, self._contacts or ())
                 self._set_backend_gripper(self.gripper)  # its collision model moves the fingers too
             self._hold_left = wp.hold
             if wp.hold <= 0.0:

@@ -63,3 +63,18 @@ def test_a_probe_refuses_unknown_and_twice_named_obstacles(panda: RobotModel) ->
         probe.move_obstacle("nope", np.eye(4))
     with pytest.raises(ClapmpcError, match="two obstacles are named 'block'"):
         probe.set_obstacles([BLOCK, BLOCK])
+
+
+def test_the_fingers_open_only_as_far_as_a_wall_beside_them_leaves_room(panda: RobotModel) -> None:
+    """Opened at once beside a bin's wall, a finger swung into it (a place's release)."""
+    wall = Obstacle.box("wall", (0.12, 0.01, 0.05), (0.307, 0.05, 0.495))  # beside the right finger at home
+    probe = Probe(panda, [wall], self_collision=False)
+    open_width = panda.spec.gripper.open_width if panda.spec.gripper is not None else 0.0
+    width = probe.room_to_open(panda.home, 0.0, open_width)
+    assert 0.01 < width < open_width
+    near = probe.distances(panda.full_q(panda.home, width)).min()
+    assert 0.0 <= near < 0.01  # as wide as there is room, to a few millimetres
+    assert probe.distances(panda.full_q(panda.home, open_width)).min() < 0.0  # wide open, it would be in the wall
+    assert probe.room_to_open(panda.home, 0.0, open_width, allowed=("wall",)) == open_width  # the wall may be touched
+    assert Probe(panda, [], self_collision=False).room_to_open(panda.home, 0.0, open_width) == open_width
+    assert probe.room_to_open(panda.home, 0.06, 0.02) == 0.02  # closing is never held back
