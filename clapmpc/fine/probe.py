@@ -81,10 +81,10 @@ class Probe:
     def room_to_open(self, q_arm: np.ndarray, width: float, wanted: float, allowed: Iterable[str] = ()) -> float:
         """How wide the fingers at arm joints ``q_arm``, ``width`` apart now, may open towards ``wanted`` [m].
 
-        The widest width up to ``wanted`` at which no watched pair of the gripper's links (``allowed``
-        contacts aside) comes closer than 0 or than it is now: opened at once beside a wall, a finger
-        would swing into it. Closing, or opening where there is room, gives ``wanted``; found to
-        ``OPEN_STEPS`` halvings.
+        The widest width up to ``wanted`` at which the watched pairs of the gripper's links (``allowed``
+        contacts aside) stay at least 0 apart, or as far as the nearest is now if it is already
+        closer: opened at once beside a wall, a finger would swing into it. Closing, or opening
+        where there is room, gives ``wanted``; found to ``OPEN_STEPS`` halvings.
         """
         if not wanted > width:
             return wanted

@@ -1,10 +1,12 @@
-"""Compiled (numba) kernels of the perceived world's decomposition.
+"""Compiled (numba) kernels of the perceived world: its decomposition and its self-filter.
 
 A bin or a cabinet is split into a dozen parts at every refresh, and each part's convexity test
 and hull ask the same two questions of a few hundred voxels: which voxels end their axis-parallel
 lines, and how many seen-free voxels lie inside a hull. NumPy answers both with sorts and full
 matrix products; these loops answer them in one pass (the second stops as soon as the answer is
-known). Compiled once and cached on disk (``cache=True``), as the fine stage's kernels are.
+known). The self-filter tests each point against the robot's bodies in one loop, stopping at the
+first body it lies in. Compiled once and cached on disk (``cache=True``), as the fine stage's
+kernels are.
 """
 
 from __future__ import annotations
@@ -79,3 +81,37 @@ def seen_through_pixels(
             d = depth[int(v), int(u)]
             if d > 0 and d > z + beyond:
                 free[i] = True
+
+
+@njit(cache=True)
+def drop_inside(
+    points: np.ndarray,
+    rotations: np.ndarray,
+    translations: np.ndarray,
+    spheres: np.ndarray,
+    planes: np.ndarray,
+    offsets: np.ndarray,
+    keep: np.ndarray,
+) -> None:
+    """Clear ``keep`` for the points (N×3, world) inside any body: body k is posed at (``rotations[k]``,
+    ``translations[k]``), bounded by the sphere ``spheres[k]`` (world centre, radius), and is the polytope
+    ``planes[offsets[k]:offsets[k + 1]]`` (rows [n, d]: n·x + d ≤ 0 inside, in its own frame)."""
+    for i in range(points.shape[0]):
+        x, y, z = points[i, 0], points[i, 1], points[i, 2]
+        for k in range(spheres.shape[0]):
+            dx, dy, dz = x - spheres[k, 0], y - spheres[k, 1], z - spheres[k, 2]
+            if dx * dx + dy * dy + dz * dz > spheres[k, 3] * spheres[k, 3]:
+                continue
+            px, py, pz = x - translations[k, 0], y - translations[k, 1], z - translations[k, 2]
+            R = rotations[k]
+            lx = px * R[0, 0] + py * R[1, 0] + pz * R[2, 0]
+            ly = px * R[0, 1] + py * R[1, 1] + pz * R[2, 1]
+            lz = px * R[0, 2] + py * R[1, 2] + pz * R[2, 2]
+            inside = True
+            for f in range(offsets[k], offsets[k + 1]):
+                if planes[f, 0] * lx + planes[f, 1] * ly + planes[f, 2] * lz + planes[f, 3] > 0.0:
+                    inside = False
+                    break
+            if inside:
+                keep[i] = False
+                break

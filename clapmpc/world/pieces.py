@@ -6,10 +6,11 @@ A connected component of occupied voxels is one piece if the convex hull of its 
 no voxel that a camera saw through (its depth there lies beyond the voxel): a block's hull is
 itself, while a bin's hull would fill its inside, where the cameras see the floor. Such a piece
 is split where its occupancy changes most along an axis (a wall ends, the floor begins), and
-each part is tried again. Space no camera saw (behind objects) does not split a piece. Across
-an axis along which a part is one or two voxels thin, its hull is taken over its cubes, not its
-centres, whose hull has the free voxels of its layers on its faces, not inside (a bin's rim cut
-from its walls is a ring, not a lid).
+each part is tried again. Space no camera saw (behind objects) does not split a piece. A part
+one or two voxels thin along an axis has the free voxels of its layers on its centres' hull, not
+inside: its hull is widened by a voxel across that axis, and the free voxels well inside its
+outline are counted (:data:`THIN_DEPTH`, :data:`THIN_FREE`), so a bin's rim cut from its walls
+is a ring of parts, not a lid.
 """
 
 from __future__ import annotations

@@ -18,6 +18,7 @@ from scipy.spatial import ConvexHull
 from clapmpc.errors import PerceptionError
 from clapmpc.robot.model import RobotModel
 from clapmpc.robot.pinocchio_model import geometry_vertices
+from clapmpc.world.kernels import drop_inside
 
 
 @dataclass(frozen=True)
@@ -62,6 +63,7 @@ class SelfFilter:
         for obj in robot.collision_model.geometryObjects:
             poly = Polytope.hull(geometry_vertices(obj.geometry), margin)
             self._links.append((int(obj.parentJoint), obj.placement, poly))
+        self._stacked = _stack([poly for _, _, poly in self._links])
 
     def keep(
         self,
@@ -80,17 +82,33 @@ class SelfFilter:
             return keep
         model, data = self.robot.model, self._data
         pin.forwardKinematics(model, data, self.robot.full_q(np.asarray(q_arm, dtype=float), gripper))
-        frames = [(data.oMi[j] * placement).homogeneous for j, placement, _ in self._links]
-        bodies = [(T, poly) for T, (_, _, poly) in zip(frames, self._links, strict=True)] + list(attached)
-        spheres = np.array([np.r_[T[:3, :3] @ poly.center + T[:3, 3], poly.radius] for T, poly in bodies])
+        poses = np.array([(data.oMi[j] * placement).homogeneous for j, placement, _ in self._links]
+                         + [np.asarray(T, dtype=float) for T, _ in attached]).reshape(-1, 4, 4)  # fmt: skip
+        if not len(poses):  # a robot without collision geometry holding nothing
+            return keep
+        R, t = np.ascontiguousarray(poses[:, :3, :3]), np.ascontiguousarray(poses[:, :3, 3])
+        planes, offsets, centers, radii = self._bodies(attached)
+        spheres = np.concatenate((np.einsum("kij,kj->ki", R, centers) + t, radii[:, None]), axis=1)
         lo, hi = (spheres[:, :3] - spheres[:, 3:]).min(0), (spheres[:, :3] + spheres[:, 3:]).max(0)
         close = np.flatnonzero(np.all((pts >= lo) & (pts <= hi), axis=1))  # inside the robot's bounding box
-        pts = pts[close]
-        for (T, poly), (*c, r) in zip(bodies, spheres, strict=True):
-            R, t = T[:3, :3], T[:3, 3]
-            d = pts - c
-            near = np.flatnonzero(np.einsum("ij,ij->i", d, d) <= r**2)
-            if len(near):
-                local = (pts[near] - t) @ R
-                keep[close[near[poly.inside(local)]]] = False
+        mask = np.ones(len(close), dtype=bool)
+        drop_inside(np.ascontiguousarray(pts[close]), R, t, spheres, planes, offsets, mask)
+        keep[close[~mask]] = False
         return keep
+
+    def _bodies(self, attached: Sequence[tuple[np.ndarray, Polytope]]) -> tuple[np.ndarray, ...]:
+        """The links' polytopes, then ``attached``'s, stacked: face planes (rows [n, d]), where each body's
+        start, bounding-sphere centres (own frame) and radii."""
+        if not attached:
+            return self._stacked
+        polys = [poly for _, _, poly in self._links] + [poly for _, poly in attached]
+        return _stack(polys)
+
+
+def _stack(polys: Sequence[Polytope]) -> tuple[np.ndarray, ...]:
+    """Polytopes' face planes stacked (rows [n, d]), where each one's start, their sphere centres and radii."""
+    planes = np.ascontiguousarray(np.concatenate([np.concatenate((p.A, p.b[:, None]), axis=1) for p in polys]
+                                                 or [np.zeros((0, 4))]))  # fmt: skip
+    offsets = np.cumsum([0] + [len(p.b) for p in polys]).astype(np.int64)
+    centers = np.array([p.center for p in polys], dtype=float).reshape(-1, 3)
+    return planes, offsets, centers, np.array([p.radius for p in polys], dtype=float)

@@ -51,3 +51,22 @@ def test_an_attached_polytope_is_removed_too(panda: RobotModel) -> None:
     points = np.array([[0.7, 0.3, 0.2], [0.7, 0.3, 0.25]])
     keep = SelfFilter(panda, margin=0.0).keep(points, panda.home, attached=[(T, box)])
     assert keep.tolist() == [False, True]
+
+
+def test_the_compiled_filter_drops_exactly_the_points_inside_some_body(panda: RobotModel) -> None:
+    """Against every body's polytope tested on every point, at random configurations, a held polytope included."""
+    f = SelfFilter(panda, 0.015)
+    rng = np.random.default_rng(21)
+    held = Polytope.hull(rng.normal(size=(12, 3)) * 0.03, 0.015)
+    data = panda.model.createData()
+    for k in range(6):
+        q = panda.random_configuration(rng)
+        pin.forwardKinematics(panda.model, data, panda.full_q(q, 0.03))
+        bodies = [((data.oMi[j] * placement).homogeneous, poly) for j, placement, poly in f._links]
+        attached = [(panda.tcp_pose(q, 0.03), held)] if k % 2 else []
+        points = rng.uniform((-0.6, -0.6, -0.1), (0.8, 0.6, 1.1), size=(4000, 3))
+        inside = np.zeros(len(points), dtype=bool)
+        for T, poly in bodies + attached:
+            inside |= poly.inside((points - T[:3, 3]) @ T[:3, :3])
+        assert inside.sum() > 20
+        assert np.array_equal(f.keep(points, q, 0.03, attached), ~inside)
