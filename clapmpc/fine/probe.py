@@ -97,8 +97,11 @@ class Probe:
         def nearest(w: float) -> float:
             return float(self.distances(self.robot.full_q(q_arm, w))[fingers].min())
 
+        at_wanted = nearest(wanted)
+        if at_wanted >= 0.0:
+            return wanted
         floor = min(0.0, nearest(width))
-        if nearest(wanted) >= floor:
+        if at_wanted >= floor:
             return wanted
         lo, hi = width, wanted
         for _ in range(OPEN_STEPS):

@@ -101,8 +101,11 @@ class SelfFilter:
         start, bounding-sphere centres (own frame) and radii."""
         if not attached:
             return self._stacked
-        polys = [poly for _, _, poly in self._links] + [poly for _, poly in attached]
-        return _stack(polys)
+        planes, offsets, centers, radii = self._stacked
+        more = _stack([poly for _, poly in attached])  # only these are stacked anew
+        starts = np.concatenate((offsets, more[1][1:] + offsets[-1]))
+        return (np.ascontiguousarray(np.concatenate((planes, more[0]))), starts,
+                np.concatenate((centers, more[2])), np.concatenate((radii, more[3])))  # fmt: skip
 
 
 def _stack(polys: Sequence[Polytope]) -> tuple[np.ndarray, ...]:
