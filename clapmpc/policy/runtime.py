@@ -38,6 +38,7 @@ from clapmpc.world.perceived import PerceivedWorld, fused_cloud
 LOCAL_HALF = 0.12  # [m] half the side of the cube around the target that a refiner's local cloud covers
 GRIPPER_SLACK = 0.005  # [m] fingers closed this much short of open hold something
 HOLDING = 0.003  # [m] fingers stopped this much short of closed after a grasp hold something
+CLOSING = "grasp"  # the waypoint of a grasp at which the fingers close (where the held piece is found)
 
 
 class Phase(StrEnum):
@@ -159,6 +160,7 @@ class CoarseToFinePolicy(RuntimeSetup):
             self.fine.attach(None)
         self._gripper_seen = self.fine.gripper
         self._q_seen = self.fine.q.copy()
+        self._closed_at: tuple[np.ndarray, float] | None = None  # measured (q, width) as a grasp's fingers closed
         self._cloud: tuple[np.ndarray, np.ndarray] | None = None  # the last planning tick's fused cloud
         self._attempt = 0
         self._ticks = 0
@@ -198,6 +200,8 @@ class CoarseToFinePolicy(RuntimeSetup):
             t0 = time.perf_counter()
             cmd = self.fine.step(state, local=local)
             self.latency.fine_us.append((time.perf_counter() - t0) * 1e6)
+            if cmd.label == CLOSING:
+                self._closed_at = (obs.q, obs.gripper)
             state = None
             self._ticks += 1
             self._since_plan += 1
@@ -333,7 +337,12 @@ class CoarseToFinePolicy(RuntimeSetup):
         if intent.primitive is Primitive.GRASP:
             closed = self.robot.spec.gripper.closed_width if self.robot.spec.gripper is not None else 0.0
             if self._gripper_seen > closed + HOLDING:
-                held = self.world.grasp(intent, self.robot.tcp_pose(np.asarray(self._q_seen), self._gripper_seen))
+                # the piece is found where the fingers closed on it (the grasp is reached only after its
+                # lift, with the hand a lift above the voxels seen), wherever a refiner moved the grasp
+                q, width = self._closed_at or (self._q_seen, self._gripper_seen)
+                self._closed_at = None
+                T = self.robot.tcp_pose(np.asarray(q), width)
+                held = self.world.grasp(replace(intent, T_world_tcp=T), T)
                 if held is not None:
                     self.fine.attach(held)
         elif intent.primitive in (Primitive.PLACE, Primitive.RELEASE) and self.world.held is not None:

@@ -104,3 +104,30 @@ def test_a_perceived_world_is_refreshed_from_the_wrist_between_planning_ticks(
     assert off.wrist_refreshes == 0 and on.error is None and on.success == off.success
     assert on.wrist_refreshes >= 0.5 * on.sim_seconds / 0.1 and on.wrist_ms_per_refresh > 0
     assert on.world_updates == off.world_updates  # the planning ticks' refreshes are the same
+
+
+def test_a_grasped_piece_joins_the_hand_where_the_fingers_closed(
+    panda: RobotModel, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The grasp is reached after its lift; the held piece is found where the fingers closed, a lift below."""
+    from clapmpc.eval.planners import planner_factory
+    from clapmpc.fine.stage import FineStage
+
+    attached: list[tuple[Any, np.ndarray]] = []
+    original = FineStage.attach
+
+    def keep(self: FineStage, held: Any) -> bool:
+        attached.append((held, self.robot.tcp_pose(self.q, self.gripper)))
+        return original(self, held)
+
+    monkeypatch.setattr(FineStage, "attach", keep)
+    oracle = planner_factory("oracle", "", panda)
+    rec = run_episode(find_family("pick_and_lift"), panda, 0, 3, oracle, world="perceived")
+    assert rec.error is None and rec.success
+    held = [(h, T) for h, T in attached if h is not None]
+    assert len(held) == 1
+    piece, T = held[0]
+    v = np.asarray(piece.vertices)
+    assert np.abs(v).max() < 0.06  # the block around the TCP, in its frame
+    assert T[2, 3] > 0.08  # attached once the hand had lifted (TCP z) …
+    assert np.linalg.norm(v.mean(axis=0)) < 0.03  # … with the piece where the fingers closed, not a lift below
