@@ -68,8 +68,8 @@ class FineStage:
         self.config = config = config or FineConfig()
         self.dt = dt
         self.refiner: Refiner = refiner or QPRefiner()
-        self._steering = Steering(robot, self.refiner, config)
-        self.refiner_ms = self._steering.refiner_ms  # the wall time of every refiner call [ms]
+        self.steering = Steering(robot, self.refiner, config)
+        self.refiner_ms = self.steering.refiner_ms  # the wall time of every refiner call [ms]
         self._sync = ArmSync(robot, config)
         self._obstacle_names = tuple(o.name for o in obstacles)
         self.backend = make_backend(config.backend, robot, obstacles, config.ik, config.solver)
@@ -108,7 +108,7 @@ class FineStage:
         self.index = 0
         self.status = Status.IDLE
         self._sync.reset()
-        self._steering.clear()
+        self.steering.clear()
         self._contacts: tuple[str, ...] | None = None
         self._set_contacts(())
 
@@ -168,7 +168,7 @@ class FineStage:
         T_now = self.robot.tcp_pose(self.q, self.gripper)
         solve = functools.partial(solve_tcp, self.robot, self._probe_data, self.q)  # IK from here, joint limits only
         self.waypoints = expand(intent, T_now, self.open_width, self.robot.gripper is not None, solve)
-        self._steering.begin(intent, self.waypoints)
+        self.steering.begin(intent, self.waypoints)
         self._start(0)
         return self.waypoints
 
@@ -181,9 +181,9 @@ class FineStage:
     @property
     def refiner_due(self) -> bool:
         """Will the next :meth:`step` call the refiner? (Then it takes the local observation, if it needs one.)"""
-        if not self._steering.refined or self.status is not Status.TRACKING or self._hold_left is not None:
+        if not self.steering.refined or self.status is not Status.TRACKING or self._hold_left is not None:
             return False
-        return self._steering.due(self.waypoints[self.index].label, self.elapsed)
+        return self.steering.due(self.waypoints[self.index].label, self.elapsed)
 
     def step(
         self, state: RobotState | None = None, dt: float | None = None, local: LocalObservation | None = None
@@ -210,7 +210,7 @@ class FineStage:
             return self._joint_step(dt, resynced)
         if self.refiner_due:
             self._refine(state, local)
-        target = self._steering.chunk_target(self.elapsed, self.waypoints[self.index].T_world_tcp)
+        target = self.steering.chunk_target(self.elapsed, self.waypoints[self.index].T_world_tcp)
         if target is not None:
             self.reference.set_target(target)
         T_ref, twist = self.reference.step()
@@ -278,7 +278,7 @@ class FineStage:
                 self._joint_ref.set_target(np.asarray(self.intent.q_target, dtype=float))
         else:
             self.reference.reset(T_now)
-            if not stopped and not self._steering.retarget_chunk():  # a chunk re-targets it along itself
+            if not stopped and not self.steering.retarget_chunk():  # a chunk re-targets it along itself
                 self.reference.set_target(wp.T_world_tcp)
             # the restarted reference is a new approach: the commanded-progress clock starts over
             self._best_error = np.inf
@@ -291,14 +291,13 @@ class FineStage:
         self.index = index
         wp = self.waypoints[index]
         self.reference.set_target(wp.T_world_tcp)
+        self.elapsed = getattr(self, "elapsed", 0.0) if index else 0.0
+        self.steering.start_segment(self.elapsed)
         self._set_contacts(self._wanted_contacts())
         self.status = Status.TRACKING
-        self.elapsed = getattr(self, "elapsed", 0.0) if index else 0.0
         self._hold_left: float | None = None
-        self._best_error = np.inf
-        self._since_progress = 0.0
+        self._best_error, self._since_progress = np.inf, 0.0
         self._sync.reset_held()
-        self._steering.start_segment(self.elapsed)
 
     def _refine(self, state: RobotState | None, local: LocalObservation | None) -> None:
         """Ask the refiner about the waypoint tracked (from the measured state, if any); steer where it says."""
@@ -306,12 +305,11 @@ class FineStage:
         q = self.q if state is None else np.asarray(state.q, dtype=float)
         dq = self.dq if state is None or state.dq is None else np.asarray(state.dq, dtype=float)
         width = self.gripper if state is None or state.gripper_width is None else float(state.gripper_width)
-        ref = self._steering.refine(self.intent, self.waypoints, self.index, (q, dq, width), local, self.elapsed)
+        ref = self.steering.refine(self.intent, self.waypoints, self.index, (q, dq, width), local, self.elapsed)
         if ref is None:
             return
-        if not ref.collision:  # the unfiltered ablation: the hand ignores the obstacles on this segment
-            self._set_contacts(self._obstacle_names)
-        if self._steering.chunk is None:
+        self._set_contacts(self._wanted_contacts())  # the unfiltered ablation: the hand ignores the obstacles
+        if self.steering.chunk is None:
             self.reference.set_target(self.waypoints[self.index].T_world_tcp)
 
     def _near_obstacle(self) -> bool:
@@ -323,6 +321,8 @@ class FineStage:
     def _wanted_contacts(self) -> tuple[str, ...]:
         if self.intent is None or not self.waypoints:
             return ()
+        if self.steering.unfiltered:  # the ablation's segment: the hand ignores the obstacles
+            return self._obstacle_names
         return self.intent.allowed_contacts if self.waypoints[self.index].contact else ()
 
     def _set_backend_gripper(self, width: float) -> None:

@@ -7,7 +7,8 @@ lies within ``refine_until`` [m] of the TCP (committed). The last pose it return
 waypoint and the later ones by one rigid :func:`~clapmpc.fine.refiner.correction` (at most
 ``max_refinement`` [m], else :class:`~clapmpc.errors.TargetError`); a chunk of several poses also
 steers the reference's way there: pose k is its target from k spacings [s] after the call, the
-waypoint after the last.
+waypoint after the last. :attr:`Steering.key_shift` says how far the key pose has moved (so what
+the fingers may touch can be chosen around where it now is).
 """
 
 from __future__ import annotations
@@ -37,6 +38,8 @@ class Steering:
         self.refined: tuple[str, ...] = ()  # the labels of the waypoints the refiner is asked about
         self.chunk: tuple[np.ndarray, float, float, int] | None = None  # (poses, spacing, start, index tracked)
         self.committed = False  # the segment's refined waypoint came within refine_until: no more calls
+        self.unfiltered = False  # the segment's last refinement is tracked without the collision rows
+        self.key_shift = np.zeros(3)  # how far the refinements have moved the intent's key waypoint [m]
         self.ask_at = 0.0  # elapsed time of the next call [s]
         self.stop_at = 0.0  # elapsed time after which the segment's last target holds [s]
 
@@ -50,6 +53,7 @@ class Steering:
         """A new intent expanded into ``waypoints``: remember them unrefined, and what the refiner is asked about."""
         self.expanded = list(waypoints)
         self.refined = refined_labels(intent) if self.refiner.rate_hz > 0 else ()
+        self.key_shift = np.zeros(3)
         self.refiner.reset()
 
     def start_segment(self, elapsed: float) -> None:
@@ -57,6 +61,7 @@ class Steering:
         self.ask_at = elapsed
         self.stop_at = elapsed + self.config.refine_for
         self.committed = False
+        self.unfiltered = False
         self.chunk = None
 
     def due(self, label: str, elapsed: float) -> bool:
@@ -103,6 +108,10 @@ class Steering:
             )
         for j in range(index, len(waypoints)):
             waypoints[j] = replace(self.expanded[j], T_world_tcp=C @ self.expanded[j].T_world_tcp)
+        k = self._key_index()
+        if index <= k < len(waypoints):
+            self.key_shift = waypoints[k].T_world_tcp[:3, 3] - self.expanded[k].T_world_tcp[:3, 3]
+        self.unfiltered = not ref.collision
         width_ref = float(ref.gripper[-1])
         if np.isfinite(width_ref) and waypoints[index].gripper_width is not None:
             g = self.robot.spec.gripper

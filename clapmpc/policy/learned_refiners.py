@@ -18,8 +18,10 @@ refined key pose).
   TCP poses 0.1 s apart (the current TCP moved by each state and turned by its yaw about the world
   z), with their widths, then the tracked waypoint moved by ``C``: the correction of the key pose to
   where the chunk comes to rest when it does so near the key pose (the demonstrations' chunks stop
-  at the key pose), else none. Its last width is NaN: the primitive closes or opens the gripper
-  as it commands. :class:`UnfilteredDiffusionRefiner` (``diffusion_unfiltered``, also
+  at the key pose), else none. A place's chunk never goes below its key pose (the support's top as
+  the coarse stage saw it, plus what the hand holds): lower would press the object into its
+  support. Its last width is NaN: the primitive closes or opens the gripper as it commands.
+  :class:`UnfilteredDiffusionRefiner` (``diffusion_unfiltered``, also
   ``DiffusionRefiner(collision=False)``) is the ablation whose chunk the QP tracks without its
   collision rows.
 
@@ -234,6 +236,8 @@ class DiffusionRefiner(_LearnedRefiner):
         for h, dyaw in enumerate(c[:, 3]):
             poses[h, :3, :3] = rz(float(dyaw)) @ now[:3, :3]
         key = np.asarray(inp.key_pose, dtype=float)
+        if inp.intent.primitive is Primitive.PLACE:  # lower would press what it holds into (or beside) its support
+            poses[:-1, 2, 3] = np.maximum(poses[:-1, 2, 3], key[2, 3])
         end = poses[-2].copy()
         if inp.intent.primitive in RESISTED:  # contact stops the TCP short: the depth stays the command's
             end[2, 3] = key[2, 3]

@@ -161,6 +161,8 @@ class CoarseToFinePolicy(RuntimeSetup):
         self._gripper_seen = self.fine.gripper
         self._q_seen = self.fine.q.copy()
         self._closed_at: tuple[np.ndarray, float] | None = None  # measured (q, width) as a grasp's fingers closed
+        self._asked, self._region_shift = None, np.zeros(3)
+        self._follows = self.refiner.rate_hz > 0  # a refiner may move the key pose
         self._cloud: tuple[np.ndarray, np.ndarray] | None = None  # the last planning tick's fused cloud
         self._attempt = 0
         self._ticks = 0
@@ -202,6 +204,8 @@ class CoarseToFinePolicy(RuntimeSetup):
             self.latency.fine_us.append((time.perf_counter() - t0) * 1e6)
             if cmd.label == CLOSING:
                 self._closed_at = (obs.q, obs.gripper)
+            if self._follows:
+                self._follow_refined_target()
             state = None
             self._ticks += 1
             self._since_plan += 1
@@ -300,7 +304,7 @@ class CoarseToFinePolicy(RuntimeSetup):
                 self._record(intent, "low_confidence")
                 self._fail_step("low_confidence")
                 return
-            intent = self._with_contacts(intent)
+            intent = self._chosen_contacts(intent)
             try:
                 self.fine.set_intent(intent)
             except TargetError:  # outside the workspace or the joint limits
@@ -370,7 +374,7 @@ class CoarseToFinePolicy(RuntimeSetup):
         if self._yaws is None:
             self._yaws = other_yaws(self.current, self.robot, self.fine.probe.model, self.fine.q, self.fine.gripper)
         while self._yaws:
-            intent = self._with_contacts(self._yaws.pop(0))
+            intent = self._chosen_contacts(self._yaws.pop(0))
             try:
                 self.fine.set_intent(intent)
             except TargetError:

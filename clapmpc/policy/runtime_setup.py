@@ -1,6 +1,7 @@
 """What :class:`~clapmpc.policy.runtime.CoarseToFinePolicy` lets a user set at runtime: where the
-robot stands, where its tool point is, what it avoids, and the clock the observations keep; and
-the refresh of a perceived world from the wrist camera between planning ticks."""
+robot stands, where its tool point is, what it avoids, and the clock the observations keep; the
+refresh of a perceived world from the wrist camera between planning ticks; and what the fingers
+may touch once a refiner has moved the intent's key pose (chosen around where it now is)."""
 
 from __future__ import annotations
 
@@ -19,6 +20,7 @@ from clapmpc.observation import Observation
 from clapmpc.world.perceived import PerceivedWorld
 
 MAX_TICKS = 500  # [ticks] the most one act() advances the fine stage (1 s at 2 ms): a longer pause is not replayed
+REGION_FOLLOW = 0.005  # [m] a refined key pose this far from where the contacts were chosen has them chosen again
 
 
 class RuntimeSetup:
@@ -37,6 +39,11 @@ class RuntimeSetup:
     current: Intent | None
     _ticks: int
     _wrist_next: float
+    _asked: Intent | None  # the current intent as it came, before its contacts were chosen
+    _region_shift: np.ndarray  # the key pose's shift [m] the contacts were chosen for
+
+    def _with_contacts(self, intent: Intent) -> Intent:
+        raise NotImplementedError  # CoarseToFinePolicy's
 
     def reset(self, instruction: str, q: np.ndarray | None = None, gripper: float | None = None) -> None: ...
 
@@ -104,10 +111,45 @@ class RuntimeSetup:
         """Refresh the world from the wrist camera; the fine stage goes on with the current intent in the new one."""
         assert self.world is not None and self.current is not None and obs.wrist is not None
         self._wrist_next = self._ticks * self.dt + float(self.config.wrist_every)
-        world = self.world.update_wrist(obs.wrist, obs.q, obs.gripper, self.current)
-        if world is None or self.fine.intent is None:
+        world = self.world.update_wrist(obs.wrist, obs.q, obs.gripper, self._region_intent(self.current))
+        if world is not None:
+            self._go_on_with(*world)
+
+    def _go_on_with(self, obstacles: Sequence[Obstacle] | None, allowed: tuple[str, ...]) -> None:
+        """The fine stage goes on with the current intent, touching ``allowed`` among ``obstacles`` (None: the same)."""
+        if self.current is None or self.fine.intent is None:
             return
-        obstacles, allowed = world
         self.current = replace(self.current, allowed_contacts=allowed)
         self.fine.intent = replace(self.fine.intent, allowed_contacts=allowed)  # the target's pieces, renamed
-        self.fine.set_obstacles(obstacles)
+        self.fine.set_obstacles(list(self._obstacles.values()) if obstacles is None else obstacles)
+
+    # -- the contacts follow a refined key pose -------------------------------------------------
+    def _chosen_contacts(self, intent: Intent) -> Intent:
+        """The intent about to start, with its contacts (kept as it came, for a refined target to move)."""
+        self._asked, self._region_shift = intent, np.zeros(3)
+        return self._with_contacts(intent)
+
+    def _region_intent(self, intent: Intent) -> Intent:
+        """``intent`` moved by the refiner's shift of its key pose (the intent whose region the contacts are for)."""
+        if not self._region_shift.any():
+            return intent
+        T = np.array(intent.T_world_tcp, dtype=float)
+        T[:3, 3] += self._region_shift
+        return replace(intent, T_world_tcp=T)
+
+    def _follow_refined_target(self) -> None:
+        """A refiner moved the key pose more than REGION_FOLLOW: choose what the fingers may touch around it again.
+
+        The region the fingers may touch (:func:`clapmpc.world.perceived.target_region`) is centred
+        on the coarse target when the intent starts; a grasp or a place the refiner moved by a few
+        centimetres would otherwise close on, or set down beside, the edge of that region.
+        """
+        shift = self.fine.steering.key_shift
+        if self._asked is None or float(np.linalg.norm(shift - self._region_shift)) < REGION_FOLLOW:
+            return
+        self._region_shift = shift.copy()
+        moved = self._region_intent(self._asked)
+        if self.world is not None:
+            self._go_on_with(*self.world.obstacles(moved))
+        elif not self._asked.allowed_contacts:  # contacts chosen by geometry (named ones stay)
+            self._go_on_with(None, self._with_contacts(moved).allowed_contacts)

@@ -95,6 +95,7 @@ def test_a_residual_moves_the_approach_the_key_pose_and_the_lift(panda: RobotMod
         np.testing.assert_allclose(moved[:3, 3] - before[:3, 3], [0.02, -0.01, 0.0], atol=0.006)
     assert grasp_pose is not None  # the fingers closed at the corrected key pose
     np.testing.assert_allclose(grasp_pose[:3, 3], [0.52, -0.01, 0.03], atol=2e-3)
+    np.testing.assert_allclose(stage.steering.key_shift, [0.02, -0.01, 0.0], atol=1e-9)
 
 
 def test_a_refinement_beyond_the_limit_is_refused(panda: RobotModel) -> None:

@@ -180,6 +180,24 @@ def test_a_blocked_grasp_turns_the_hand_before_asking_the_planner(panda: RobotMo
     assert abs(final[:3, 1] @ fingers_y) < 0.75  # it grasped turned
 
 
+def test_what_the_fingers_may_touch_follows_a_refined_grasp(panda: RobotModel) -> None:
+    """A refiner moves the grasp 8 cm: the block there, outside the coarse target's region, may now be touched."""
+    from tests.fine.test_refiner import ShiftRefiner
+
+    T = _target(panda, 0.1, 0.0, -0.25)
+    block = Obstacle.box("obj/block", (0.04, 0.04, 0.04), tuple(T[:3, 3] + [0.08, 0.0, 0.0]))
+    grasp = Intent(Primitive.GRASP, T, gripper_width=0.0, step_text="grasp it")
+    policy = CoarseToFinePolicy(panda, ScriptedPlanner([grasp]), obstacles=[block], refiner=ShiftRefiner((0.08, 0, 0)))
+    policy.reset("grasp it")
+    assert policy._with_contacts(grasp).allowed_contacts == ()  # around the coarse target: not the block
+    arm = KinematicArm(panda)
+    for _ in range(50):
+        arm.q = policy.act(arm.observe()).q.copy()
+    assert policy.current is not None and policy.current.allowed_contacts == ("obj/block",)
+    assert policy.fine.intent is not None and policy.fine.intent.allowed_contacts == ("obj/block",)
+    np.testing.assert_allclose(policy.fine.steering.key_shift, [0.08, 0.0, 0.0], atol=1e-9)
+
+
 def test_obstacles_are_added_moved_and_removed_by_name(panda: RobotModel) -> None:
     policy = CoarseToFinePolicy(panda, ScriptedPlanner([]))
     policy.add_obstacle(Obstacle.box("crate", (0.1, 0.1, 0.1), (0.5, 0.0, 0.05)))
