@@ -18,9 +18,10 @@ refined key pose).
   TCP poses 0.1 s apart (the current TCP moved by each state and turned by its yaw about the world
   z), with their widths, then the tracked waypoint moved by ``C``: the correction of the key pose to
   where the chunk comes to rest when it does so near the key pose (the demonstrations' chunks stop
-  at the key pose), else none. A place's chunk never goes below its key pose (the support's top as
-  the coarse stage saw it, plus what the hand holds): lower would press the object into its
-  support. Its last width is NaN: the primitive closes or opens the gripper as it commands.
+  at the key pose), else none. The chunk of a place, a press, a push or a pull goes no farther
+  along the approach than the key pose (what it meets there: a place's support, a button, a
+  handle), and the rest of a press, push or pull keeps the key pose's depth along the approach.
+  Its last width is NaN: the primitive closes or opens the gripper as it commands.
   :class:`UnfilteredDiffusionRefiner` (``diffusion_unfiltered``, also
   ``DiffusionRefiner(collision=False)``) is the ablation whose chunk the QP tracks without its
   collision rows.
@@ -62,6 +63,7 @@ from clapmpc.robot.model import RobotModel
 DEFAULT_OPEN = 0.08  # [m] the gripper's opening when the robot has no gripper spec
 REST = 0.003  # [m] a chunk whose last two states are closer than this comes to rest
 RESISTED = (Primitive.PRESS, Primitive.PUSH, Primitive.PULL)  # their key pose meets something that resists
+STOPPED = (Primitive.PLACE, *RESISTED)  # their chunk goes no farther along the approach than the key pose
 KEY_RADIUS = 0.05  # [m] … and its rest is taken for the key pose only this close to the expanded one
 
 
@@ -236,11 +238,14 @@ class DiffusionRefiner(_LearnedRefiner):
         for h, dyaw in enumerate(c[:, 3]):
             poses[h, :3, :3] = rz(float(dyaw)) @ now[:3, :3]
         key = np.asarray(inp.key_pose, dtype=float)
-        if inp.intent.primitive is Primitive.PLACE:  # lower would press what it holds into (or beside) its support
-            poses[:-1, 2, 3] = np.maximum(poses[:-1, 2, 3], key[2, 3])
+        a = np.asarray(inp.intent.approach, dtype=float)
+        a /= np.linalg.norm(a)
+        if inp.intent.primitive in STOPPED:  # past the key pose along the approach is into what it meets
+            past = (poses[:-1, :3, 3] - key[:3, 3]) @ a
+            poses[:-1, :3, 3] -= np.maximum(past, 0.0)[:, None] * a
         end = poses[-2].copy()
-        if inp.intent.primitive in RESISTED:  # contact stops the TCP short: the depth stays the command's
-            end[2, 3] = key[2, 3]
+        if inp.intent.primitive in RESISTED:  # contact stops the TCP short: the depth along the approach stays
+            end[:3, 3] -= float((end[:3, 3] - key[:3, 3]) @ a) * a
         rests = np.linalg.norm(c[-1, :3] - c[-2, :3]) < REST
         C = correction(key, end) if rests and np.linalg.norm(end[:3, 3] - key[:3, 3]) < KEY_RADIUS else np.eye(4)
         poses[-1] = C @ np.asarray(inp.waypoint_pose, dtype=float)

@@ -169,26 +169,36 @@ def test_a_chunk_at_rest_near_the_key_pose_corrects_it(
         assert np.allclose(out.poses[4, :3, 3], inp.key_pose[:3, 3] + rest)
 
 
-def test_a_place_chunk_never_goes_below_the_place(
-    checkpoint: Path, panda: RobotModel, monkeypatch: pytest.MonkeyPatch
+@pytest.mark.parametrize(("primitive", "approach", "label"), [
+    (Primitive.PLACE, (0.0, 0.0, -1.0), "place"), (Primitive.PULL, (1.0, 0.0, 0.0), "grasp handle"),
+])  # fmt: skip
+def test_a_chunk_goes_no_farther_than_the_key_pose_along_the_approach(
+    checkpoint: Path,
+    panda: RobotModel,
+    monkeypatch: pytest.MonkeyPatch,
+    primitive: Primitive,
+    approach: tuple[float, float, float],
+    label: str,
 ) -> None:
-    """Below the place pose the held object would be pressed into its support (or set down beside it)."""
+    """Past a place or a handle along the approach, the hand or what it holds would be pressed into it."""
     refiner = DiffusionRefiner.load(checkpoint, panda)
     base = _inputs()[0]
-    place = dataclasses.replace(base.intent, primitive=Primitive.PLACE, gripper_width=None)
-    inp = dataclasses.replace(base, intent=place, waypoint="place", waypoint_pose=base.key_pose)
-    goal = inp.key_pose[:3, 3] + np.array([0.01, 0.0, -0.03]) - inp.T_world_tcp[:3, 3]  # 3 cm under the place
+    a = np.asarray(approach)
+    intent = dataclasses.replace(base.intent, primitive=primitive, gripper_width=None, approach=approach)
+    inp = dataclasses.replace(base, intent=intent, waypoint=label, waypoint_pose=base.key_pose)
+    side = np.array([0.0, 0.01, 0.0]) if primitive is Primitive.PULL else np.array([0.01, 0.0, 0.0])
+    goal = inp.key_pose[:3, 3] + side + 0.03 * a - inp.T_world_tcp[:3, 3]  # 3 cm past the key pose
     states = np.zeros((8, 5))
     states[:, :3] = np.minimum(np.arange(1, 9) / 5, 1.0)[:, None] * goal
     monkeypatch.setattr(refiner.model, "sample", lambda cond, gen: torch.tensor(states)[None])
     out = refiner.refine(inp)
     assert out is not None
     out.validate()
-    assert out.poses[:, 2, 3].min() >= inp.key_pose[2, 3] - 1e-9
-    np.testing.assert_allclose(out.poses[-1, :3, 3], inp.key_pose[:3, 3] + [0.01, 0.0, 0.0], atol=1e-9)
-    grasp = dataclasses.replace(inp, intent=base.intent)  # a grasp's chunk may go lower (the table is watched)
-    low = refiner.refine(grasp)
-    assert low is not None and low.poses[:-1, 2, 3].min() < inp.key_pose[2, 3] - 0.02
+    assert ((out.poses[:, :3, 3] - inp.key_pose[:3, 3]) @ a).max() <= 1e-9
+    np.testing.assert_allclose(out.poses[-1, :3, 3], inp.key_pose[:3, 3] + side, atol=1e-9)  # moved across only
+    grasp = dataclasses.replace(inp, intent=dataclasses.replace(base.intent, approach=approach))
+    free = refiner.refine(grasp)  # a grasp's chunk may go on (what lies past it is watched)
+    assert free is not None and ((free.poses[:-1, :3, 3] - inp.key_pose[:3, 3]) @ a).max() > 0.02
 
 
 def test_the_run_time_refiners_load_no_simulator_data_or_training_code() -> None:
