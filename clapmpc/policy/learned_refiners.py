@@ -20,7 +20,8 @@ refined key pose).
   where the chunk comes to rest when it does so near the key pose (the demonstrations' chunks stop
   at the key pose), else none. The chunk of a place, a press, a push or a pull goes no farther
   along the approach than the key pose (what it meets there: a place's support, a button, a
-  handle), and the rest of a press, push or pull keeps the key pose's depth along the approach.
+  handle), and the rest of a press, push or pull keeps the key pose's depth along the approach and
+  its height (the next drawer's handle lies a hand's span above or below).
   Its last width is NaN: the primitive closes or opens the gripper as it commands.
   :class:`UnfilteredDiffusionRefiner` (``diffusion_unfiltered``, also
   ``DiffusionRefiner(collision=False)``) is the ablation whose chunk the QP tracks without its
@@ -244,8 +245,9 @@ class DiffusionRefiner(_LearnedRefiner):
             past = (poses[:-1, :3, 3] - key[:3, 3]) @ a
             poses[:-1, :3, 3] -= np.maximum(past, 0.0)[:, None] * a
         end = poses[-2].copy()
-        if inp.intent.primitive in RESISTED:  # contact stops the TCP short: the depth along the approach stays
+        if inp.intent.primitive in RESISTED:  # contact stops the TCP short: its depth along the approach stays,
             end[:3, 3] -= float((end[:3, 3] - key[:3, 3]) @ a) * a
+            end[2, 3] = key[2, 3]  # and its height (a handle's neighbours lie above and below it)
         rests = np.linalg.norm(c[-1, :3] - c[-2, :3]) < REST
         C = correction(key, end) if rests and np.linalg.norm(end[:3, 3] - key[:3, 3]) < KEY_RADIUS else np.eye(4)
         poses[-1] = C @ np.asarray(inp.waypoint_pose, dtype=float)

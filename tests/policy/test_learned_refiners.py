@@ -187,7 +187,8 @@ def test_a_chunk_goes_no_farther_than_the_key_pose_along_the_approach(
     intent = dataclasses.replace(base.intent, primitive=primitive, gripper_width=None, approach=approach)
     inp = dataclasses.replace(base, intent=intent, waypoint=label, waypoint_pose=base.key_pose)
     side = np.array([0.0, 0.01, 0.0]) if primitive is Primitive.PULL else np.array([0.01, 0.0, 0.0])
-    goal = inp.key_pose[:3, 3] + side + 0.03 * a - inp.T_world_tcp[:3, 3]  # 3 cm past the key pose
+    up = np.array([0.0, 0.0, 0.02]) if primitive is Primitive.PULL else np.zeros(3)  # a pull keeps its height
+    goal = inp.key_pose[:3, 3] + side + up + 0.03 * a - inp.T_world_tcp[:3, 3]  # 3 cm past the key pose
     states = np.zeros((8, 5))
     states[:, :3] = np.minimum(np.arange(1, 9) / 5, 1.0)[:, None] * goal
     monkeypatch.setattr(refiner.model, "sample", lambda cond, gen: torch.tensor(states)[None])
