@@ -20,8 +20,10 @@ refined key pose).
   where the chunk comes to rest when it does so near the key pose (the demonstrations' chunks stop
   at the key pose), else none. The chunk of a place, a press, a push or a pull goes no farther
   along the approach than the key pose (what it meets there: a place's support, a button, a
-  handle), and the rest of a press, push or pull keeps the key pose's depth along the approach and
-  its height (the next drawer's handle lies a hand's span above or below).
+  handle); on the last leg of a press, push or pull it runs straight along the approach onto the
+  key pose (a chunk that wandered across a handle bar came down onto it and the hand was pushed
+  up into the next drawer's handle), and its rest keeps the key pose's depth along the approach
+  and its height.
   Its last width is NaN: the primitive closes or opens the gripper as it commands.
   :class:`UnfilteredDiffusionRefiner` (``diffusion_unfiltered``, also
   ``DiffusionRefiner(collision=False)``) is the ablation whose chunk the QP tracks without its
@@ -242,8 +244,11 @@ class DiffusionRefiner(_LearnedRefiner):
         a = np.asarray(inp.intent.approach, dtype=float)
         a /= np.linalg.norm(a)
         if inp.intent.primitive in STOPPED:  # past the key pose along the approach is into what it meets
-            past = (poses[:-1, :3, 3] - key[:3, 3]) @ a
-            poses[:-1, :3, 3] -= np.maximum(past, 0.0)[:, None] * a
+            along = (poses[:-1, :3, 3] - key[:3, 3]) @ a
+            if inp.intent.primitive in RESISTED and self._on_key(inp):  # the last leg: straight onto the key pose
+                poses[:-1, :3, 3] = key[:3, 3] + np.minimum(along, 0.0)[:, None] * a
+            else:
+                poses[:-1, :3, 3] -= np.maximum(along, 0.0)[:, None] * a
         end = poses[-2].copy()
         if inp.intent.primitive in RESISTED:  # contact stops the TCP short: its depth along the approach stays,
             end[:3, 3] -= float((end[:3, 3] - key[:3, 3]) @ a) * a

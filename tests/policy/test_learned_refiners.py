@@ -15,7 +15,7 @@ from clapmpc.coarse.refiner_diffusion import DiffusionRefinerNet
 from clapmpc.coarse.refiner_inputs import REFINED_LABELS
 from clapmpc.coarse.refiner_residual import ResidualRefinerNet
 from clapmpc.errors import CheckpointError
-from clapmpc.fine.refiner import APPROACH_LABELS, LocalObservation, Refiner, RefinerInput, correction
+from clapmpc.fine.refiner import APPROACH_LABELS, LocalObservation, Refinement, Refiner, RefinerInput, correction
 from clapmpc.geometry.se3 import rotation_angle
 from clapmpc.intent import Intent, Primitive
 from clapmpc.observation import Camera
@@ -169,37 +169,48 @@ def test_a_chunk_at_rest_near_the_key_pose_corrects_it(
         assert np.allclose(out.poses[4, :3, 3], inp.key_pose[:3, 3] + rest)
 
 
-@pytest.mark.parametrize(("primitive", "approach", "label"), [
-    (Primitive.PLACE, (0.0, 0.0, -1.0), "place"), (Primitive.PULL, (1.0, 0.0, 0.0), "grasp handle"),
-])  # fmt: skip
+def _resting_at(refiner: DiffusionRefiner, inp: RefinerInput, rest: np.ndarray, mp: pytest.MonkeyPatch) -> Refinement:
+    """The refinement of a chunk that comes to rest at ``rest`` [m] (world) after 0.5 s."""
+    states = np.zeros((8, 5))
+    states[:, :3] = np.minimum(np.arange(1, 9) / 5, 1.0)[:, None] * (rest - inp.T_world_tcp[:3, 3])
+    mp.setattr(refiner.model, "sample", lambda cond, gen: torch.tensor(states)[None])
+    out = refiner.refine(inp)
+    assert out is not None
+    out.validate()
+    return out
+
+
 def test_a_chunk_goes_no_farther_than_the_key_pose_along_the_approach(
-    checkpoint: Path,
-    panda: RobotModel,
-    monkeypatch: pytest.MonkeyPatch,
-    primitive: Primitive,
-    approach: tuple[float, float, float],
-    label: str,
+    checkpoint: Path, panda: RobotModel, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     """Past a place or a handle along the approach, the hand or what it holds would be pressed into it."""
     refiner = DiffusionRefiner.load(checkpoint, panda)
     base = _inputs()[0]
-    a = np.asarray(approach)
-    intent = dataclasses.replace(base.intent, primitive=primitive, gripper_width=None, approach=approach)
-    inp = dataclasses.replace(base, intent=intent, waypoint=label, waypoint_pose=base.key_pose)
-    side = np.array([0.0, 0.01, 0.0]) if primitive is Primitive.PULL else np.array([0.01, 0.0, 0.0])
-    up = np.array([0.0, 0.0, 0.02]) if primitive is Primitive.PULL else np.zeros(3)  # a pull keeps its height
-    goal = inp.key_pose[:3, 3] + side + up + 0.03 * a - inp.T_world_tcp[:3, 3]  # 3 cm past the key pose
-    states = np.zeros((8, 5))
-    states[:, :3] = np.minimum(np.arange(1, 9) / 5, 1.0)[:, None] * goal
-    monkeypatch.setattr(refiner.model, "sample", lambda cond, gen: torch.tensor(states)[None])
-    out = refiner.refine(inp)
-    assert out is not None
-    out.validate()
-    assert ((out.poses[:, :3, 3] - inp.key_pose[:3, 3]) @ a).max() <= 1e-9
-    np.testing.assert_allclose(out.poses[-1, :3, 3], inp.key_pose[:3, 3] + side, atol=1e-9)  # moved across only
-    grasp = dataclasses.replace(inp, intent=dataclasses.replace(base.intent, approach=approach))
-    free = refiner.refine(grasp)  # a grasp's chunk may go on (what lies past it is watched)
-    assert free is not None and ((free.poses[:-1, :3, 3] - inp.key_pose[:3, 3]) @ a).max() > 0.02
+    key = base.key_pose[:3, 3]
+    # a place: 3 cm under the place pose is held at it; the rest's sideways move corrects the place
+    place = dataclasses.replace(base.intent, primitive=Primitive.PLACE, gripper_width=None)
+    inp = dataclasses.replace(base, intent=place, waypoint="place", waypoint_pose=base.key_pose)
+    out = _resting_at(refiner, inp, key + np.array([0.01, 0.0, -0.03]), monkeypatch)
+    assert out.poses[:, 2, 3].min() >= key[2] - 1e-9
+    np.testing.assert_allclose(out.poses[-1, :3, 3], key + np.array([0.01, 0.0, 0.0]), atol=1e-9)
+    # a pull (approach +x): on the leg before, a rest past the handle corrects it sideways only, never
+    # deeper nor higher; on the last leg the chunk runs straight along the approach onto the handle
+    a = np.array([1.0, 0.0, 0.0])
+    pull = dataclasses.replace(base.intent, primitive=Primitive.PULL, gripper_width=None, approach=tuple(a))
+    before = dataclasses.replace(base, intent=pull, waypoint="pre-grasp", waypoint_pose=base.waypoint_pose)
+    out = _resting_at(refiner, before, key + np.array([0.03, 0.01, 0.02]), monkeypatch)
+    assert ((out.poses[:-1, :3, 3] - key) @ a).max() <= 1e-9
+    moved = correction(before.waypoint_pose, out.poses[-1]) @ before.key_pose
+    np.testing.assert_allclose(moved[:3, 3], key + np.array([0.0, 0.01, 0.0]), atol=1e-9)
+    last = dataclasses.replace(before, waypoint="grasp handle", waypoint_pose=base.key_pose)
+    out = _resting_at(refiner, last, key + np.array([0.03, 0.01, 0.02]), monkeypatch)
+    off_line = out.poses[:, :3, 3] - key
+    off_line -= (off_line @ a)[:, None] * a
+    assert np.abs(off_line).max() <= 1e-9 and ((out.poses[:, :3, 3] - key) @ a).max() <= 1e-9
+    # a grasp's chunk may go on (what lies past it is watched)
+    grasp = dataclasses.replace(inp, intent=base.intent)
+    free = _resting_at(refiner, grasp, key + np.array([0.01, 0.0, -0.03]), monkeypatch)
+    assert free.poses[:-1, 2, 3].min() < key[2] - 0.02
 
 
 def test_the_run_time_refiners_load_no_simulator_data_or_training_code() -> None:
