@@ -14,7 +14,7 @@ import numpy as np
 
 from clapmpc.errors import ConfigError, ObservationError
 from clapmpc.fine.obstacles import Obstacle
-from clapmpc.fine.stage import FineStage
+from clapmpc.fine.stage import FineStage, Status
 from clapmpc.intent import Intent
 from clapmpc.observation import Observation
 from clapmpc.world.perceived import PerceivedWorld
@@ -41,6 +41,7 @@ class RuntimeSetup:
     _wrist_next: float
     _asked: Intent | None  # the current intent as it came, before its contacts were chosen
     _region_shift: np.ndarray  # the key pose's shift [m] the contacts were chosen for
+    _calls_seen: int = 0  # refiner calls seen when the contacts were last looked at
 
     def _with_contacts(self, intent: Intent) -> Intent:
         raise NotImplementedError  # CoarseToFinePolicy's
@@ -126,7 +127,7 @@ class RuntimeSetup:
     # -- the contacts follow a refined key pose -------------------------------------------------
     def _chosen_contacts(self, intent: Intent) -> Intent:
         """The intent about to start, with its contacts (kept as it came, for a refined target to move)."""
-        self._asked, self._region_shift = intent, np.zeros(3)
+        self._asked, self._region_shift, self._calls_seen = intent, np.zeros(3), len(self.fine.refiner_ms)
         return self._with_contacts(intent)
 
     def _region_intent(self, intent: Intent) -> Intent:
@@ -144,8 +145,14 @@ class RuntimeSetup:
         on the coarse target when the intent starts; a grasp or a place the refiner moved by a few
         centimetres would otherwise close on, or set down beside, the edge of that region.
         """
+        calls = len(self.fine.refiner_ms)
+        if calls == self._calls_seen:  # the key pose moves only at a refiner call
+            return
+        self._calls_seen = calls
         shift = self.fine.steering.key_shift
-        if self._asked is None or float(np.linalg.norm(shift - self._region_shift)) < REGION_FOLLOW:
+        if self._asked is None or self.fine.status is not Status.TRACKING:  # (an intent that did not start)
+            return
+        if float(np.linalg.norm(shift - self._region_shift)) < REGION_FOLLOW:
             return
         self._region_shift = shift.copy()
         moved = self._region_intent(self._asked)
