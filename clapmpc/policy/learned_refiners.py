@@ -18,12 +18,12 @@ refined key pose).
   TCP poses 0.1 s apart (the current TCP moved by each state and turned by its yaw about the world
   z), with their widths, then the tracked waypoint moved by ``C``: the correction of the key pose to
   where the chunk comes to rest when it does so near the key pose (the demonstrations' chunks stop
-  at the key pose), else none. The chunk of a place, a press, a push or a pull goes no farther
-  along the approach than the key pose (what it meets there: a place's support, a button, a
-  handle); on the last leg of a press, push or pull it runs straight along the approach onto the
-  key pose (a chunk that wandered across a handle bar came down onto it and the hand was pushed
-  up into the next drawer's handle), and its rest keeps the key pose's depth along the approach
-  and its height.
+  at the key pose), else none. The chunk of a place, a push or a pull goes no farther along the
+  approach than the key pose (what it meets there: a place's support, the table behind a pushed
+  object, a drawer's front); a press's may (a button gives). On the last leg of a press, push or
+  pull it runs straight along the approach (a chunk that wandered across a handle bar came down
+  onto it and the hand was pushed up into the next drawer's handle), and its rest keeps the key
+  pose's depth along the approach and its height.
   Its last width is NaN: the primitive closes or opens the gripper as it commands.
   :class:`UnfilteredDiffusionRefiner` (``diffusion_unfiltered``, also
   ``DiffusionRefiner(collision=False)``) is the ablation whose chunk the QP tracks without its
@@ -66,7 +66,7 @@ from clapmpc.robot.model import RobotModel
 DEFAULT_OPEN = 0.08  # [m] the gripper's opening when the robot has no gripper spec
 REST = 0.003  # [m] a chunk whose last two states are closer than this comes to rest
 RESISTED = (Primitive.PRESS, Primitive.PUSH, Primitive.PULL)  # their key pose meets something that resists
-STOPPED = (Primitive.PLACE, *RESISTED)  # their chunk goes no farther along the approach than the key pose
+STOPPED = (Primitive.PLACE, Primitive.PUSH, Primitive.PULL)  # their chunk goes no farther along the approach
 KEY_RADIUS = 0.05  # [m] … and its rest is taken for the key pose only this close to the expanded one
 
 
@@ -243,12 +243,13 @@ class DiffusionRefiner(_LearnedRefiner):
         key = np.asarray(inp.key_pose, dtype=float)
         a = np.asarray(inp.intent.approach, dtype=float)
         a /= np.linalg.norm(a)
-        if inp.intent.primitive in STOPPED:  # past the key pose along the approach is into what it meets
-            along = (poses[:-1, :3, 3] - key[:3, 3]) @ a
-            if inp.intent.primitive in RESISTED and self._on_key(inp):  # the last leg: straight onto the key pose
-                poses[:-1, :3, 3] = key[:3, 3] + np.minimum(along, 0.0)[:, None] * a
-            else:
-                poses[:-1, :3, 3] -= np.maximum(along, 0.0)[:, None] * a
+        primitive = inp.intent.primitive
+        along = (poses[:-1, :3, 3] - key[:3, 3]) @ a
+        past = np.maximum(along, 0.0) if primitive in STOPPED else np.zeros_like(along)  # into what it meets there
+        if primitive in RESISTED and self._on_key(inp):  # the last leg: straight along the approach
+            poses[:-1, :3, 3] = key[:3, 3] + (along - past)[:, None] * a
+        else:
+            poses[:-1, :3, 3] -= past[:, None] * a
         end = poses[-2].copy()
         if inp.intent.primitive in RESISTED:  # contact stops the TCP short: its depth along the approach stays,
             end[:3, 3] -= float((end[:3, 3] - key[:3, 3]) @ a) * a

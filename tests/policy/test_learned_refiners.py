@@ -207,6 +207,12 @@ def test_a_chunk_goes_no_farther_than_the_key_pose_along_the_approach(
     off_line = out.poses[:, :3, 3] - key
     off_line -= (off_line @ a)[:, None] * a
     assert np.abs(off_line).max() <= 1e-9 and ((out.poses[:, :3, 3] - key) @ a).max() <= 1e-9
+    # a press runs straight down onto the button on its last leg, and may go on through its travel
+    press = dataclasses.replace(base.intent, primitive=Primitive.PRESS, gripper_width=None)
+    pushing = dataclasses.replace(base, intent=press, waypoint="press", waypoint_pose=base.key_pose)
+    out = _resting_at(refiner, pushing, key + np.array([0.01, 0.01, -0.03]), monkeypatch)
+    np.testing.assert_allclose(out.poses[:-1, :2, 3], np.repeat(key[None, :2], 8, axis=0), atol=1e-9)
+    assert out.poses[:-1, 2, 3].min() < key[2] - 0.02
     # a grasp's chunk may go on (what lies past it is watched)
     grasp = dataclasses.replace(inp, intent=base.intent)
     free = _resting_at(refiner, grasp, key + np.array([0.01, 0.0, -0.03]), monkeypatch)
