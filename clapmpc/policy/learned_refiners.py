@@ -251,7 +251,7 @@ class DiffusionRefiner(_LearnedRefiner):
         else:
             poses[:-1, :3, 3] -= past[:, None] * a
         end = poses[-2].copy()
-        if inp.intent.primitive in RESISTED:  # contact stops the TCP short: its depth along the approach stays,
+        if primitive in RESISTED:  # contact stops the TCP short: its depth along the approach stays,
             end[:3, 3] -= float((end[:3, 3] - key[:3, 3]) @ a) * a
             end[2, 3] = key[2, 3]  # and its height (a handle's neighbours lie above and below it)
         rests = np.linalg.norm(c[-1, :3] - c[-2, :3]) < REST

@@ -149,9 +149,9 @@ class RuntimeSetup:
         if calls == self._calls_seen:  # the key pose moves only at a refiner call
             return
         self._calls_seen = calls
-        shift = self.fine.steering.key_shift
         if self._asked is None or self.fine.status is not Status.TRACKING:  # (an intent that did not start)
             return
+        shift = self.fine.steering.key_shift
         if float(np.linalg.norm(shift - self._region_shift)) < REGION_FOLLOW:
             return
         self._region_shift = shift.copy()
